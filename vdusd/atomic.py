@@ -1,0 +1,53 @@
+"""Write outputs through a temporary file in the destination folder, renamed into place."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from vdusd.errors import VdError
+
+
+def check_output_path(path: str | os.PathLike[str]) -> Path:
+    """Return `path` as an absolute Path after checking its folder exists and is writable.
+
+    Raises VdError (one line naming the path) otherwise."""
+    out = Path(path).absolute()
+    folder = out.parent
+    if not folder.is_dir():
+        raise VdError(f"output folder does not exist (expected an existing folder)", file=str(out))
+    if not os.access(folder, os.W_OK):
+        raise VdError("output folder is not writable", file=str(out))
+    if out.is_dir():
+        raise VdError("output path is a folder, expected a file name", file=str(out))
+    return out
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside `path` with the same extension; on success rename it onto
+    `path` (atomic on POSIX), on any exception delete it and leave `path` untouched."""
+    out = check_output_path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, out)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        raise
+
+
+def export_layer(layer, path: str | os.PathLike[str], *, comment: str = "") -> Path:
+    """Export an Sdf.Layer to `path` atomically (format from the extension: .usda, .usdc, .usd).
+
+    The layer's own identifier is not changed."""
+    with atomic_output(path) as tmp:
+        if not layer.Export(str(tmp), comment=comment):
+            raise VdError("USD could not write the layer", file=str(path))
+    return Path(path).absolute()

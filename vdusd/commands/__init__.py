@@ -1,0 +1,1 @@
+"""Sub-commands of the `vdusd` CLI, one module each (see vdusd.cli)."""
