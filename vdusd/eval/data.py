@@ -1,0 +1,72 @@
+"""Plain-numpy form of a view space: what the evaluator kernels consume.
+
+`ViewSpaceQuery` (vdusd.eval.query) reads a USD view space once into a `ViewSpaceData`; the
+kernels in vdusd.eval (selection, weights, tuples, blend) never touch USD. All positions and
+directions are in the view space prim's local frame (the character's frame); distances in its
+units; focal lengths in UsdGeomCamera.focalLength units (mm by convention).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SELECTIONS = ("radial", "kNearest", "barycentric")
+METRICS = ("geodesic", "chordal", "envelope")
+
+
+@dataclass(frozen=True)
+class BlendSettings:
+    """The blending settings of a VdViewSpace (see plugInfo/schema.usda for their meaning)."""
+
+    selection: str = "radial"
+    metric: str = "geodesic"
+    threshold: float = float(np.pi / 2)
+    max_key_views: int = 4
+    alpha: float = 2.0
+    epsilon: float = 1e-6
+    use_sampling_order: bool = False
+
+
+@dataclass(frozen=True)
+class ViewSpaceData:
+    """A view space as arrays.
+
+    K key views, S pose samples, P distinct poses of N points.
+
+    directions:       (K, 3) float64, unit view directions (camera centre -> look-at).
+    look_ats:         (K, 3) float64, look-at point of each key view.
+    sample_key:       (S,) int64, index of the key view a sample belongs to.
+    sample_distance:  (S,) float64, distance of the sample's viewpoint from its look-at (> 0).
+    sample_focal:     (S,) float64, focal length of the sample (> 0).
+    sample_time:      (S,) float64, sampling time (order) of the sample.
+    sample_pose:      (S,) int64, index into `poses` of the sample's key pose.
+    poses:            (P, N, 3) float32, every key pose's points, contiguous.
+    pose_names:       P variant names, in the order of `poses`.
+    key_names:        K prim names of the key views.
+    reference_look_at:(3,) float64, the point a shot camera's distance is measured to: the
+                      shared vd:lookAt when authored, else the mean of `look_ats`.
+    settings:         BlendSettings.
+    """
+
+    directions: np.ndarray
+    look_ats: np.ndarray
+    sample_key: np.ndarray
+    sample_distance: np.ndarray
+    sample_focal: np.ndarray
+    sample_time: np.ndarray
+    sample_pose: np.ndarray
+    poses: np.ndarray
+    pose_names: tuple[str, ...] = ()
+    key_names: tuple[str, ...] = ()
+    reference_look_at: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    settings: BlendSettings = field(default_factory=BlendSettings)
+
+    @property
+    def num_key_views(self) -> int:
+        return int(self.directions.shape[0])
+
+    @property
+    def num_points(self) -> int:
+        return int(self.poses.shape[1])
