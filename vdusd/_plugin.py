@@ -12,8 +12,8 @@ SCHEMA_TYPES = ("VdViewSpace", "VdKeyView", "VdPoseSample", "VdCameraPath", "VdV
 
 
 def plugin_dir() -> Path:
-    """The folder holding plugInfo.json: `vdusd/plugInfo` in an installed wheel, `<checkout>/plugInfo`
-    in a source checkout or editable install."""
+    """The folder holding plugInfo.json: `vdusd/plugInfo` in an installed wheel,
+    `<checkout>/plugInfo` in a source checkout or editable install."""
     here = Path(__file__).resolve().parent
     for candidate in (here / "plugInfo", here.parent / "plugInfo"):
         if (candidate / "plugInfo.json").is_file():

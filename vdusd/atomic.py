@@ -18,7 +18,7 @@ def check_output_path(path: str | os.PathLike[str]) -> Path:
     out = Path(path).absolute()
     folder = out.parent
     if not folder.is_dir():
-        raise VdError(f"output folder does not exist (expected an existing folder)", file=str(out))
+        raise VdError("output folder does not exist (expected an existing folder)", file=str(out))
     if not os.access(folder, os.W_OK):
         raise VdError("output folder is not writable", file=str(out))
     if out.is_dir():

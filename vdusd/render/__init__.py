@@ -1,0 +1,1 @@
+"""Preview rendering: a numpy rasteriser, image files, contact sheets, stage renders."""

@@ -1,0 +1,279 @@
+"""A z-buffered, flat Lambert-shaded triangle rasteriser in vectorised numpy.
+
+The preview renderer of vdusd: no GPU, no extra package. A 3×4 camera matrix P maps homogeneous
+points (in whatever frame the points are given, usually world space) to pixels with the origin
+at the top-left, x right, y down (`x ~ P @ [X, 1]`). Pixel (i, j) (column i, row j) is sampled at
+its centre, the image point (i, j) — OpenCV's convention, the one `vdusd.cameras` uses.
+
+Occlusion is exact per pixel: every triangle is scan-converted over its screen bounding box
+(all triangles at once, in chunks bounded in memory), the depth 1/w is interpolated linearly in
+screen space (it is affine there), and the nearest fragment of each pixel wins
+(`np.maximum.at` on 1/w). Triangles with a vertex behind the camera (w <= near) are dropped
+rather than clipped: fine for a preview whose camera looks at the character.
+
+Shading is flat per triangle: ``ambient + diffuse * |n · l|`` with ``l`` the unit vector from
+the triangle's centroid toward the camera centre (a head light, two-sided), times the base colour
+(one RGB or one per triangle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vdusd.errors import VdError
+
+#: Upper bound on (triangle, pixel) candidates processed at once; about 150 MB of temporaries.
+CHUNK_CANDIDATES = 1_000_000
+
+
+def triangulate(face_vertex_counts, face_vertex_indices) -> np.ndarray:
+    """Fan-triangulate polygon faces (UsdGeomMesh faceVertexCounts / faceVertexIndices).
+
+    A face with n vertices (v0, v1, ..., v{n-1}) becomes the n - 2 triangles (v0, vi, vi+1).
+    Faces with fewer than 3 vertices are skipped. Returns a (T, 3) int64 array of point
+    indices. Raises VdError when the counts do not add up to the number of indices."""
+    counts = np.asarray(face_vertex_counts, dtype=np.int64).reshape(-1)
+    indices = np.asarray(face_vertex_indices, dtype=np.int64).reshape(-1)
+    if counts.size and counts.min() < 0:
+        raise VdError("faceVertexCounts has a negative count")
+    if int(counts.sum()) != indices.size:
+        raise VdError(f"faceVertexCounts add up to {int(counts.sum())} but there are "
+                      f"{indices.size} faceVertexIndices")
+    starts = np.cumsum(counts) - counts
+    ntri = np.maximum(counts - 2, 0)
+    total = int(ntri.sum())
+    if total == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    face_start = np.repeat(starts, ntri)
+    # k = 1 .. n-2 within each face
+    first_tri = np.cumsum(ntri) - ntri
+    k = np.arange(total, dtype=np.int64) - np.repeat(first_tri, ntri) + 1
+    tris = np.stack([indices[face_start], indices[face_start + k], indices[face_start + k + 1]],
+                    axis=1)
+    return tris
+
+
+def normalize_camera_matrix(P) -> np.ndarray:
+    """P as a (3, 4) float64 array scaled so that the third homogeneous coordinate w of a point
+    in front of the camera is positive (sign(det M) = +1, M the left 3×3 block; Hartley &
+    Zisserman's depth sign). Raises VdError for a wrong shape or non-finite entries."""
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape != (3, 4):
+        raise VdError(f"camera matrix has shape {P.shape}, expected (3, 4)")
+    if not np.all(np.isfinite(P)):
+        raise VdError("camera matrix has non-finite entries")
+    det = np.linalg.det(P[:, :3])
+    if det < 0:
+        P = -P
+    return P
+
+
+def camera_centre(P) -> tuple[np.ndarray, bool]:
+    """The camera centre of P as (point, finite): the right null vector of P. For an affine
+    camera (centre at infinity) returns the unit direction of the principal ray, toward the
+    scene, and finite=False."""
+    P = normalize_camera_matrix(P)
+    _, _, vt = np.linalg.svd(P)
+    c = vt[-1]
+    if abs(c[3]) > 1e-12 * np.linalg.norm(c[:3]):
+        return c[:3] / c[3], True
+    m3 = P[2, :3]
+    if np.linalg.norm(m3) < 1e-300:
+        m3 = np.cross(P[0, :3], P[1, :3])
+    return m3 / np.linalg.norm(m3), False
+
+
+@dataclass
+class RenderResult:
+    """One rendered frame.
+
+    rgb:      (H, W, 3) float32 in [0, 1], linear-ish display values (no colour management).
+    depth:    (H, W) float32, the w of the nearest surface (depth along the principal axis in
+              the units of P's frame for a metric P); +inf where no triangle covers the pixel.
+    triangle: (H, W) int64, index of the visible triangle, -1 for background.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    triangle: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool, true where a triangle is visible."""
+        return self.triangle >= 0
+
+    def bbox(self) -> tuple[int, int, int, int] | None:
+        """Pixel bounding box (xmin, ymin, xmax, ymax), inclusive, of the covered pixels, or
+        None for an empty frame."""
+        ys, xs = np.nonzero(self.mask)
+        if xs.size == 0:
+            return None
+        return int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())
+
+
+def project_points(P, points) -> tuple[np.ndarray, np.ndarray]:
+    """Project (N, 3) points through a normalised 3×4 P. Returns (xy (N, 2) pixels, w (N,))."""
+    X = np.asarray(points, dtype=np.float64)
+    h = X @ P[:, :3].T + P[:, 3]
+    w = h[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = h[:, :2] / w[:, None]
+    return xy, w
+
+
+def shade_triangles(points, triangles, P, *, base_color=(0.8, 0.8, 0.8), ambient: float = 0.2,
+                    diffuse: float = 0.8) -> np.ndarray:
+    """Flat two-sided Lambert shade of each triangle, (T, 3) float32 RGB in [0, 1].
+
+    The light sits at the camera centre of P (or, for an affine P, shines along its principal
+    ray): intensity = ambient + diffuse * |n · l| with n the unit face normal and l the unit
+    vector from the face centroid to the light. `base_color` is one RGB or (T, 3)."""
+    X = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    a, b, c = X[tri[:, 0]], X[tri[:, 1]], X[tri[:, 2]]
+    n = np.cross(b - a, c - a)
+    nn = np.linalg.norm(n, axis=1)
+    n = n / np.where(nn > 0, nn, 1.0)[:, None]
+    centre, finite = camera_centre(P)
+    if finite:
+        lv = centre[None, :] - (a + b + c) / 3.0
+        ln = np.linalg.norm(lv, axis=1)
+        lv = lv / np.where(ln > 0, ln, 1.0)[:, None]
+    else:
+        lv = np.broadcast_to(-centre, n.shape)
+    lam = np.abs(np.einsum("ij,ij->i", n, lv))
+    inten = np.clip(ambient + diffuse * lam, 0.0, 1.0)
+    base = np.asarray(base_color, dtype=np.float64)
+    base = np.broadcast_to(base, (tri.shape[0], 3)) if base.ndim == 1 else base
+    return (base * inten[:, None]).astype(np.float32)
+
+
+def rasterize(points, triangles, P, width: int, height: int, *,
+              face_colors=None, base_color=(0.8, 0.8, 0.8),
+              background=(0.12, 0.12, 0.14), ambient: float = 0.2, diffuse: float = 0.8,
+              near: float = 1e-6) -> RenderResult:
+    """Render triangles of `points` (N, 3) through the 3×4 camera matrix `P` into a W×H image.
+
+    points are in P's frame (world/view space frame units). `triangles` is (T, 3) indices (see
+    :func:`triangulate`). `face_colors` (T, 3), when given, replaces the computed flat Lambert
+    shading (values in [0, 1]); otherwise each face gets :func:`shade_triangles` of
+    `base_color`. Pixels no triangle covers get `background`. Exact per-pixel z-buffer."""
+    width, height = int(width), int(height)
+    if width <= 0 or height <= 0:
+        raise VdError(f"image size {width}x{height} is not positive")
+    P = normalize_camera_matrix(P)
+    X = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if tri.size and (tri.min() < 0 or tri.max() >= X.shape[0]):
+        raise VdError(f"triangle indices reach {int(tri.max())} but the mesh has "
+                      f"{X.shape[0]} points")
+    npix = width * height
+    zbuf = np.full(npix, -np.inf, dtype=np.float64)  # 1/w, larger is nearer
+    tbuf = np.full(npix, -1, dtype=np.int64)
+    if tri.shape[0]:
+        xy, w = project_points(P, X)
+        _scan_convert(xy, w, tri, width, height, near, zbuf, tbuf)
+    if face_colors is None:
+        colors = (shade_triangles(X, tri, P, base_color=base_color, ambient=ambient,
+                                  diffuse=diffuse) if tri.shape[0]
+                  else np.zeros((0, 3), np.float32))
+    else:
+        colors = np.asarray(face_colors, dtype=np.float32).reshape(-1, 3)
+        if colors.shape[0] != tri.shape[0]:
+            raise VdError(f"{colors.shape[0]} face colours for {tri.shape[0]} triangles")
+    rgb = np.empty((npix, 3), dtype=np.float32)
+    rgb[:] = np.asarray(background, dtype=np.float32)
+    hit = tbuf >= 0
+    rgb[hit] = colors[tbuf[hit]]
+    depth = np.full(npix, np.inf, dtype=np.float32)
+    depth[hit] = (1.0 / zbuf[hit]).astype(np.float32)
+    return RenderResult(rgb.reshape(height, width, 3), depth.reshape(height, width),
+                        tbuf.reshape(height, width))
+
+
+def _scan_convert(xy: np.ndarray, w: np.ndarray, tri: np.ndarray, width: int, height: int,
+                  near: float, zbuf: np.ndarray, tbuf: np.ndarray) -> None:
+    """Z-buffer every triangle into `zbuf` (1/w per pixel) and `tbuf` (triangle id), in place."""
+    ok = np.all(w[tri] > near, axis=1) & np.all(np.isfinite(xy[tri]).reshape(-1, 6), axis=1)
+    ids = np.nonzero(ok)[0]
+    if ids.size == 0:
+        return
+    t = tri[ids]
+    x0, y0 = xy[t[:, 0], 0], xy[t[:, 0], 1]
+    x1, y1 = xy[t[:, 1], 0], xy[t[:, 1], 1]
+    x2, y2 = xy[t[:, 2], 0], xy[t[:, 2], 1]
+    area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    xmin = np.maximum(np.ceil(np.minimum(np.minimum(x0, x1), x2)), 0)
+    xmax = np.minimum(np.floor(np.maximum(np.maximum(x0, x1), x2)), width - 1)
+    ymin = np.maximum(np.ceil(np.minimum(np.minimum(y0, y1), y2)), 0)
+    ymax = np.minimum(np.floor(np.maximum(np.maximum(y0, y1), y2)), height - 1)
+    keep = (np.abs(area) > 1e-12) & (xmax >= xmin) & (ymax >= ymin)
+    if not np.any(keep):
+        return
+    sel = np.nonzero(keep)[0]
+    ids, area = ids[sel], area[sel]
+    x0, y0, x1, y1, x2, y2 = x0[sel], y0[sel], x1[sel], y1[sel], x2[sel], y2[sel]
+    xmin, xmax, ymin, ymax = xmin[sel], xmax[sel], ymin[sel], ymax[sel]
+    t = tri[ids]
+    inv = 1.0 / area
+    # Barycentric l_k(x, y) = A_k x + B_k y + C_k (edge function opposite vertex k / area).
+    A0, B0 = (y1 - y2) * inv, (x2 - x1) * inv
+    C0 = (x1 * y2 - x2 * y1) * inv
+    A1, B1 = (y2 - y0) * inv, (x0 - x2) * inv
+    C1 = (x2 * y0 - x0 * y2) * inv
+    A2, B2 = (y0 - y1) * inv, (x1 - x0) * inv
+    C2 = (x0 * y1 - x1 * y0) * inv
+    # 1/w is affine in screen space: iw(x, y) = sum_k l_k(x, y) / w_k.
+    iw0, iw1, iw2 = 1.0 / w[t[:, 0]], 1.0 / w[t[:, 1]], 1.0 / w[t[:, 2]]
+    ZA = A0 * iw0 + A1 * iw1 + A2 * iw2
+    ZB = B0 * iw0 + B1 * iw1 + B2 * iw2
+    ZC = C0 * iw0 + C1 * iw1 + C2 * iw2
+    coeffs = np.stack([A0, B0, C0, A1, B1, C1, ZA, ZB, ZC], axis=1)
+    bw = (xmax - xmin + 1).astype(np.int64)
+    bh = (ymax - ymin + 1).astype(np.int64)
+    counts = bw * bh
+    ixmin, iymin = xmin.astype(np.int64), ymin.astype(np.int64)
+    # Chunk triangles so each chunk has at most CHUNK_CANDIDATES (triangle, pixel) pairs
+    # (a single triangle larger than that is its own chunk).
+    csum = np.cumsum(counts)
+    n = ids.size
+    start = 0
+    eps = -1e-9
+    while start < n:
+        base = csum[start - 1] if start else 0
+        stop = int(np.searchsorted(csum, base + CHUNK_CANDIDATES, side="right"))
+        stop = max(stop, start + 1)
+        c = counts[start:stop]
+        total = int(c.sum())
+        local = np.repeat(np.arange(start, stop), c)
+        first = np.cumsum(c) - c
+        off = np.arange(total, dtype=np.int64) - np.repeat(first, c)
+        bwl = bw[local]
+        px = ixmin[local] + off % bwl
+        py = iymin[local] + off // bwl
+        fx, fy = px.astype(np.float64), py.astype(np.float64)
+        k = coeffs[local]
+        l0 = k[:, 0] * fx + k[:, 1] * fy + k[:, 2]
+        l1 = k[:, 3] * fx + k[:, 4] * fy + k[:, 5]
+        inside = (l0 >= eps) & (l1 >= eps) & (1.0 - l0 - l1 >= eps)
+        iw = k[:, 6] * fx + k[:, 7] * fy + k[:, 8]
+        inside &= iw > 0
+        pix = (py * width + px)[inside]
+        iw = iw[inside]
+        owner = ids[local[inside]]
+        np.maximum.at(zbuf, pix, iw)
+        win = iw >= zbuf[pix]
+        tbuf[pix[win]] = owner[win]
+        start = stop
+
+
+def render(points, triangles, P, width: int, height: int, **kwargs) -> RenderResult:
+    """Alias of :func:`rasterize` (the name the render commands use)."""
+    return rasterize(points, triangles, P, width, height, **kwargs)
+
+
+def to_uint8(rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float in [0, 1] → uint8 (rounded, clipped)."""
+    return np.clip(np.rint(np.asarray(rgb, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)

@@ -1,0 +1,1 @@
+"""Pictures of view spaces (matplotlib)."""
