@@ -2,14 +2,17 @@
 
 The preview renderer of vdusd: no GPU, no extra package. A 3×4 camera matrix P maps homogeneous
 points (in whatever frame the points are given, usually world space) to pixels with the origin
-at the top-left, x right, y down (`x ~ P @ [X, 1]`). Pixel (i, j) (column i, row j) is sampled at
-its centre, the image point (i, j) — OpenCV's convention, the one `vdusd.cameras` uses.
+at the top-left corner of the image, x right, y down (`x ~ P @ [X, 1]`); the image spans
+[0, W] × [0, H] and pixel (i, j) (column i, row j) is sampled at its centre (i + 0.5, j + 0.5),
+the convention of `vdusd.cameras`.
 
 Occlusion is exact per pixel: every triangle is scan-converted over its screen bounding box
 (all triangles at once, in chunks bounded in memory), the depth 1/w is interpolated linearly in
 screen space (it is affine there), and the nearest fragment of each pixel wins
-(`np.maximum.at` on 1/w). Triangles with a vertex behind the camera (w <= near) are dropped
-rather than clipped: fine for a preview whose camera looks at the character.
+(`np.maximum.at` on 1/w). For an affine camera (last row of P = (0, 0, 0, p34), centre at
+infinity) the depth along the projection direction is used instead, also affine in screen
+space. Triangles with a vertex behind a finite camera (w <= near) are dropped rather than
+clipped: fine for a preview whose camera looks at the character.
 
 Shading is flat per triangle: ``ambient + diffuse * |n · l|`` with ``l`` the unit vector from
 the triangle's centroid toward the camera centre (a head light, two-sided), times the base colour
@@ -64,10 +67,17 @@ def normalize_camera_matrix(P) -> np.ndarray:
         raise VdError(f"camera matrix has shape {P.shape}, expected (3, 4)")
     if not np.all(np.isfinite(P)):
         raise VdError("camera matrix has non-finite entries")
-    det = np.linalg.det(P[:, :3])
-    if det < 0:
+    if _is_affine(P):
+        return P / P[2, 3]
+    if np.linalg.det(P[:, :3]) < 0:
         P = -P
     return P
+
+
+def _is_affine(P: np.ndarray) -> bool:
+    """True for a camera at infinity: last row (0, 0, 0, p34) relative to the first two rows."""
+    return bool(np.linalg.norm(P[2, :3]) <= 1e-12 * np.linalg.norm(P[:2, :3])
+                and P[2, 3] != 0)
 
 
 def camera_centre(P) -> tuple[np.ndarray, bool]:
@@ -75,14 +85,12 @@ def camera_centre(P) -> tuple[np.ndarray, bool]:
     camera (centre at infinity) returns the unit direction of the principal ray, toward the
     scene, and finite=False."""
     P = normalize_camera_matrix(P)
+    if _is_affine(P):
+        d = np.cross(P[0, :3], P[1, :3])
+        return d / np.linalg.norm(d), False
     _, _, vt = np.linalg.svd(P)
     c = vt[-1]
-    if abs(c[3]) > 1e-12 * np.linalg.norm(c[:3]):
-        return c[:3] / c[3], True
-    m3 = P[2, :3]
-    if np.linalg.norm(m3) < 1e-300:
-        m3 = np.cross(P[0, :3], P[1, :3])
-    return m3 / np.linalg.norm(m3), False
+    return c[:3] / c[3], True
 
 
 @dataclass
@@ -90,8 +98,10 @@ class RenderResult:
     """One rendered frame.
 
     rgb:      (H, W, 3) float32 in [0, 1], linear-ish display values (no colour management).
-    depth:    (H, W) float32, the w of the nearest surface (depth along the principal axis in
-              the units of P's frame for a metric P); +inf where no triangle covers the pixel.
+    depth:    (H, W) float32, depth of the nearest surface: w of P (the depth along the
+              principal axis, in frame units when the third row of M is a unit vector) for a
+              finite camera, the coordinate along the projection direction for an affine one;
+              +inf where no triangle covers the pixel.
     triangle: (H, W) int64, index of the visible triangle, -1 for background.
     """
 
@@ -172,9 +182,19 @@ def rasterize(points, triangles, P, width: int, height: int, *,
     npix = width * height
     zbuf = np.full(npix, -np.inf, dtype=np.float64)  # 1/w, larger is nearer
     tbuf = np.full(npix, -1, dtype=np.int64)
+    affine = _is_affine(P)
     if tri.shape[0]:
         xy, w = project_points(P, X)
-        _scan_convert(xy, w, tri, width, height, near, zbuf, tbuf)
+        if affine:
+            # nearness = -(depth along the projection direction), affine in screen space
+            d = np.cross(P[0, :3], P[1, :3])
+            nearness = -(X @ (d / np.linalg.norm(d)))
+            valid = np.ones(X.shape[0], dtype=bool)
+        else:
+            with np.errstate(divide="ignore"):
+                nearness = 1.0 / w
+            valid = w > near
+        _scan_convert(xy, nearness, valid, tri, width, height, zbuf, tbuf)
     if face_colors is None:
         colors = (shade_triangles(X, tri, P, base_color=base_color, ambient=ambient,
                                   diffuse=diffuse) if tri.shape[0]
@@ -188,15 +208,16 @@ def rasterize(points, triangles, P, width: int, height: int, *,
     hit = tbuf >= 0
     rgb[hit] = colors[tbuf[hit]]
     depth = np.full(npix, np.inf, dtype=np.float32)
-    depth[hit] = (1.0 / zbuf[hit]).astype(np.float32)
+    depth[hit] = ((-zbuf[hit]) if affine else (1.0 / zbuf[hit])).astype(np.float32)
     return RenderResult(rgb.reshape(height, width, 3), depth.reshape(height, width),
                         tbuf.reshape(height, width))
 
 
-def _scan_convert(xy: np.ndarray, w: np.ndarray, tri: np.ndarray, width: int, height: int,
-                  near: float, zbuf: np.ndarray, tbuf: np.ndarray) -> None:
-    """Z-buffer every triangle into `zbuf` (1/w per pixel) and `tbuf` (triangle id), in place."""
-    ok = np.all(w[tri] > near, axis=1) & np.all(np.isfinite(xy[tri]).reshape(-1, 6), axis=1)
+def _scan_convert(xy: np.ndarray, nearness: np.ndarray, valid: np.ndarray, tri: np.ndarray,
+                  width: int, height: int, zbuf: np.ndarray, tbuf: np.ndarray) -> None:
+    """Z-buffer every triangle into `zbuf` (per pixel the largest `nearness`, a per-vertex value
+    affine in screen space) and `tbuf` (triangle id), in place. Pixel centres are at +0.5."""
+    ok = np.all(valid[tri], axis=1) & np.all(np.isfinite(xy[tri]).reshape(-1, 6), axis=1)
     ids = np.nonzero(ok)[0]
     if ids.size == 0:
         return
@@ -205,10 +226,11 @@ def _scan_convert(xy: np.ndarray, w: np.ndarray, tri: np.ndarray, width: int, he
     x1, y1 = xy[t[:, 1], 0], xy[t[:, 1], 1]
     x2, y2 = xy[t[:, 2], 0], xy[t[:, 2], 1]
     area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-    xmin = np.maximum(np.ceil(np.minimum(np.minimum(x0, x1), x2)), 0)
-    xmax = np.minimum(np.floor(np.maximum(np.maximum(x0, x1), x2)), width - 1)
-    ymin = np.maximum(np.ceil(np.minimum(np.minimum(y0, y1), y2)), 0)
-    ymax = np.minimum(np.floor(np.maximum(np.maximum(y0, y1), y2)), height - 1)
+    # pixel i covers [i, i + 1) and is sampled at i + 0.5
+    xmin = np.maximum(np.ceil(np.minimum(np.minimum(x0, x1), x2) - 0.5), 0)
+    xmax = np.minimum(np.floor(np.maximum(np.maximum(x0, x1), x2) - 0.5), width - 1)
+    ymin = np.maximum(np.ceil(np.minimum(np.minimum(y0, y1), y2) - 0.5), 0)
+    ymax = np.minimum(np.floor(np.maximum(np.maximum(y0, y1), y2) - 0.5), height - 1)
     keep = (np.abs(area) > 1e-12) & (xmax >= xmin) & (ymax >= ymin)
     if not np.any(keep):
         return
@@ -225,8 +247,8 @@ def _scan_convert(xy: np.ndarray, w: np.ndarray, tri: np.ndarray, width: int, he
     C1 = (x2 * y0 - x0 * y2) * inv
     A2, B2 = (y0 - y1) * inv, (x1 - x0) * inv
     C2 = (x0 * y1 - x1 * y0) * inv
-    # 1/w is affine in screen space: iw(x, y) = sum_k l_k(x, y) / w_k.
-    iw0, iw1, iw2 = 1.0 / w[t[:, 0]], 1.0 / w[t[:, 1]], 1.0 / w[t[:, 2]]
+    # nearness (1/w) is affine in screen space: iw(x, y) = sum_k l_k(x, y) * iw_k.
+    iw0, iw1, iw2 = nearness[t[:, 0]], nearness[t[:, 1]], nearness[t[:, 2]]
     ZA = A0 * iw0 + A1 * iw1 + A2 * iw2
     ZB = B0 * iw0 + B1 * iw1 + B2 * iw2
     ZC = C0 * iw0 + C1 * iw1 + C2 * iw2
@@ -253,13 +275,12 @@ def _scan_convert(xy: np.ndarray, w: np.ndarray, tri: np.ndarray, width: int, he
         bwl = bw[local]
         px = ixmin[local] + off % bwl
         py = iymin[local] + off // bwl
-        fx, fy = px.astype(np.float64), py.astype(np.float64)
+        fx, fy = px + 0.5, py + 0.5
         k = coeffs[local]
         l0 = k[:, 0] * fx + k[:, 1] * fy + k[:, 2]
         l1 = k[:, 3] * fx + k[:, 4] * fy + k[:, 5]
         inside = (l0 >= eps) & (l1 >= eps) & (1.0 - l0 - l1 >= eps)
         iw = k[:, 6] * fx + k[:, 7] * fy + k[:, 8]
-        inside &= iw > 0
         pix = (py * width + px)[inside]
         iw = iw[inside]
         owner = ids[local[inside]]

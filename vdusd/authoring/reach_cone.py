@@ -1,0 +1,624 @@
+"""Spherical joint limits with reach cones (book appendix C; Wilhelms & Van Gelder 2001).
+
+A joint's limit lives in the joint's *rest frame*: the frame of the joint in the skeleton's rest
+pose, before the joint's own rotation ``v`` (an exponential map, see
+:mod:`vdusd.authoring.expmap`). The joint's posed local rotation is ``R = R_rest · E(v)`` in
+column-vector form, so its longitudinal segment axis ``a`` (unit, rest frame: by default the
+direction to the joint's first child) points along ``L = E(v) a``.
+
+Three kinds of joint (``JointLimit.kind``):
+
+``ball``      3 DOF. ``L`` must lie in the reach cone (a spherical polygon with a visible point,
+              C.1–C.2) and the twist about ``a`` (the swing–twist split of ``E(v)``) inside the
+              twist limits interpolated at ``L`` (C.4, eq. C.7).
+``universal`` 2 DOF: the twist is fixed at 0 (``v ⟂ a``); ``L`` in the reach cone if one is given.
+``hinge``     1 DOF: ``v = θ h`` about the hinge axis ``h`` with θ in [min, max] — the degenerate
+              cone whose boundary is an arc of the great circle ⟂ ``h`` (elbow, knee).
+
+A limit can be switched off (``enabled = False``): the joint is then a free ball joint (its
+kind's DOF reduction is dropped too, so "off" really means unconstrained).
+
+USD storage (custom array attributes on the UsdSkel Skeleton prim, angles in degrees, vectors in
+each joint's rest frame; written by :func:`write_joint_limits`, read by
+:func:`read_joint_limits`):
+
+================================  ==========  ==================================================
+attribute                         type        one entry per …
+================================  ==========  ==================================================
+``vd:reachCone:joints``           token[]     limited joint (a path from ``joints``)
+``vd:reachCone:kind``             token[]     limited joint: ``ball`` / ``universal`` / ``hinge``
+``vd:reachCone:enabled``          bool[]      limited joint
+``vd:reachCone:axis``             double3[]   limited joint: longitudinal axis (ball, universal)
+                                              or hinge axis (hinge), unit
+``vd:reachCone:hingeRange``       double2[]   limited joint: hinge angle (min, max); (0, 0) else
+``vd:reachCone:visiblePoint``     double3[]   limited joint: visible point V (0 vector: no cone)
+``vd:reachCone:visibleTwist``     double2[]   limited joint: twist (min, max) at V
+``vd:reachCone:pointCounts``      int[]       limited joint: number of boundary points (0 = none)
+``vd:reachCone:points``           double3[]   boundary point, concatenated in joint order, CCW
+``vd:reachCone:pointTwist``       double2[]   boundary point: twist (min, max)
+================================  ==========  ==================================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pxr import Sdf, Usd, Vt
+
+from vdusd.authoring import expmap
+from vdusd.errors import VdError
+
+__all__ = [
+    "KINDS",
+    "JointLimit",
+    "ReachCone",
+    "automatic_visible_point",
+    "cyclic_order",
+    "read_joint_limits",
+    "segment_axes",
+    "write_joint_limits",
+]
+
+KINDS = ("ball", "universal", "hinge")
+_PREFIX = "vd:reachCone:"
+#: How far (radians, roughly) a projected boundary point is pulled toward V so that it tests
+#: inside despite rounding.
+_INSET = 1e-9
+
+Array = NDArray[np.float64]
+
+
+def _unit(x: ArrayLike) -> Array:
+    x = np.asarray(x, dtype=np.float64)
+    n = np.linalg.norm(x, axis=-1, keepdims=True)
+    return x / np.where(n > 0, n, 1.0)
+
+
+def automatic_visible_point(points: ArrayLike) -> Array:
+    """The automatic visible point of C.6: the normalised sum of the normalised boundary points."""
+    v = _unit(np.sum(_unit(points), axis=0))
+    if not np.all(np.isfinite(v)) or np.linalg.norm(v) < 0.5:
+        raise VdError("reach cone boundary points sum to zero: no automatic visible point")
+    return v
+
+
+def cyclic_order(points: ArrayLike, visible: ArrayLike) -> NDArray[np.int64]:
+    """Permutation putting boundary points in counter-clockwise order seen from outside the
+    sphere above the visible point V (C.5): each point is stereographically projected from −V
+    onto the plane tangent at V and the points are sorted by their angle about V."""
+    p = _unit(points)
+    v = _unit(visible)
+    denom = 1.0 + p @ v
+    if np.any(denom < 1e-12):
+        raise VdError("a reach cone boundary point is antipodal to the visible point")
+    proj = -v + (p + v) * (2.0 / denom)[:, None]  # on the plane x·V = 1
+    e1 = np.cross(v, [1.0, 0.0, 0.0] if abs(v[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 = _unit(e1)
+    e2 = np.cross(v, e1)
+    ang = np.arctan2((proj - v) @ e2, (proj - v) @ e1)
+    return np.argsort(ang, kind="stable")
+
+
+@dataclass(frozen=True, eq=False)
+class ReachCone:
+    """A reach cone polygon: unit boundary points ``P_i`` (n, 3) in CCW order seen from outside
+    above the unit visible point ``V``, with twist limits (radians) at each boundary point and
+    at V. Slice planes ``S_i = V × P_i`` and boundary planes ``B_i = P_i × P_{i+1}`` (eq. C.3) are
+    precomputed. Build with :meth:`create`, which checks eq. C.2."""
+
+    points: Array
+    visible: Array
+    twist_min: Array
+    twist_max: Array
+    visible_twist: tuple[float, float]
+    slice_normals: Array = field(repr=False)
+    boundary_normals: Array = field(repr=False)
+    det: Array = field(repr=False)  # V × P_i · P_{i+1} > 0, eq. C.2
+
+    @classmethod
+    def create(
+        cls,
+        points: ArrayLike,
+        visible: ArrayLike | None = None,
+        *,
+        twist_min: ArrayLike | float = -math.pi,
+        twist_max: ArrayLike | float = math.pi,
+        visible_twist: tuple[float, float] | None = None,
+        reorder: bool = True,
+    ) -> ReachCone:
+        """A cone from ≥ 3 boundary directions (any length; normalised), an optional visible
+        point (default: C.6's automatic one), per-point twist limits in radians (scalars
+        broadcast) and the twist limits at V (default: the mean of the points' limits).
+
+        With ``reorder`` the points are put in cyclic order automatically (C.5), permuting the
+        twist limits with them. Raises VdError when V does not see every edge (eq. C.2)."""
+        p = _unit(np.atleast_2d(np.asarray(points, dtype=np.float64)))
+        n = p.shape[0]
+        if p.ndim != 2 or p.shape[1] != 3 or n < 3 or not np.all(np.isfinite(p)):
+            raise VdError(f"a reach cone needs at least 3 finite 3D boundary points, got "
+                          f"shape {np.asarray(points).shape}")
+        tmin = np.broadcast_to(np.asarray(twist_min, dtype=np.float64), (n,)).copy()
+        tmax = np.broadcast_to(np.asarray(twist_max, dtype=np.float64), (n,)).copy()
+        v = automatic_visible_point(p) if visible is None else _unit(visible)
+        if reorder:
+            order = cyclic_order(p, v)
+            p, tmin, tmax = p[order], tmin[order], tmax[order]
+        if visible_twist is None:
+            visible_twist = (float(np.mean(tmin)), float(np.mean(tmax)))
+        if np.any(tmin > tmax) or visible_twist[0] > visible_twist[1]:
+            raise VdError("reach cone twist limits need min <= max at every point")
+        pn = np.roll(p, -1, axis=0)
+        s = np.cross(v, p)
+        b = np.cross(p, pn)
+        det = np.einsum("ij,ij->i", s, pn)
+        if np.any(det <= 1e-12):
+            bad = int(np.argmin(det))
+            raise VdError(f"reach cone visible point {np.round(v, 6).tolist()} does not see edge "
+                          f"{bad}-{(bad + 1) % n} (eq. C.2: V x P_i . P_i+1 must be > 0)")
+        for arr in (p, v, tmin, tmax, s, b, det):
+            arr.setflags(write=False)
+        return cls(p, v, tmin, tmax, (float(visible_twist[0]), float(visible_twist[1])),
+                   s, b, det)
+
+    @classmethod
+    def circular(cls, axis: ArrayLike, half_angle: float, n: int = 12, *,
+                 twist: tuple[float, float] = (-math.pi, math.pi)) -> ReachCone:
+        """A regular n-gon cone of angular radius ``half_angle`` (radians, < π) about ``axis``,
+        with constant twist limits (radians)."""
+        return cls.elliptical(axis, half_angle, half_angle, n, twist=twist)
+
+    @classmethod
+    def elliptical(cls, axis: ArrayLike, half_angle_u: float, half_angle_v: float,
+                   n: int = 12, *, up: ArrayLike | None = None,
+                   twist: tuple[float, float] = (-math.pi, math.pi)) -> ReachCone:
+        """An elliptical cone about ``axis`` (C.6's wrist approximation): angular radii
+        ``half_angle_u`` toward ``up`` (default: any direction ⟂ axis) and ``half_angle_v``
+        toward ``axis × up``, sampled at n boundary points; constant twist limits."""
+        a = _unit(axis)
+        if up is None:
+            up = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u = _unit(np.asarray(up, dtype=np.float64) - np.dot(up, a) * a)
+        w = np.cross(a, u)
+        phi = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+        # the boundary direction at polar angle phi, angular distance r(phi) from the axis
+        r = half_angle_u * half_angle_v / np.hypot(half_angle_v * np.cos(phi),
+                                                   half_angle_u * np.sin(phi))
+        dirs = (np.cos(r)[:, None] * a
+                + np.sin(r)[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * w))
+        return cls.create(dirs, a, twist_min=twist[0], twist_max=twist[1],
+                          visible_twist=twist)
+
+    @property
+    def n(self) -> int:
+        """Number of boundary points."""
+        return int(self.points.shape[0])
+
+    def locate(self, L: ArrayLike) -> tuple[NDArray[np.int64], Array, Array, Array]:
+        """Algorithm C.1 step 2 for directions ``L`` (m, 3) (or (3,)): the slice index i with
+        ``p_i = S_i·L ≥ 0`` and ``p_{i+1} = S_{i+1}·L < 0``, and p_i, p_{i+1}, ``v_i = B_i·L``.
+
+        Directions on V's axis (every p_i = 0) get i = 0."""
+        L = np.asarray(L, dtype=np.float64)
+        flat = np.atleast_2d(L)
+        p = flat @ self.slice_normals.T  # (m, n)
+        pn = np.roll(p, -1, axis=1)
+        scale = np.linalg.norm(flat, axis=1, keepdims=True) * 1e-14
+        mask = (p >= -scale) & (pn < scale)
+        # resolve ties from rounding: prefer the wedge whose triangle contains L
+        i = np.argmax(mask, axis=1)
+        rows = np.arange(flat.shape[0])
+        pi = p[rows, i]
+        pi1 = pn[rows, i]
+        vi = np.einsum("ij,ij->i", flat, self.boundary_normals[i])
+        if L.ndim == 1:
+            return i[:1], pi[:1], pi1[:1], vi[:1]
+        return i, pi, pi1, vi
+
+    def contains(self, L: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_]:
+        """Algorithm C.1: whether each direction ``L`` (m, 3) lies in the cone (inside or on the
+        boundary, ``B_i·L̂ ≥ −tol``). Directions need not be unit."""
+        L = np.asarray(L, dtype=np.float64)
+        _, _, _, vi = self.locate(L)
+        norm = np.linalg.norm(np.atleast_2d(L), axis=1)
+        inside = vi >= -tol * norm
+        return inside[0] if L.ndim == 1 else inside
+
+    def _inset(self, X: Array) -> Array:
+        return _unit(_unit(X) + _INSET * self.visible)
+
+    def exit_point(self, L0: ArrayLike, L: ArrayLike) -> Array:
+        """C.3: where the straight path ``L0 + t (L − L0)``, t ∈ [0, 1], from an inside
+        direction ``L0`` to an outside one ``L`` first crosses a boundary plane ``B_i`` between
+        slice planes ``S_i`` and ``S_{i+1}`` (eq. C.4–C.5), as a unit direction pulled a hair
+        inside. Falls back to :meth:`closest_boundary_point` where the path finds no crossing
+        (e.g. ``L0`` itself outside). Shapes (m, 3) or (3,)."""
+        L0 = np.asarray(L0, dtype=np.float64)
+        L1 = np.asarray(L, dtype=np.float64)
+        one = L1.ndim == 1
+        a = np.atleast_2d(L0)
+        b = np.atleast_2d(L1)
+        d = b - a
+        num = -(a @ self.boundary_normals.T)  # (m, n)
+        den = d @ self.boundary_normals.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(np.abs(den) > 1e-300, num / den, np.inf)
+        X = a[:, None, :] + t[..., None] * d[:, None, :]  # (m, n, 3)
+        sn = np.roll(self.slice_normals, -1, axis=0)
+        pi = np.einsum("mnk,nk->mn", X, self.slice_normals)
+        pi1 = np.einsum("mnk,nk->mn", X, sn)
+        tiny = 1e-12 * np.linalg.norm(X, axis=-1)
+        ok = (t >= 0) & (t <= 1) & (pi >= -tiny) & (pi1 <= tiny) & np.isfinite(t)
+        tt = np.where(ok, t, np.inf)
+        first = np.argmin(tt, axis=1)
+        found = np.isfinite(tt[np.arange(a.shape[0]), first])
+        pts = X[np.arange(a.shape[0]), first]
+        out = np.empty_like(b)
+        if np.any(found):
+            out[found] = self._inset(pts[found])
+        if np.any(~found):
+            out[~found] = self.closest_boundary_point(b[~found])
+        return out[0] if one else out
+
+    def closest_boundary_point(self, L: ArrayLike) -> Array:
+        """The point of the polygon's boundary (great-circle edges) nearest each direction ``L``
+        (m, 3) on the sphere, as a unit direction pulled a hair inside."""
+        L = np.asarray(L, dtype=np.float64)
+        one = L.ndim == 1
+        u = _unit(np.atleast_2d(L))
+        bn = _unit(self.boundary_normals)
+        # foot of u on each edge's great circle
+        foot = u[:, None, :] - (u @ bn.T)[..., None] * bn[None, :, :]
+        foot = _unit(foot)
+        p = self.points
+        pn = np.roll(p, -1, axis=0)
+        # on the arc P_i -> P_i+1 iff it is a nonnegative combination of the two
+        on_arc = ((np.einsum("mnk,nk->mn", np.cross(p[None], foot), bn) >= 0)
+                  & (np.einsum("mnk,nk->mn", np.cross(foot, pn[None]), bn) >= 0))
+        cand_edge = np.where(on_arc[..., None], foot, p[None, :, :])
+        cands = np.concatenate([cand_edge, np.broadcast_to(p, (u.shape[0], *p.shape))], axis=1)
+        best = np.argmax(np.einsum("mck,mk->mc", cands, u), axis=1)
+        out = self._inset(cands[np.arange(u.shape[0]), best])
+        return out[0] if one else out
+
+    def clamp(self, L: ArrayLike, L0: ArrayLike | None = None) -> Array:
+        """Directions ``L`` (m, 3) moved into the cone: unchanged (normalised) when inside, else
+        the C.3 exit point from the previous valid direction ``L0`` (or the closest boundary
+        point without one)."""
+        L = np.asarray(L, dtype=np.float64)
+        one = L.ndim == 1
+        b = _unit(np.atleast_2d(L))
+        inside = np.atleast_1d(self.contains(b))
+        out = b.copy()
+        if not np.all(inside):
+            out_idx = ~inside
+            if L0 is None:
+                out[out_idx] = self.closest_boundary_point(b[out_idx])
+            else:
+                a = _unit(np.atleast_2d(np.asarray(L0, dtype=np.float64)))
+                a = np.broadcast_to(a, b.shape)
+                out[out_idx] = self.exit_point(a[out_idx], b[out_idx])
+        return out[0] if one else out
+
+    def twist_limits(self, L: ArrayLike) -> tuple[Array, Array]:
+        """Twist limits (min, max), radians, interpolated at directions ``L`` (m, 3) inside the
+        cone (C.4, eq. C.7): the weights of V, P_i and P_{i+1} are ``L``'s barycentric
+        coordinates in the spherical triangle (V, P_i, P_{i+1}), proportional to
+        ``B_i·L``, ``−S_{i+1}·L`` and ``S_i·L``. (The book's eq. C.7 pairs ``p_i`` with ``P_i``;
+        ``p_i = S_i·L`` vanishes on the V–P_i side, so it is the weight of ``P_{i+1}``.)
+        Directions outside are evaluated at the clamped weights (≥ 0)."""
+        L = np.asarray(L, dtype=np.float64)
+        i, pi, pi1, vi = self.locate(L)
+        w_next = np.maximum(pi, 0.0)
+        w_this = np.maximum(-pi1, 0.0)
+        w_v = np.maximum(vi, 0.0)
+        s = w_next + w_this + w_v
+        zero = s <= 0
+        s = np.where(zero, 1.0, s)
+        w_v = np.where(zero, 1.0, w_v)
+        inext = (i + 1) % self.n
+        vmin, vmax = self.visible_twist
+        lo = (w_this * self.twist_min[i] + w_next * self.twist_min[inext] + w_v * vmin) / s
+        hi = (w_this * self.twist_max[i] + w_next * self.twist_max[inext] + w_v * vmax) / s
+        if L.ndim == 1:
+            return lo[0], hi[0]
+        return lo, hi
+
+
+@dataclass(frozen=True, eq=False)
+class JointLimit:
+    """The limit of one joint, in the joint's rest frame (see the module docstring).
+
+    kind:        ``ball``, ``universal`` or ``hinge``.
+    axis:        unit longitudinal segment axis ``a`` (ball, universal) or hinge axis ``h``.
+    cone:        the reach cone (ball, universal), or None for no swing limit.
+    hinge_range: (min, max) hinge angle in radians (hinge only).
+    enabled:     False switches the limit off: the joint is then a free 3-DOF joint.
+    """
+
+    kind: str
+    axis: Array
+    cone: ReachCone | None = None
+    hinge_range: tuple[float, float] = (-math.pi, math.pi)
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise VdError(f"joint limit kind {self.kind!r} is not one of {', '.join(KINDS)}")
+        a = np.asarray(self.axis, dtype=np.float64)
+        if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-12:
+            raise VdError(f"joint limit axis {a.tolist()} is not a finite nonzero 3-vector")
+        object.__setattr__(self, "axis", a / np.linalg.norm(a))
+        lo, hi = (float(x) for x in self.hinge_range)
+        if self.kind == "hinge" and not (-math.pi <= lo <= hi <= math.pi):
+            raise VdError(f"hinge range ({math.degrees(lo):g}, {math.degrees(hi):g}) degrees "
+                          "must satisfy -180 <= min <= max <= 180")
+        object.__setattr__(self, "hinge_range", (lo, hi))
+
+    @classmethod
+    def ball(cls, axis: ArrayLike, cone: ReachCone | None, *, enabled: bool = True) -> JointLimit:
+        """A 3-DOF joint with a reach cone and twist limits (the cone's)."""
+        return cls("ball", np.asarray(axis, dtype=np.float64), cone, enabled=enabled)
+
+    @classmethod
+    def universal(cls, axis: ArrayLike, cone: ReachCone | None = None, *,
+                  enabled: bool = True) -> JointLimit:
+        """A 2-DOF joint (no twist about ``axis``), optionally with a reach cone."""
+        return cls("universal", np.asarray(axis, dtype=np.float64), cone, enabled=enabled)
+
+    @classmethod
+    def hinge(cls, axis: ArrayLike, lo: float, hi: float, *, enabled: bool = True) -> JointLimit:
+        """A 1-DOF joint rotating ``lo``..``hi`` radians about ``axis``."""
+        return cls("hinge", np.asarray(axis, dtype=np.float64), None, (lo, hi), enabled=enabled)
+
+    @property
+    def dof_basis(self) -> Array:
+        """(3, k) orthonormal basis of the joint's exponential-map subspace: I (ball or
+        disabled), two vectors ⟂ ``axis`` (universal: ``v ⟂ a`` is a pure swing), ``axis``
+        (hinge)."""
+        if not self.enabled or self.kind == "ball":
+            return np.eye(3)
+        if self.kind == "hinge":
+            return self.axis[:, None].copy()
+        a = self.axis
+        e1 = _unit(np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0]))
+        return np.stack([e1, np.cross(a, e1)], axis=1)
+
+    def enforce(self, v: ArrayLike, v_prev: ArrayLike | None = None) -> Array:
+        """The exponential map ``v`` (radians, rest frame) moved into the limit: for a hinge the
+        angle about h is clamped; otherwise the swing direction ``L = E(v) a`` is clamped to the
+        cone (C.3, along the path from ``E(v_prev) a`` when given) and the twist clamped to the
+        limits interpolated at ``L`` (C.4); a universal joint's twist is 0. Unchanged when the
+        limit is off or already satisfied."""
+        v = np.asarray(v, dtype=np.float64)
+        if not self.enabled:
+            return v.copy()
+        if self.kind == "hinge":
+            theta = float(v @ self.axis)
+            theta = (theta + math.pi) % (2 * math.pi) - math.pi if abs(theta) > math.pi else theta
+            lo, hi = self.hinge_range
+            return self.axis * min(max(theta, lo), hi)
+        q = expmap.expmap_to_quat(v)
+        _, twist = expmap.swing_twist(q, self.axis)
+        L = expmap.quat_rotate(q, self.axis)
+        changed = False
+        if self.cone is not None and not self.cone.contains(L):
+            L0 = None
+            if v_prev is not None:
+                L0 = expmap.quat_rotate(expmap.expmap_to_quat(v_prev), self.axis)
+                if not self.cone.contains(L0):
+                    L0 = None
+            L = self.cone.clamp(L, L0)
+            changed = True
+        if self.kind == "universal":
+            changed = changed or abs(float(twist)) > 0.0
+            twist = 0.0
+        elif self.cone is not None:
+            lo, hi = self.cone.twist_limits(L)
+            clipped = min(max(float(twist), float(lo)), float(hi))
+            changed = changed or clipped != float(twist)
+            twist = clipped
+        if not changed:
+            return v.copy()
+        out = expmap.quat_to_expmap(expmap.from_swing_twist(L, twist, self.axis))
+        if self.kind == "universal":  # remove rounding along a
+            out = out - (out @ self.axis) * self.axis
+        return out
+
+    def violation(self, v: ArrayLike, tol: float = 1e-7) -> str | None:
+        """None when ``v`` satisfies the limit (within ``tol`` radians), else a short reason."""
+        v = np.asarray(v, dtype=np.float64)
+        if not self.enabled:
+            return None
+        if self.kind == "hinge":
+            off = np.linalg.norm(v - (v @ self.axis) * self.axis)
+            theta = float(v @ self.axis)
+            lo, hi = self.hinge_range
+            if off > tol:
+                return f"rotation {off:.3g} rad off the hinge axis"
+            if not (lo - tol <= theta <= hi + tol):
+                return f"hinge angle {theta:.6g} outside [{lo:.6g}, {hi:.6g}]"
+            return None
+        q = expmap.expmap_to_quat(v)
+        _, twist = expmap.swing_twist(q, self.axis)
+        L = expmap.quat_rotate(q, self.axis)
+        if self.cone is not None and not self.cone.contains(L, tol=tol):
+            return "segment axis outside the reach cone"
+        if self.kind == "universal":
+            if abs(float(twist)) > tol:
+                return f"universal joint twisted by {float(twist):.3g} rad"
+            return None
+        if self.cone is not None:
+            lo, hi = self.cone.twist_limits(L)
+            if not (float(lo) - tol <= float(twist) <= float(hi) + tol):
+                return f"twist {float(twist):.6g} outside [{float(lo):.6g}, {float(hi):.6g}]"
+        return None
+
+
+def segment_axes(parents: ArrayLike, rest_local: ArrayLike) -> Array:
+    """Default longitudinal segment axis of every joint, unit, in the joint's rest frame:
+    the direction to its first child (the child's rest translation, ``rest_local[c][3, :3]``
+    of USD row-vector transforms); for a leaf, the direction of its own bone from its parent
+    expressed in its frame; +Y for an isolated root."""
+    parents = np.asarray(parents, dtype=np.int64)
+    M = np.asarray(rest_local, dtype=np.float64)
+    J = parents.shape[0]
+    axes = np.tile([0.0, 1.0, 0.0], (J, 1))
+    have = np.zeros(J, dtype=bool)
+    for c in range(J):  # first child wins
+        p = parents[c]
+        if p >= 0 and not have[p]:
+            t = M[c, 3, :3]
+            if np.linalg.norm(t) > 1e-12:
+                axes[p] = t / np.linalg.norm(t)
+                have[p] = True
+    for j in range(J):
+        if not have[j] and parents[j] >= 0:
+            t = M[j, 3, :3] @ M[j, :3, :3].T  # parent-frame direction into the joint's frame
+            if np.linalg.norm(t) > 1e-12:
+                axes[j] = t / np.linalg.norm(t)
+    return axes
+
+
+# ----------------------------------------------------------------------------------- USD I/O
+
+def _deg2(pairs: Array) -> Vt.Vec2dArray:
+    return Vt.Vec2dArray.FromNumpy(np.degrees(np.asarray(pairs, dtype=np.float64)).reshape(-1, 2))
+
+
+def write_joint_limits(skeleton_prim: Usd.Prim, limits: Mapping[str, JointLimit]) -> None:
+    """Author ``limits`` (joint path → JointLimit) as the ``vd:reachCone:*`` array attributes on
+    the Skeleton prim, in the stage's current edit target (replacing earlier values). Joint
+    paths must be in the skeleton's ``joints``; they are written in ``joints`` order."""
+    joints = _skeleton_joints(skeleton_prim)
+    file = skeleton_prim.GetStage().GetRootLayer().identifier
+    for name in limits:
+        if name not in joints:
+            raise VdError(f"joint limit for {name!r}, which is not in the skeleton's joints",
+                          file=file, prim=str(skeleton_prim.GetPath()))
+    names = [j for j in joints if j in limits]
+    items = [limits[j] for j in names]
+    counts, points, ptwist, vis, vtwist, hinge = [], [], [], [], [], []
+    for lim in items:
+        cone = lim.cone
+        if cone is None:
+            counts.append(0)
+            vis.append(np.zeros(3))
+            vtwist.append((0.0, 0.0))
+        else:
+            counts.append(cone.n)
+            points.append(cone.points)
+            ptwist.append(np.stack([cone.twist_min, cone.twist_max], axis=1))
+            vis.append(cone.visible)
+            vtwist.append(cone.visible_twist)
+        hinge.append(lim.hinge_range if lim.kind == "hinge" else (0.0, 0.0))
+    pts = np.concatenate(points) if points else np.zeros((0, 3))
+    ptw = np.concatenate(ptwist) if ptwist else np.zeros((0, 2))
+    T = Sdf.ValueTypeNames
+    values = [
+        ("joints", T.TokenArray, Vt.TokenArray(names)),
+        ("kind", T.TokenArray, Vt.TokenArray([lim.kind for lim in items])),
+        ("enabled", T.BoolArray, Vt.BoolArray([bool(lim.enabled) for lim in items])),
+        ("axis", T.Double3Array,
+         Vt.Vec3dArray.FromNumpy(np.array([lim.axis for lim in items]).reshape(-1, 3))),
+        ("hingeRange", T.Double2Array, _deg2(np.array(hinge))),
+        ("visiblePoint", T.Double3Array, Vt.Vec3dArray.FromNumpy(np.array(vis).reshape(-1, 3))),
+        ("visibleTwist", T.Double2Array, _deg2(np.array(vtwist))),
+        ("pointCounts", T.IntArray, Vt.IntArray([int(c) for c in counts])),
+        ("points", T.Double3Array, Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(pts))),
+        ("pointTwist", T.Double2Array, _deg2(ptw)),
+    ]
+    with Sdf.ChangeBlock():
+        for short, typ, val in values:
+            attr = skeleton_prim.CreateAttribute(_PREFIX + short, typ, custom=True,
+                                                 variability=Sdf.VariabilityUniform)
+            attr.Set(val)
+
+
+def _skeleton_joints(prim: Usd.Prim) -> list[str]:
+    attr = prim.GetAttribute("joints") if prim else None
+    value = attr.Get() if attr else None
+    if value is None:
+        file = prim.GetStage().GetRootLayer().identifier if prim else None
+        raise VdError("expected a UsdSkel Skeleton with authored joints", file=file,
+                      prim=str(prim.GetPath()) if prim else None)
+    return [str(j) for j in value]
+
+
+def read_joint_limits(skeleton_prim: Usd.Prim) -> dict[str, JointLimit]:
+    """Read the ``vd:reachCone:*`` attributes of a Skeleton prim into joint path → JointLimit
+    (empty when none are authored). Raises VdError naming the attribute on inconsistent data."""
+    file = skeleton_prim.GetStage().GetRootLayer().identifier
+    where = str(skeleton_prim.GetPath())
+    if not skeleton_prim.HasAttribute(_PREFIX + "joints"):
+        return {}
+    joints = set(_skeleton_joints(skeleton_prim))
+
+    def get(short: str, width: int | None) -> np.ndarray:
+        attr = skeleton_prim.GetAttribute(_PREFIX + short)
+        val = attr.Get() if attr else None
+        if val is None:
+            raise VdError(f"{_PREFIX}{short} is missing", file=file, prim=where)
+        if width is None:
+            return np.array(list(val))
+        arr = np.asarray(val, dtype=np.float64)
+        return arr.reshape(-1, width) if width > 1 else arr.reshape(-1)
+
+    names = [str(x) for x in get("joints", None)]
+    m = len(names)
+    kinds = [str(x) for x in get("kind", None)]
+    enabled = [bool(x) for x in get("enabled", None)]
+    axes = get("axis", 3)
+    hinge = np.radians(get("hingeRange", 2))
+    vis = get("visiblePoint", 3)
+    vtw = np.radians(get("visibleTwist", 2))
+    counts = get("pointCounts", 1).astype(np.int64)
+    pts = get("points", 3)
+    ptw = np.radians(get("pointTwist", 2))
+    for short, arr in (("kind", kinds), ("enabled", enabled), ("axis", axes),
+                       ("hingeRange", hinge), ("visiblePoint", vis), ("visibleTwist", vtw),
+                       ("pointCounts", counts)):
+        if len(arr) != m:
+            raise VdError(f"{_PREFIX}{short} has {len(arr)} entries, expected {m} (one per "
+                          f"{_PREFIX}joints entry)", file=file, prim=where)
+    if np.any(counts < 0) or counts.sum() != len(pts) or len(ptw) != len(pts):
+        raise VdError(f"{_PREFIX}pointCounts sum to {int(counts.sum())} but {_PREFIX}points has "
+                      f"{len(pts)} and {_PREFIX}pointTwist {len(ptw)} entries",
+                      file=file, prim=where)
+    out: dict[str, JointLimit] = {}
+    start = 0
+    for k, name in enumerate(names):
+        if name not in joints:
+            raise VdError(f"{_PREFIX}joints names {name!r}, which is not in joints",
+                          file=file, prim=where)
+        c = int(counts[k])
+        try:
+            cone = None
+            if c:
+                sl = slice(start, start + c)
+                cone = ReachCone.create(pts[sl], vis[k], twist_min=ptw[sl, 0],
+                                        twist_max=ptw[sl, 1],
+                                        visible_twist=(float(vtw[k, 0]), float(vtw[k, 1])),
+                                        reorder=False)
+            out[name] = JointLimit(kinds[k], axes[k], cone,
+                                   (float(hinge[k, 0]), float(hinge[k, 1])), enabled[k])
+        except VdError as exc:
+            raise VdError(f"joint limit of {name!r}: {exc}", file=file, prim=where) from None
+        start += c
+    return out
+
+
+def limits_summary(limits: Mapping[str, JointLimit]) -> list[str]:
+    """One human-readable line per limit (kind, on/off, cone size)."""
+    lines = []
+    for name, lim in limits.items():
+        extra = f"{lim.cone.n} boundary points" if lim.cone is not None else "no cone"
+        if lim.kind == "hinge":
+            lo, hi = lim.hinge_range
+            extra = f"{math.degrees(lo):.1f}..{math.degrees(hi):.1f} deg"
+        lines.append(f"{name}: {lim.kind} ({'on' if lim.enabled else 'off'}), {extra}")
+    return lines
+

@@ -1,0 +1,631 @@
+"""Camera matrices P (3×4, pixels) and their UsdGeomCamera equivalent (book appendix A, §3.6.1).
+
+Conventions (shared by all of vdusd):
+
+* A camera matrix ``P`` maps homogeneous points of a *frame* (the view space frame, by default
+  the world) to pixels: ``x ~ P @ [X, 1]``. Pixel coordinates are continuous with the origin at
+  the **top-left corner** of the image, x to the right, y down; the image spans
+  ``[0, W] × [0, H]`` and the centre of the top-left pixel is (0.5, 0.5).
+* ``decompose`` writes a finite camera as ``P = λ K [R | t]`` with ``K`` upper triangular,
+  positive diagonal, ``K[2, 2] = 1``, and ``R`` a rotation whose rows are the camera axes in the
+  frame in the computer-vision convention (x right, y down, z forward = the view direction).
+* USD cameras look down −Z with +Y up; a USD camera's axes in the frame are therefore
+  ``x = r1, y = −r2, z = −r3``. USD matrices are row-vector matrices:
+  ``p_frame = p_cam @ M[:3, :3] + M[3, :3]``.
+* Units: focal lengths and apertures of UsdGeomCamera are in tenths of a scene unit (mm by
+  convention); ``focal_px`` is in pixels; positions are in frame units.
+
+UsdGeomCamera stores focal length, apertures and offsets as 32-bit floats. A naive conversion
+loses up to ~1e-4 px on a 1920-pixel image; for perspective cameras
+:func:`usd_camera_params` therefore searches among float32 horizontal apertures near the requested
+one for the value whose rounded companions (focal length, vertical aperture, offsets) reproduce
+``K`` best, which brings the error to about 1e-7–1e-6 px. An orthographic camera has a single
+float per axis (the aperture *is* the scale), so its error is that float's rounding
+(≲ 3e-8 relative, ≲ 3e-5 px at W = 1920). The residual is returned as
+``UsdCameraParams.quantization_error_px``. Skew (K[0, 1]) cannot be represented by a USD camera;
+it is dropped and the largest pixel displacement this causes is ``skew_error_px``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from pxr import Gf, Usd, UsdGeom
+
+from vdusd.errors import VdError
+
+#: Model names accepted everywhere, mapped to the ``vd:projection`` token of VdKeyView.
+MODEL_TOKENS: dict[str, str] = {
+    "perspective": "perspective",
+    "projective": "perspective",
+    "affine": "affine",
+    "weakPerspective": "weakPerspective",
+    "weak-perspective": "weakPerspective",
+    "scaledOrthographic": "scaledOrthographic",
+    "scaled-orthographic": "scaledOrthographic",
+    "orthographic": "orthographic",
+}
+#: Tokens of the affine family (camera centre at infinity, written as orthographic USD cameras).
+AFFINE_TOKENS = frozenset({"affine", "weakPerspective", "scaledOrthographic", "orthographic"})
+
+_CV_TO_USD = np.diag([1.0, -1.0, -1.0])  # camera axes: computer vision (y down, z fwd) -> USD
+
+
+def model_token(model: str) -> str:
+    """The ``vd:projection`` token of a model name (CLI spelling or token); VdError if unknown."""
+    try:
+        return MODEL_TOKENS[model]
+    except KeyError:
+        raise VdError(
+            f"unknown camera model {model!r}; expected one of "
+            "projective, affine, weak-perspective, scaled-orthographic, orthographic") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Basic operations on P
+# --------------------------------------------------------------------------------------------
+
+def _as_points(X: np.ndarray, dim: int, what: str = "points") -> np.ndarray:
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim == 1:
+        X = X[None, :]
+    if X.ndim != 2 or X.shape[1] != dim:
+        raise ValueError(f"{what} must have shape (n, {dim}), got {X.shape}")
+    return X
+
+
+def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Pixels (n, 2) of the frame points X (n, 3) through the 3×4 camera matrix P."""
+    P = np.asarray(P, dtype=np.float64)
+    X = _as_points(X, 3)
+    h = X @ P[:, :3].T + P[:, 3]
+    return h[:, :2] / h[:, 2:3]
+
+
+def depths(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Signed depth of each frame point X (n, 3) in front of camera P (H&Z eq. 6.15).
+
+    For a finite camera it is the distance along the principal axis in frame units (> 0 in
+    front of the camera); for an affine camera (centre at infinity) every point is in front and
+    the value is the coordinate along the view direction relative to the frame origin."""
+    P = np.asarray(P, dtype=np.float64)
+    X = _as_points(X, 3)
+    M = P[:, :3]
+    m3 = M[2]
+    norm = np.linalg.norm(m3)
+    if is_affine(P):
+        d = _affine_direction(P)
+        return X @ d
+    w = X @ m3 + P[2, 3]
+    return np.sign(np.linalg.det(M)) * w / norm
+
+
+def is_affine(P: np.ndarray, tol: float = 1e-12) -> bool:
+    """True when P is a camera at infinity: its last row is (0, 0, 0, p34) up to ``tol``
+    relative to the size of the first two rows' 3×3 part."""
+    P = np.asarray(P, dtype=np.float64)
+    scale = np.linalg.norm(P[:2, :3])
+    return bool(np.linalg.norm(P[2, :3]) <= tol * scale and abs(P[2, 3]) > 0)
+
+
+def _affine_direction(P: np.ndarray) -> np.ndarray:
+    """Unit direction of projection of an affine camera: m1 × m2 normalised (so that K has a
+    positive diagonal and R is a rotation, x right, y down, z = view direction)."""
+    P = np.asarray(P, dtype=np.float64) / P[2, 3]
+    d = np.cross(P[0, :3], P[1, :3])
+    return d / np.linalg.norm(d)
+
+
+def normalize_matrix(P: np.ndarray) -> np.ndarray:
+    """P scaled to a canonical representative of its projective class: affine cameras get
+    P[2, 3] = 1; finite cameras get det(M) > 0 and ‖m³‖ = 1."""
+    P = np.asarray(P, dtype=np.float64)
+    if is_affine(P):
+        out = P / P[2, 3]
+        out[2, :3] = 0.0
+        return out
+    M = P[:, :3]
+    s = np.sign(np.linalg.det(M)) / np.linalg.norm(M[2])
+    return P * s
+
+
+def relative_difference(P: np.ndarray, Q: np.ndarray) -> float:
+    """‖P̂ − Q̂‖ / ‖P̂‖ of the canonical representatives (see normalize_matrix): a
+    scale-free distance between two camera matrices."""
+    a = normalize_matrix(P)
+    b = normalize_matrix(Q)
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    return float(np.linalg.norm(a - b))
+
+
+def compose(K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The finite camera P = K [R | t] (3×4)."""
+    return np.asarray(K, float) @ np.hstack([np.asarray(R, float), np.reshape(t, (3, 1))])
+
+
+def compose_affine(ax: float, ay: float, skew: float, R: np.ndarray, t2: np.ndarray
+                   ) -> np.ndarray:
+    """The affine camera of eq. A.8: [[ax, s, 0], [0, ay, 0], [0, 0, 1]] [r1 t1; r2 t2; 0 1],
+    where r1, r2 are the first two rows of R and t2 = (t1, t2) are in frame units."""
+    R = np.asarray(R, float)
+    K2 = np.array([[ax, skew], [0.0, ay]])
+    top = K2 @ np.hstack([R[:2], np.reshape(t2, (2, 1))])
+    return np.vstack([top, [0.0, 0.0, 0.0, 1.0]])
+
+
+def look_at_matrix(center: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 1.0, 0.0)
+                   ) -> np.ndarray:
+    """Rotation R (rows = camera x right, y down, z forward in the frame) of a camera at
+    ``center`` looking at ``target`` with the image's up direction close to ``up``."""
+    z = np.asarray(target, float) - np.asarray(center, float)
+    z /= np.linalg.norm(z)
+    up = np.asarray(up, float)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:  # looking along up: pick any perpendicular
+        x = np.cross(z, [1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.vstack([x, y, z])
+
+
+# --------------------------------------------------------------------------------------------
+# Decomposition
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CameraDecomposition:
+    """What a camera matrix says about the camera (book appendix A.2, A.3, eq. 3.12).
+
+    K:                3×3 intrinsics, upper triangular, positive diagonal, K[2,2] = 1. For the
+                      affine family K = [[ax, s, 0], [0, ay, 0], [0, 0, 1]] (pixels per frame
+                      unit), the principal point being meaningless there.
+    R:                3×3 rotation; rows are the camera x (right), y (down), z (forward) axes in
+                      the frame.
+    t:                translation (3,) with P ∝ K [R | t] (affine: t[2] = 0, t[:2] in frame
+                      units).
+    scale:            λ with P = λ K [R | t] (finite) or P = λ P̂, P̂[2,3] = 1 (affine).
+    is_affine:        camera centre at infinity.
+    center:           finite camera centre (3,) in the frame, or None at infinity.
+    center_h:         right null vector of P (4,), homogeneous; (d, 0) at infinity.
+    view_direction:   unit principal-axis vector v = det(M) m³ normalised (eq. 3.12), pointing
+                      from the camera into the scene; for affine cameras the direction of
+                      projection oriented the same way (R's third row).
+    principal_point:  (2,) pixels; None for the affine family.
+    focal_px:         (fx, fy) in pixels for finite cameras; None for the affine family.
+    pixels_per_unit:  (ax, ay) for the affine family (pixels per frame unit); None otherwise.
+    skew:             K[0, 1] in pixels (finite) or pixels per unit (affine).
+    """
+
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    scale: float
+    is_affine: bool
+    center: np.ndarray | None
+    center_h: np.ndarray
+    view_direction: np.ndarray
+    principal_point: np.ndarray | None
+    focal_px: tuple[float, float] | None
+    pixels_per_unit: tuple[float, float] | None
+    skew: float
+
+
+def rq(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """RQ decomposition M = K R with K upper triangular with positive diagonal and R orthogonal
+    (det R = sign det M)."""
+    K, R = scipy.linalg.rq(np.asarray(M, dtype=np.float64))
+    D = np.diag(np.where(np.diag(K) < 0, -1.0, 1.0))
+    return K @ D, D @ R
+
+
+def decompose(P: np.ndarray) -> CameraDecomposition:
+    """Decompose a 3×4 camera matrix (finite projective or affine) — see CameraDecomposition.
+
+    Raises ValueError for a matrix that is not a camera (rank of M below 2, or a finite camera
+    whose M is singular)."""
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape != (3, 4) or not np.all(np.isfinite(P)):
+        raise ValueError(f"camera matrix must be a finite 3x4 array, got shape {P.shape}")
+    # Right null space (eq. 3.2): the last right singular vector.
+    _, _, vt = np.linalg.svd(P)
+    center_h = vt[-1]
+    if is_affine(P):
+        lam = P[2, 3]
+        A = P / lam
+        m1, m2 = A[0, :3], A[1, :3]
+        ay = float(np.linalg.norm(m2))
+        if ay == 0:
+            raise ValueError("affine camera matrix has a zero second row")
+        r2 = m2 / ay
+        s = float(m1 @ r2)
+        m1p = m1 - s * r2
+        ax = float(np.linalg.norm(m1p))
+        if ax <= 1e-12 * ay:
+            raise ValueError("affine camera matrix has rank < 2")
+        r1 = m1p / ax
+        r3 = np.cross(r1, r2)
+        R = np.vstack([r1, r2, r3])
+        K = np.array([[ax, s, 0.0], [0.0, ay, 0.0], [0.0, 0.0, 1.0]])
+        t2 = np.linalg.solve(K[:2, :2], A[:2, 3])
+        d = r3
+        center_h = np.concatenate([d, [0.0]])
+        return CameraDecomposition(
+            K=K, R=R, t=np.array([t2[0], t2[1], 0.0]), scale=float(lam), is_affine=True,
+            center=None, center_h=center_h, view_direction=d, principal_point=None,
+            focal_px=None, pixels_per_unit=(ax, ay), skew=s)
+    M = P[:, :3]
+    det = np.linalg.det(M)
+    if abs(det) <= 1e-14 * np.linalg.norm(M) ** 3:
+        raise ValueError("camera matrix has a singular left 3x3 block but is not affine")
+    sgn = np.sign(det)
+    Kr, R = rq(M * sgn)  # det(M * sgn) > 0 so det R = +1
+    lam = Kr[2, 2]
+    K = Kr / lam
+    t = np.linalg.solve(Kr, P[:, 3] * sgn)
+    center = -R.T @ t
+    v = det * M[2]
+    v = v / np.linalg.norm(v)
+    return CameraDecomposition(
+        K=K, R=R, t=t, scale=float(lam * sgn), is_affine=False, center=center,
+        center_h=center_h, view_direction=v, principal_point=K[:2, 2].copy(),
+        focal_px=(float(K[0, 0]), float(K[1, 1])), pixels_per_unit=None, skew=float(K[0, 1]))
+
+
+def _central_ray(P: np.ndarray, image_size: tuple[int, int] | None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(point, unit direction) of the principal ray: through the centre and the principal
+    point for finite cameras; for affine cameras the ray of points that project to the image
+    centre (or to the image of the frame origin when image_size is None)."""
+    dec = decompose(P)
+    if not dec.is_affine:
+        return dec.center, dec.view_direction
+    A = P / P[2, 3]
+    target = (np.asarray(image_size, float) / 2.0 if image_size is not None else A[:2, 3])
+    X0 = np.linalg.pinv(A[:2, :3]) @ (target - A[:2, 3])
+    return X0, dec.view_direction
+
+
+def look_at_point(P: np.ndarray, points3d: np.ndarray,
+                  image_size: tuple[int, int] | None = None) -> tuple[np.ndarray, float | None]:
+    """Look-at point l = C + λ v (eq. 3.13) and the viewing distance |C − l|.
+
+    Rule: l is the point of the principal ray nearest the centroid of ``points3d`` (n, 3), so
+    λ = (centroid − C)·v. For the affine family the "principal ray" is the ray of points that
+    project to the image centre (``image_size`` = (W, H); the image of the frame origin when
+    None) and the distance is None (infinite)."""
+    X = _as_points(points3d, 3)
+    p0, v = _central_ray(P, image_size)
+    centroid = X.mean(axis=0)
+    lam = float((centroid - p0) @ v)
+    look = p0 + lam * v
+    if is_affine(P):
+        return look, None
+    return look, abs(lam)
+
+
+# --------------------------------------------------------------------------------------------
+# USD camera -> P
+# --------------------------------------------------------------------------------------------
+
+def _as_camera(camera: UsdGeom.Camera | Usd.Prim) -> UsdGeom.Camera:
+    cam = camera if isinstance(camera, UsdGeom.Camera) else UsdGeom.Camera(camera)
+    if not cam or not cam.GetPrim().IsValid():
+        path = camera.GetPrim().GetPath() if hasattr(camera, "GetPrim") else camera
+        raise VdError("not a UsdGeomCamera prim", prim=str(path))
+    return cam
+
+
+def _gf_to_np(m: Gf.Matrix4d) -> np.ndarray:
+    return np.array(m, dtype=np.float64).reshape(4, 4)
+
+
+def frustum_matrix(frustum: Gf.Frustum, image_size: tuple[int, int]) -> np.ndarray:
+    """3×4 matrix mapping homogeneous *eye-space* points of a Gf.Frustum (USD camera space,
+    −Z forward, +Y up) to pixels of a W×H image: the frustum's window maps onto the full
+    image, top edge at y = 0."""
+    W, H = float(image_size[0]), float(image_size[1])
+    win = frustum.window
+    xmin, ymin = win.min
+    xmax, ymax = win.max
+    wx, wy = xmax - xmin, ymax - ymin
+    if frustum.projectionType == Gf.Frustum.Perspective:
+        return np.array([
+            [W / wx, 0.0, xmin * W / wx, 0.0],
+            [0.0, -H / wy, -ymax * H / wy, 0.0],
+            [0.0, 0.0, -1.0, 0.0],
+        ])
+    return np.array([
+        [W / wx, 0.0, 0.0, -xmin * W / wx],
+        [0.0, -H / wy, 0.0, ymax * H / wy],
+        [0.0, 0.0, 0.0, 1.0],
+    ])
+
+
+def camera_matrix_from_usd(
+    camera: UsdGeom.Camera | Usd.Prim,
+    time: Usd.TimeCode | float = Usd.TimeCode.Default(),
+    image_size: tuple[int, int] = (1920, 1080),
+    frame_xform: np.ndarray | None = None,
+) -> np.ndarray:
+    """The 3×4 camera matrix of a UsdGeomCamera at ``time`` for a W×H image, mapping points of
+    the frame whose 4×4 row-vector world transform is ``frame_xform`` (identity = world) to
+    pixels (origin top-left, y down).
+
+    Computed exactly as Gf.Camera / Gf.Frustum do: the camera's local-to-world transform with
+    scale and shear removed (Gf.Frustum keeps only position and rotation), the window from the
+    apertures, offsets and focal length, perspective or orthographic projection. The window is
+    mapped onto the whole image (no conform-window policy is applied)."""
+    cam = _as_camera(camera)
+    if not isinstance(time, Usd.TimeCode):
+        time = Usd.TimeCode(time)
+    frustum = cam.GetCamera(time).frustum
+    view = _gf_to_np(frustum.ComputeViewMatrix())  # world -> eye (row vectors)
+    F = np.eye(4) if frame_xform is None else np.asarray(frame_xform, dtype=np.float64)
+    frame_to_eye = (F @ view).T  # column-vector form
+    return frustum_matrix(frustum, image_size) @ frame_to_eye
+
+
+def project_with_usd_camera(
+    camera: UsdGeom.Camera | Usd.Prim,
+    points_world: np.ndarray,
+    image_size: tuple[int, int],
+    time: Usd.TimeCode | float = Usd.TimeCode.Default(),
+) -> np.ndarray:
+    """Pixels (n, 2) of world points through a USD camera using only Gf: the frustum's view
+    and projection matrices (Gf.Frustum.ComputeViewMatrix / ComputeProjectionMatrix) to NDC,
+    then NDC [-1, 1]² onto the W×H image (top-left origin, y down). An independent path from
+    :func:`camera_matrix_from_usd`, used to check it."""
+    cam = _as_camera(camera)
+    if not isinstance(time, Usd.TimeCode):
+        time = Usd.TimeCode(time)
+    frustum = cam.GetCamera(time).frustum
+    m = _gf_to_np(frustum.ComputeViewMatrix()) @ _gf_to_np(frustum.ComputeProjectionMatrix())
+    X = _as_points(points_world, 3)
+    h = np.hstack([X, np.ones((len(X), 1))]) @ m
+    ndc = h[:, :2] / h[:, 3:4]
+    W, H = float(image_size[0]), float(image_size[1])
+    return np.column_stack([(ndc[:, 0] + 1.0) * 0.5 * W, (1.0 - ndc[:, 1]) * 0.5 * H])
+
+
+# --------------------------------------------------------------------------------------------
+# P -> USD camera
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class UsdCameraParams:
+    """UsdGeomCamera attribute values reproducing a camera matrix on a W×H pixel grid.
+
+    projection:            "perspective" or "orthographic" (the USD token).
+    focal_length, horizontal_aperture, vertical_aperture, horizontal_aperture_offset,
+    vertical_aperture_offset: float32-representable values in tenths of a scene unit.
+    clipping_range:        (near, far) in frame units.
+    camera_to_frame:       4×4 row-vector transform of the USD camera (−Z forward) in the frame.
+    skew_error_px:         largest pixel displacement caused by dropping the skew, over the
+                           given points (else over the image).
+    quantization_error_px: bound on the pixel error caused by storing the attributes as
+                           float32 (over the image).
+    """
+
+    projection: str
+    focal_length: float
+    horizontal_aperture: float
+    vertical_aperture: float
+    horizontal_aperture_offset: float
+    vertical_aperture_offset: float
+    clipping_range: tuple[float, float]
+    camera_to_frame: np.ndarray
+    skew_error_px: float
+    quantization_error_px: float
+
+
+def _f32(x):
+    return np.asarray(x, dtype=np.float32).astype(np.float64)
+
+
+def _quantized_perspective(fx: float, fy: float, cx: float, cy: float, W: float, H: float,
+                           nominal_aperture: float, extent: tuple[float, float] = (0.0, 0.0),
+                           candidates: int = 1 << 20
+                           ) -> tuple[tuple[float, float, float, float, float], float]:
+    """Float32 (focalLength, hAperture, vAperture, hOffset, vOffset) reproducing the pixel
+    intrinsics best, searching ``candidates`` consecutive float32 horizontal apertures from
+    ``nominal_aperture`` upward; also returns the pixel error bound over the image and over
+    the normalised image coordinates up to ``extent`` = (max |x/z|, max |y/z|)."""
+    a = fx / W  # focalLength / hAperture
+    b = fy / H  # focalLength / vAperture
+    c = (W / 2.0 - cx) / W  # hOffset / hAperture
+    d = (cy - H / 2.0) / H  # vOffset / vAperture
+    # Largest |normalised image coordinate| in the image (or among the points).
+    xn = max(abs(cx) / fx, abs(W - cx) / fx, extent[0])
+    yn = max(abs(cy) / fy, abs(H - cy) / fy, extent[1])
+    bits0 = np.float32(nominal_aperture).view(np.int32)
+    best = None
+    chunk = 1 << 18
+    for start in range(0, candidates, chunk):
+        bits = (bits0 + np.arange(start, min(start + chunk, candidates), dtype=np.int32))
+        hA = bits.view(np.float32).astype(np.float64)
+        fl = _f32(a * hA)
+        vA = _f32(fl / b)
+        hO = _f32(c * hA)
+        vO = _f32(d * vA)
+        # Pixel intrinsics the rounded values produce, in double as Gf computes them.
+        efx = np.abs(fl * W / hA - fx)
+        efy = np.abs(fl * H / vA - fy)
+        ecx = np.abs(W / 2.0 - hO * W / hA - cx)
+        ecy = np.abs(H / 2.0 + vO * H / vA - cy)
+        err = np.maximum(efx * xn + ecx, efy * yn + ecy)
+        i = int(np.argmin(err))
+        if best is None or err[i] < best[1]:
+            best = ((float(fl[i]), float(hA[i]), float(vA[i]), float(hO[i]), float(vO[i])),
+                    float(err[i]))
+        if best[1] < 1e-9:
+            break
+    assert best is not None
+    return best
+
+
+def _clipping(depth: np.ndarray | None, default: tuple[float, float]) -> tuple[float, float]:
+    if depth is None or len(depth) == 0:
+        return default
+    near = max(float(depth.min()) * 0.5, 1e-4)
+    far = max(float(depth.max()) * 2.0, near * 10.0)
+    return near, far
+
+
+def usd_camera_params(
+    P: np.ndarray,
+    image_size: tuple[int, int],
+    model: str = "perspective",
+    *,
+    points: np.ndarray | None = None,
+    horizontal_aperture: float = 36.0,
+    clipping_range: tuple[float, float] | None = None,
+    ortho_distance: float | None = None,
+) -> UsdCameraParams:
+    """UsdGeomCamera values reproducing camera matrix P on a W×H image (see UsdCameraParams).
+
+    Perspective: focal length and apertures from K (``horizontal_aperture`` sets the film back,
+    tenths of a scene unit, default 36 = a 35 mm full-frame back; the float32 search may move
+    it by < 1e-1), principal point via the aperture offsets. Affine family (model token in
+    AFFINE_TOKENS, or an affine P): orthographic USD camera; the apertures encode pixels per
+    unit (aperture = 10·W/ax), offsets are zero and the translation goes into the camera
+    position, placed along the central ray at ``ortho_distance`` before the look-at point
+    (default: three times the radius of ``points`` about it, else 10 units).
+
+    ``points`` (n, 3, frame units), when given, set the clipping range (half the nearest depth
+    to twice the farthest) and the points over which skew_error_px is measured."""
+    P = np.asarray(P, dtype=np.float64)
+    W, H = float(image_size[0]), float(image_size[1])
+    if W <= 0 or H <= 0:
+        raise ValueError(f"image size must be positive, got {image_size}")
+    token = model_token(model)
+    pts = None if points is None else _as_points(points, 3)
+    dec = decompose(P)
+    if token in AFFINE_TOKENS or dec.is_affine:
+        if not dec.is_affine:
+            raise ValueError(f"model {token!r} needs an affine camera matrix (last row 0 0 0 1)")
+        ax, ay = dec.pixels_per_unit
+        R = dec.R
+        look = (look_at_point(P, pts, image_size)[0] if pts is not None
+                else _central_ray(P, image_size)[0])
+        if ortho_distance is None:
+            if pts is not None:
+                radius = float(np.max(np.linalg.norm(pts - look, axis=1)))
+                ortho_distance = 3.0 * radius if radius > 0 else 10.0
+            else:
+                ortho_distance = 10.0
+        C = look - ortho_distance * dec.view_direction
+        hA, vA = float(_f32(10.0 * W / ax)), float(_f32(10.0 * H / ay))
+        ex, ey = W / 2.0 / ax, H / 2.0 / ay  # half image extent, frame units
+        if pts is not None:
+            ex = max(ex, float(np.abs((pts - look) @ R[0]).max()))
+            ey = max(ey, float(np.abs((pts - look) @ R[1]).max()))
+        qerr = max(abs(10.0 * W / hA - ax) * ex, abs(10.0 * H / vA - ay) * ey)
+        if pts is not None:
+            skew_err = float(np.max(np.abs(dec.skew * ((pts - look) @ R[1]))))
+            depth = (pts - C) @ dec.view_direction
+        else:
+            skew_err = abs(dec.skew) * (H / 2.0) / ay
+            depth = None
+        clip = clipping_range or _clipping(depth, (ortho_distance * 0.1, ortho_distance * 10.0))
+        fl = 50.0
+        hO = vO = 0.0
+        projection = "orthographic"
+    else:
+        K, R, C = dec.K, dec.R, dec.center
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        extent = (0.0, 0.0)
+        if pts is not None:
+            cam = (pts - C) @ R.T
+            depth = cam[:, 2]
+            front = depth > 0
+            normalised = cam[front, :2] / depth[front, None]
+            if len(normalised):
+                extent = tuple(np.abs(normalised).max(axis=0))
+            skew_err = float(np.max(np.abs(dec.skew * normalised[:, 1]), initial=0.0))
+            depth = depth[front]
+        else:
+            skew_err = abs(dec.skew) * max(abs(cy), abs(H - cy)) / fy
+            depth = None
+        (fl, hA, vA, hO, vO), qerr = _quantized_perspective(fx, fy, cx, cy, W, H,
+                                                             horizontal_aperture, extent)
+        clip = clipping_range or _clipping(depth, (1.0, 1.0e6))
+        projection = "perspective"
+    M = np.eye(4)
+    M[:3, :3] = _CV_TO_USD @ R  # rows: USD camera axes in the frame
+    M[3, :3] = C
+    return UsdCameraParams(
+        projection=projection, focal_length=float(fl), horizontal_aperture=float(hA),
+        vertical_aperture=float(vA), horizontal_aperture_offset=float(hO),
+        vertical_aperture_offset=float(vO),
+        clipping_range=(float(clip[0]), float(clip[1])), camera_to_frame=M,
+        skew_error_px=float(skew_err), quantization_error_px=float(qerr))
+
+
+def define_usd_camera_from_matrix(
+    stage: Usd.Stage,
+    path: str,
+    P: np.ndarray,
+    image_size: tuple[int, int],
+    model: str = "perspective",
+    *,
+    points: np.ndarray | None = None,
+    horizontal_aperture: float = 36.0,
+    clipping_range: tuple[float, float] | None = None,
+    ortho_distance: float | None = None,
+) -> UsdGeom.Camera:
+    """Define (or redefine) a UsdGeomCamera at ``path`` whose projection reproduces P on the
+    W×H pixel grid; see :func:`usd_camera_params` for the arguments and what cannot be
+    represented (skew; float32 rounding). Authors focalLength, horizontalAperture,
+    verticalAperture, both aperture offsets, projection, clippingRange and a single
+    ``xformOp:transform`` equal to the camera-to-frame pose, so the camera must sit where its
+    parent's world transform is the frame's (e.g. under a Scope below the view space prim).
+
+    The parameters (including skew_error_px and quantization_error_px) are also stored in
+    the prim's customData under ``vdusd:cameraFromMatrix`` for provenance."""
+    params = usd_camera_params(P, image_size, model, points=points,
+                               horizontal_aperture=horizontal_aperture,
+                               clipping_range=clipping_range, ortho_distance=ortho_distance)
+    cam = UsdGeom.Camera.Define(stage, path)
+    cam.CreateProjectionAttr().Set(params.projection)
+    cam.CreateFocalLengthAttr().Set(params.focal_length)
+    cam.CreateHorizontalApertureAttr().Set(params.horizontal_aperture)
+    cam.CreateVerticalApertureAttr().Set(params.vertical_aperture)
+    cam.CreateHorizontalApertureOffsetAttr().Set(params.horizontal_aperture_offset)
+    cam.CreateVerticalApertureOffsetAttr().Set(params.vertical_aperture_offset)
+    cam.CreateClippingRangeAttr().Set(Gf.Vec2f(*params.clipping_range))
+    cam.ClearXformOpOrder()
+    cam.AddTransformOp().Set(Gf.Matrix4d(params.camera_to_frame.tolist()))
+    cam.GetPrim().SetCustomDataByKey("vdusd:cameraFromMatrix", {
+        "imageSize": Gf.Vec2i(int(image_size[0]), int(image_size[1])),
+        "skewErrorPx": params.skew_error_px,
+        "quantizationErrorPx": params.quantization_error_px,
+    })
+    return cam
+
+
+__all__ = [
+    "AFFINE_TOKENS",
+    "MODEL_TOKENS",
+    "CameraDecomposition",
+    "UsdCameraParams",
+    "camera_matrix_from_usd",
+    "compose",
+    "compose_affine",
+    "decompose",
+    "define_usd_camera_from_matrix",
+    "depths",
+    "frustum_matrix",
+    "is_affine",
+    "look_at_matrix",
+    "look_at_point",
+    "model_token",
+    "normalize_matrix",
+    "project",
+    "project_with_usd_camera",
+    "relative_difference",
+    "rq",
+    "usd_camera_params",
+]

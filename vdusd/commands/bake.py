@@ -1,0 +1,68 @@
+"""`vdusd bake`: evaluate a view space along a camera and write the bake layer."""
+
+from __future__ import annotations
+
+import argparse
+
+from pxr import Usd
+
+from vdusd.cli import add_common, emit, warn
+from vdusd.errors import VdError
+from vdusd.eval.camera_sampling import parse_frames
+from vdusd.eval.query import find_view_spaces
+
+
+def open_stage(path: str) -> Usd.Stage:
+    """Open a USD stage read-only in spirit (vdusd never saves it); VdError when unreadable."""
+    import os
+
+    if not os.path.isfile(path):
+        raise VdError("no such file (expected a USD stage)", file=path)
+    try:
+        stage = Usd.Stage.Open(path)
+    except Exception as exc:  # pxr raises Tf.ErrorException
+        raise VdError(f"USD could not open it: {str(exc).splitlines()[-1].strip()}",
+                      file=path) from None
+    if stage is None:
+        raise VdError("USD could not open it", file=path)
+    return stage
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bake", help="bake a view-dependent animation along a camera",
+                       description="Evaluate the view space for every frame of the camera and "
+                       "write a layer with time-sampled points/extent (normals when authored).")
+    p.add_argument("stage", help="the shot stage (composes character, view space and camera)")
+    p.add_argument("--viewspace", help="VdViewSpace prim path (default: the only one)")
+    p.add_argument("--camera", required=True, help="Camera (or VdCameraPath) prim path")
+    p.add_argument("--frames", help="A:B[:STEP] (default: the camera's time samples)")
+    p.add_argument("--weights", action="store_true",
+                   help="also write per-frame key view and pose weights as custom attributes")
+    p.add_argument("-o", "--output", required=True, help="OUT.usdc or OUT.usda")
+    add_common(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vdusd.eval.bake import bake
+
+    stage = open_stage(args.stage)
+    vs = args.viewspace
+    if vs is None:
+        found = find_view_spaces(stage)
+        if len(found) != 1:
+            raise VdError(f"found {len(found)} VdViewSpace prims; name one with --viewspace",
+                          file=args.stage)
+        vs = str(found[0].GetPath())
+    frames = parse_frames(args.frames) if args.frames else None
+    result = bake(stage, vs, args.camera, args.output, frames=frames, weights=args.weights,
+                  quiet=args.quiet or args.json)
+    for w in result.warnings:
+        warn(w)
+    n = len(result.frames)
+    summary = {"output": str(result.path), "viewspace": vs, "camera": args.camera,
+               "frames": n, "first": float(result.frames[0]), "last": float(result.frames[-1]),
+               "seconds": round(result.seconds, 4), "warnings": result.warnings}
+    emit(args, summary, [f"wrote {result.path}: {n} frame(s) in {result.seconds:.2f} s "
+                         f"(evaluation {result.eval_seconds * 1e3:.1f} ms)"])
+    return 0

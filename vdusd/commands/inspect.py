@@ -1,0 +1,65 @@
+"""`vdusd inspect`: a readable summary of every view space of a stage."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from vdusd.cli import add_common, emit
+from vdusd.commands.bake import open_stage
+from vdusd.eval.query import ViewSpaceQuery, find_view_spaces
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("inspect", help="summarise the view spaces of a stage")
+    p.add_argument("stage")
+    add_common(p)
+    p.set_defaults(func=run)
+
+
+def describe(q: ViewSpaceQuery) -> dict:
+    """A JSON-able description of one view space."""
+    d, s = q.data, q.settings
+    keys = []
+    for k, name in enumerate(d.key_names):
+        idx = np.flatnonzero(d.sample_key == k)
+        keys.append({
+            "name": name, "path": q.key_paths[k], "camera": q.key_cameras[k],
+            "direction": [round(float(x), 6) for x in d.directions[k]],
+            "lookAt": [round(float(x), 6) for x in d.look_ats[k]],
+            "samples": [{"distance": float(d.sample_distance[i]),
+                         "focalLength": float(d.sample_focal[i]),
+                         "samplingTime": float(d.sample_time[i]),
+                         "pose": d.pose_names[d.sample_pose[i]]} for i in idx],
+        })
+    return {"path": str(q.prim.GetPath()), "mesh": str(q.mesh.GetPath()),
+            "points": d.num_points, "variantSet": q.variant_set,
+            "settings": {"selection": s.selection, "metric": s.metric,
+                         "threshold": s.threshold, "maxKeyViews": s.max_key_views,
+                         "alpha": s.alpha, "epsilon": s.epsilon,
+                         "useSamplingOrder": s.use_sampling_order},
+            "poses": list(d.pose_names), "keyViews": keys}
+
+
+def run(args: argparse.Namespace) -> int:
+    stage = open_stage(args.stage)
+    spaces = [describe(ViewSpaceQuery(p)) for p in find_view_spaces(stage)]
+    lines = [f"{args.stage}: {len(spaces)} view space(s)"]
+    for vs in spaces:
+        s = vs["settings"]
+        lines.append(f"{vs['path']} -> {vs['mesh']} ({vs['points']} points, "
+                     f"{len(vs['poses'])} poses in variant set {vs['variantSet']!r})")
+        lines.append(f"  selection {s['selection']}, metric {s['metric']}, threshold "
+                     f"{s['threshold']:.4g}, r = {s['maxKeyViews']}, alpha {s['alpha']:g}, "
+                     f"epsilon {s['epsilon']:g}, sampling order "
+                     f"{'on' if s['useSamplingOrder'] else 'off'}")
+        for k in vs["keyViews"]:
+            dx, dy, dz = k["direction"]
+            lines.append(f"  {k['name']}: v = ({dx:+.3f}, {dy:+.3f}, {dz:+.3f}), look-at "
+                         f"{tuple(round(x, 3) for x in k['lookAt'])}, camera {k['camera']}")
+            for smp in k["samples"]:
+                lines.append(f"    d = {smp['distance']:.4g}  f = {smp['focalLength']:.4g}  "
+                             f"t = {smp['samplingTime']:.4g}  pose {smp['pose']}")
+    emit(args, {"stage": args.stage, "viewSpaces": spaces}, lines)
+    return 0

@@ -1,0 +1,186 @@
+"""Bake a view-dependent animation: a camera's time samples -> a layer of blended points.
+
+The bake layer holds an ``over`` of the driven mesh with time-sampled ``points`` and ``extent``
+(and recomputed ``normals`` when the mesh has authored normals), timeCodesPerSecond /
+framesPerSecond / start and end time codes, and provenance in ``customLayerData['vdusd']``. It
+composes as the strongest sublayer over the authoring layers and changes nothing else. With
+``weights=True`` the mesh also gets ``vd:keyViewNames`` / ``vd:keyWeights`` and
+``vd:poseNames`` / ``vd:poseWeights`` (custom attributes, weights time-sampled), so a TD can see
+why a frame looks as it does. The layer is written to a temporary file and renamed into place.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pxr import Sdf, Usd, UsdGeom, Vt
+
+import vdusd
+from vdusd.atomic import atomic_output, check_output_path
+from vdusd.errors import VdError
+from vdusd.eval.blend import Evaluator
+from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_camera, sample_camera
+from vdusd.eval.normals import VertexNormals
+from vdusd.eval.query import ViewSpaceQuery
+from vdusd.progress import Progress
+
+
+@dataclass
+class BakeResult:
+    """What a bake wrote and computed."""
+
+    path: Path
+    frames: np.ndarray
+    pose_weights: np.ndarray
+    key_weights: np.ndarray
+    warnings: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    eval_seconds: float = 0.0
+
+
+def choose_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim,
+                  frames: list[float] | None) -> tuple[list[float | Usd.TimeCode], list[str]]:
+    """The time codes to bake and the warnings about them (see camera_sampling.default_frames).
+    A camera with no time samples and no explicit frames gives the default time code."""
+    warnings: list[str] = []
+    if frames:
+        if stage.HasAuthoredTimeCodeRange():
+            lo, hi = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+            outside = [f for f in frames if f < lo or f > hi]
+            if outside:
+                warnings.append(f"{len(outside)} frame(s) ({outside[0]:g}…) lie outside the "
+                                f"stage's range {lo:g}:{hi:g}; baking them anyway")
+        return list(frames), warnings
+    found = default_frames(stage, camera, frame_prim)
+    if found:
+        return list(found), warnings
+    warnings.append(f"camera {camera.GetPath()} has no time samples and no --frames was given: "
+                    "baking the single frame at the default time")
+    return [Usd.TimeCode.Default()], warnings
+
+
+def _provenance(query: ViewSpaceQuery, cam: CameraSamples, stage: Usd.Stage,
+                frames: np.ndarray) -> dict:
+    s = query.settings
+    return {"vdusd": {
+        "version": vdusd.__version__,
+        "viewSpace": str(query.prim.GetPath()),
+        "camera": cam.camera,
+        "mesh": str(query.mesh.GetPath()),
+        "settings": {"selection": s.selection, "metric": s.metric, "threshold": s.threshold,
+                     "maxKeyViews": s.max_key_views, "alpha": s.alpha, "epsilon": s.epsilon,
+                     "useSamplingOrder": s.use_sampling_order},
+        "sourceLayers": [layer.identifier for layer in stage.GetLayerStack()
+                         if not layer.anonymous],
+        "frames": [float(np.nanmin(frames)), float(np.nanmax(frames))] if np.isfinite(
+            frames).any() else [],
+        "frameCount": len(frames),
+    }}
+
+
+def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
+         out: str | os.PathLike[str], *, frames: list[float] | None = None,
+         weights: bool = False, quiet: bool = True) -> BakeResult:
+    """Evaluate the view space for `camera` at every frame and write the bake layer to `out`
+    (.usdc/.usd crate or .usda by extension). Returns the weights and where it wrote."""
+    t0 = _time.perf_counter()
+    out_path = check_output_path(out)
+    if out_path.suffix not in (".usd", ".usda", ".usdc"):
+        raise VdError("output must end in .usd, .usda or .usdc", file=str(out_path))
+    vs_prim = stage.GetPrimAtPath(Sdf.Path(str(view_space))) if Sdf.Path.IsValidPathString(
+        str(view_space)) else None
+    if not vs_prim:
+        raise VdError("no prim at the view space path (expected a VdViewSpace)",
+                      file=stage.GetRootLayer().identifier, prim=str(view_space))
+    query = ViewSpaceQuery(vs_prim)
+    cam_prim = resolve_camera(stage, camera)
+    times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
+    cam = sample_camera(cam_prim, vs_prim, times)
+    data = query.data
+    evaluator = Evaluator(data)
+
+    t_eval = _time.perf_counter()
+    pose_w = evaluator.evaluate_many(cam.centers, cam.directions, cam.focals, cam.sampling_times)
+    key_w = np.zeros((len(times), data.num_key_views))
+    sample_w = np.zeros(len(data.sample_key))
+    del sample_w
+    key_w = evaluator.key_weights_many(cam.centers, cam.directions, cam.focals,
+                                       cam.sampling_times) if hasattr(
+        evaluator, "key_weights_many") else key_w
+    eval_seconds = _time.perf_counter() - t_eval
+
+    mesh = query.mesh
+    mesh_path = mesh.GetPath()
+    normals_attr = mesh.GetNormalsAttr()
+    normals = None
+    if normals_attr.HasAuthoredValue():
+        normals = VertexNormals(np.asarray(mesh.GetFaceVertexCountsAttr().Get()),
+                                np.asarray(mesh.GetFaceVertexIndicesAttr().Get()),
+                                data.num_points, mesh.GetNormalsInterpolation())
+
+    layer = Sdf.Layer.CreateAnonymous(out_path.suffix)
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
+    rate = stage.GetTimeCodesPerSecond()
+    layer.timeCodesPerSecond = rate
+    layer.framesPerSecond = stage.GetFramesPerSecond()
+    finite = cam.times[np.isfinite(cam.times)]
+    if finite.size:
+        layer.startTimeCode, layer.endTimeCode = float(finite.min()), float(finite.max())
+    layer.customLayerData = _provenance(query, cam, stage, cam.times)
+    default_prim = stage.GetDefaultPrim()
+    if default_prim and mesh_path.HasPrefix(default_prim.GetPath()):
+        layer.defaultPrim = default_prim.GetName()
+
+    spec = Sdf.CreatePrimInLayer(layer, mesh_path)
+    spec.specifier = Sdf.SpecifierOver
+    pts_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
+    ext_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
+    nrm_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.normals,
+                                 Sdf.ValueTypeNames.Normal3fArray) if normals else None
+    if weights:
+        kn = Sdf.AttributeSpec(spec, "vd:keyViewNames", Sdf.ValueTypeNames.TokenArray,
+                               Sdf.VariabilityUniform)
+        kn.custom = True
+        kn.default = Vt.TokenArray(list(data.key_names))
+        pn = Sdf.AttributeSpec(spec, "vd:poseNames", Sdf.ValueTypeNames.TokenArray,
+                               Sdf.VariabilityUniform)
+        pn.custom = True
+        pn.default = Vt.TokenArray(list(data.pose_names))
+        kw_spec = Sdf.AttributeSpec(spec, "vd:keyWeights", Sdf.ValueTypeNames.FloatArray)
+        pw_spec = Sdf.AttributeSpec(spec, "vd:poseWeights", Sdf.ValueTypeNames.FloatArray)
+        kw_spec.custom = pw_spec.custom = True
+
+    poses = data.poses
+    with Progress(len(times), "bake", quiet=quiet) as progress:
+        for i, tc in enumerate(times):
+            w = pose_w[i]
+            nz = np.flatnonzero(w)
+            pts = np.tensordot(w[nz].astype(np.float32), poses[nz], axes=1) if len(nz) > 1 \
+                else poses[nz[0]]
+            value_time = tc if isinstance(tc, Usd.TimeCode) and tc.IsDefault() else float(
+                tc.GetValue() if isinstance(tc, Usd.TimeCode) else tc)
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            vals = [(pts_spec, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(pts))),
+                    (ext_spec, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi])))]
+            if nrm_spec is not None:
+                vals.append((nrm_spec, Vt.Vec3fArray.FromNumpy(normals.compute(pts))))
+            if weights:
+                vals.append((kw_spec, Vt.FloatArray.FromNumpy(key_w[i].astype(np.float32))))
+                vals.append((pw_spec, Vt.FloatArray.FromNumpy(w.astype(np.float32))))
+            for attr_spec, value in vals:
+                if isinstance(value_time, Usd.TimeCode):
+                    attr_spec.default = value
+                else:
+                    layer.SetTimeSample(attr_spec.path, value_time, value)
+            progress.update(i + 1)
+
+    with atomic_output(out_path) as tmp:
+        if not layer.Export(str(tmp), comment="vdusd bake"):
+            raise VdError("USD could not write the bake layer", file=str(out_path))
+    return BakeResult(out_path, cam.times, pose_w, key_w, warnings,
+                      _time.perf_counter() - t0, eval_seconds)

@@ -1,0 +1,221 @@
+"""ViewSpaceQuery: read a VdViewSpace once into numpy (like UsdSkel.SkeletonQuery).
+
+Reads the settings, key views, tuple lists and every pose variant's points — the latter straight
+from the variant specs with Sdf, never by switching selections — into a
+:class:`~vdusd.eval.data.ViewSpaceData`, validating as it goes: every problem is a one-line
+VdError naming the layer, prim path and value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom
+
+from vdusd.authoring.poses import DEFAULT_VARIANT_SET, read_pose_variants
+from vdusd.errors import VdError
+from vdusd.eval.data import METRICS, SELECTIONS, BlendSettings, ViewSpaceData
+from vdusd.schema import KeyView, PoseSample, ViewDependentAPI, ViewSpace
+
+
+@dataclass(frozen=True)
+class SampleInfo:
+    """Where a pose sample came from (for inspect, guides and error messages)."""
+
+    path: str
+    key_view: str
+    pose: str
+    camera: str | None
+
+
+def _file_of(prim: Usd.Prim, prop: str | None = None) -> str:
+    """Identifier of the strongest layer with an opinion on `prim` (or its property `prop`)."""
+    if prop:
+        p = prim.GetProperty(prop)
+        if p:
+            stack = p.GetPropertyStack(Usd.TimeCode.Default())
+            if stack:
+                return stack[0].layer.identifier
+    stack = prim.GetPrimStack()
+    return stack[0].layer.identifier if stack else prim.GetStage().GetRootLayer().identifier
+
+
+def _finite_positive(prim: Usd.Prim, name: str, what: str) -> float:
+    value = prim.GetAttribute(name).Get()
+    if value is None or not np.isfinite(value) or value <= 0:
+        raise VdError(f"{what} {value!r} must be finite and > 0", file=_file_of(prim, name),
+                      prim=str(prim.GetPath()))
+    return float(value)
+
+
+class ViewSpaceQuery:
+    """A view space read once: ``data`` (ViewSpaceData), the driven mesh, sample provenance, and
+    the view space frame's world transform at any time code."""
+
+    def __init__(self, prim: Usd.Prim | ViewSpace) -> None:
+        prim = prim.GetPrim() if isinstance(prim, ViewSpace) else prim
+        if not prim or not prim.IsValid():
+            raise VdError("no prim at this path (expected a VdViewSpace)")
+        stage = prim.GetStage()
+        here = dict(file=_file_of(prim), prim=str(prim.GetPath()))
+        if not prim.IsA("VdViewSpace"):
+            if not Usd.SchemaRegistry().FindConcretePrimDefinition("VdViewSpace"):
+                raise VdError("the vdusd schema plugin is not registered: import vdusd first or "
+                              "set PXR_PLUGINPATH_NAME to vdusd.plugin_path()", **here)
+            raise VdError(f"expected a VdViewSpace, found {prim.GetTypeName() or 'untyped'}",
+                          **here)
+        self.prim = prim
+        self.stage = stage
+        vs = ViewSpace(prim)
+        targets = vs.GetTargetRel().GetForwardedTargets()
+        if len(targets) != 1:
+            raise VdError(f"vd:target must name exactly one Mesh, has {len(targets)} targets",
+                          **here)
+        mesh = stage.GetPrimAtPath(targets[0])
+        if not mesh or not mesh.IsA(UsdGeom.Mesh):
+            got = (mesh.GetTypeName() or "an untyped prim") if mesh else "no prim"
+            raise VdError(f"vd:target {targets[0]} must be a Mesh, found {got}", **here)
+        self.mesh = UsdGeom.Mesh(mesh)
+        api = ViewDependentAPI(mesh)
+        self.variant_set = (api.GetPoseVariantSetAttr().Get() if api else None) \
+            or DEFAULT_VARIANT_SET
+        self.settings = self._read_settings(vs, here)
+        shared = vs.GetLookAtAttr().Get() if vs.GetLookAtAttr().HasAuthoredValue() else None
+
+        directions, look_ats, key_names, key_paths, key_cameras = [], [], [], [], []
+        s_key, s_dist, s_focal, s_time, s_pose_name, infos = [], [], [], [], [], []
+        for k, kv in enumerate(vs.GetKeyViews()):
+            kp = kv.GetPrim()
+            kh = dict(file=_file_of(kp, "vd:direction"), prim=str(kp.GetPath()))
+            d = kv.GetDirectionAttr().Get()
+            dv = np.asarray(d, dtype=np.float64) if d is not None else np.full(3, np.nan)
+            n = float(np.linalg.norm(dv)) if np.all(np.isfinite(dv)) else float("nan")
+            if not np.isfinite(n) or n < 1e-12:
+                raise VdError(f"vd:direction {list(dv)} must be a finite non-zero unit vector",
+                              **kh)
+            la_attr = kv.GetLookAtAttr()
+            la = la_attr.Get() if (la_attr.HasAuthoredValue() or shared is None) else shared
+            la = np.asarray(la, dtype=np.float64)
+            if not np.all(np.isfinite(la)):
+                raise VdError(f"vd:lookAt {la.tolist()} is not finite", **kh)
+            directions.append(dv / n)
+            look_ats.append(la)
+            key_names.append(kp.GetName())
+            key_paths.append(str(kp.GetPath()))
+            cams = kv.GetCameraRel().GetForwardedTargets() if kv.GetCameraRel() else []
+            key_cameras.append(str(cams[0]) if cams else None)
+            seen: dict[tuple[float, float, float], str] = {}
+            samples = kv.GetPoseSamples()
+            if not samples:
+                raise VdError("key view has no VdPoseSample children (expected at least one)",
+                              **kh)
+            for sp in samples:
+                sprim = sp.GetPrim()
+                dist = _finite_positive(sprim, "vd:distance", "vd:distance")
+                foc = _finite_positive(sprim, "vd:focalLength", "vd:focalLength")
+                t = sp.GetSamplingTimeAttr().Get()
+                t = float(t) if t is not None else 0.0
+                if not np.isfinite(t):
+                    raise VdError(f"vd:samplingTime {t} is not finite", prim=str(sprim.GetPath()),
+                                  file=_file_of(sprim, "vd:samplingTime"))
+                key = (dist, foc, t)
+                if key in seen:
+                    raise VdError(f"samples {seen[key]} and {sprim.GetName()} both have distance "
+                                  f"{dist}, focal length {foc}, sampling time {t}; expected unique "
+                                  "tuples", file=_file_of(sprim), prim=str(kp.GetPath()))
+                seen[key] = sprim.GetName()
+                pose = sp.GetPoseAttr().Get() or ""
+                if not pose:
+                    raise VdError("vd:pose is empty (expected a pose variant name)",
+                                  file=_file_of(sprim, "vd:pose"), prim=str(sprim.GetPath()))
+                scams = sp.GetCameraRel().GetForwardedTargets() if sp.GetCameraRel() else []
+                s_key.append(k)
+                s_dist.append(dist)
+                s_focal.append(foc)
+                s_time.append(t)
+                s_pose_name.append(pose)
+                infos.append(SampleInfo(str(sprim.GetPath()), kp.GetName(), pose,
+                                        str(scams[0]) if scams else key_cameras[-1]))
+        if not directions:
+            raise VdError("view space has no VdKeyView children (expected at least one)", **here)
+
+        pose_names = list(dict.fromkeys(s_pose_name))
+        available = set(mesh.GetVariantSets().GetVariantSet(self.variant_set).GetVariantNames()) \
+            if mesh.GetVariantSets().HasVariantSet(self.variant_set) else set()
+        for info in infos:
+            if info.pose not in available:
+                raise VdError(f"vd:pose {info.pose!r} names no variant of {self.variant_set!r} on "
+                              f"{mesh.GetPath()} (has: {', '.join(sorted(available)) or 'none'})",
+                              file=_file_of(stage.GetPrimAtPath(info.path), "vd:pose"),
+                              prim=info.path)
+        names, poses = read_pose_variants(mesh, pose_names, self.variant_set)
+        index = {n: i for i, n in enumerate(names)}
+        la_arr = np.asarray(look_ats, dtype=np.float64)
+        ref = np.asarray(shared, dtype=np.float64) if shared is not None else la_arr.mean(axis=0)
+        self.samples = tuple(infos)
+        self.key_paths = tuple(key_paths)
+        self.key_cameras = tuple(key_cameras)
+        self.data = ViewSpaceData(
+            directions=np.asarray(directions, dtype=np.float64),
+            look_ats=la_arr,
+            sample_key=np.asarray(s_key, dtype=np.int64),
+            sample_distance=np.asarray(s_dist, dtype=np.float64),
+            sample_focal=np.asarray(s_focal, dtype=np.float64),
+            sample_time=np.asarray(s_time, dtype=np.float64),
+            sample_pose=np.asarray([index[n] for n in s_pose_name], dtype=np.int64),
+            poses=poses,
+            pose_names=tuple(names),
+            key_names=tuple(key_names),
+            reference_look_at=ref,
+            settings=self.settings,
+        )
+
+    @staticmethod
+    def _read_settings(vs: ViewSpace, here: dict) -> BlendSettings:
+        sel = vs.GetSelectionAttr().Get()
+        met = vs.GetMetricAttr().Get()
+        if sel not in SELECTIONS:
+            raise VdError(f"vd:selection {sel!r} is not one of {SELECTIONS}", **here)
+        if met not in METRICS:
+            raise VdError(f"vd:metric {met!r} is not one of {METRICS}", **here)
+        thr = float(vs.GetThresholdAttr().Get())
+        alpha = float(vs.GetAlphaAttr().Get())
+        eps = float(vs.GetEpsilonAttr().Get())
+        r = int(vs.GetMaxKeyViewsAttr().Get())
+        if not np.isfinite(thr) or thr <= 0:
+            raise VdError(f"vd:threshold {thr} must be finite and > 0", **here)
+        if not np.isfinite(alpha) or alpha < 1:
+            raise VdError(f"vd:alpha {alpha} must be >= 1 (book equation 3.14)", **here)
+        if not np.isfinite(eps) or eps <= 0:
+            raise VdError(f"vd:epsilon {eps} must be finite and > 0", **here)
+        if r < 1:
+            raise VdError(f"vd:maxKeyViews {r} must be >= 1", **here)
+        return BlendSettings(selection=sel, metric=met, threshold=thr, max_key_views=r,
+                             alpha=alpha, epsilon=eps,
+                             use_sampling_order=bool(vs.GetUseSamplingOrderAttr().Get()))
+
+    def frame_to_world(self, time: Usd.TimeCode | float = Usd.TimeCode.Default(),
+                       cache: UsdGeom.XformCache | None = None) -> np.ndarray:
+        """4x4 row-vector transform from the view space frame to world at `time`."""
+        c = cache or UsdGeom.XformCache(time if isinstance(time, Usd.TimeCode)
+                                        else Usd.TimeCode(time))
+        return np.asarray(c.GetLocalToWorldTransform(self.prim), dtype=np.float64)
+
+    @property
+    def base_points(self) -> np.ndarray:
+        """The mesh's base (unselected) points as (N,3) float32."""
+        return np.asarray(self.mesh.GetPointsAttr().Get(), dtype=np.float32)
+
+
+def find_view_spaces(stage: Usd.Stage) -> list[Usd.Prim]:
+    """Every VdViewSpace prim of the stage, in traversal order."""
+    return [p for p in stage.Traverse() if p.IsA("VdViewSpace")]
+
+
+def gf_vec(v: np.ndarray) -> Gf.Vec3d:
+    return Gf.Vec3d(*[float(x) for x in v])
+
+
+__all__ = ["SampleInfo", "ViewSpaceQuery", "find_view_spaces"]
+_ = (KeyView, PoseSample, Sdf)

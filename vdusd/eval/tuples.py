@@ -1,0 +1,244 @@
+"""Within-key-view blending of pose samples: distance tuples, focal length, sampling order.
+
+Book §2.3 (eq. 2.2–2.3) and Algorithm 4.1 lines 6–8, extended to focal length (end of §2.3)
+and sampling order (§2.4). Each key view k has a list of samples (distance d_s, focal length
+f_s, sampling time t_s, pose). For a current state with projected distance x (see
+``vdusd.eval.blend``: x = d_k (v · v_k)), focal length f and sampling time s:
+
+* Distance (eq. 2.2–2.3): the distinct sample distances are sorted; a binary search
+  (``np.searchsorted``) finds d¹ ≤ x < d², β = (x − d¹)/(d² − d¹) and the pose is
+  (1 − β) m¹ + β m². Beyond either end β is clamped to [0, 1] (the first/last pose); a singleton
+  list gives its pose for every x.
+* Focal length (tensor-product rule): the samples are grouped into focal levels (distinct focal
+  lengths). f is bracketed between two consecutive levels f_a ≤ f < f_b (clamped at the ends,
+  a single level is used alone), γ = (f − f_a)/(f_b − f_a), and the pose is
+  (1 − γ) M(f_a) + γ M(f_b), where M(f_a) is the distance blend above over the samples of
+  level f_a only. A zoom at a fixed position thus blends between the poses drawn for the
+  bracketing focal lengths, each at the current distance.
+* Sampling order (only with ``BlendSettings.use_sampling_order``): sampling time becomes the
+  outermost axis. The samples are grouped into time levels (distinct sampling times), s is
+  bracketed t_a ≤ s < t_b (clamped), τ = (s − t_a)/(t_b − t_a), and the pose is
+  (1 − τ) M_a + τ M_b, each M being the focal/distance blend over that time level's samples
+  only. Only the samples of the two bracketing sampling times take part, so a camera moving back
+  and forth along one direction never mixes the forward and the backward poses.
+* Without sampling order, samples that differ only in sampling time (same distance and focal
+  length) are averaged with equal weights. With it, exact duplicates (same time, focal length
+  and distance) are averaged the same way.
+
+Values closer than 1e-9 (relative) count as equal when forming levels. All weights are ≥ 0 and
+sum to 1 per key view. `TupleTable` precomputes the sorted tables once; per query the work is
+three vectorised binary searches and a few gathers, for any number of queries at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vdusd.eval.data import ViewSpaceData
+
+_REL_TOL = 1e-9  # relative tolerance for equal distances / focal lengths / sampling times
+_SNAP = 1e-12  # interpolation parameters this close to 0 or 1 are snapped (exact key poses)
+
+
+def group_values(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Group nearly equal values (relative tolerance 1e-9).
+
+    Returns (levels, labels): the distinct levels sorted ascending (each the smallest value of
+    its group) and, per input value, the index of its level.
+    """
+    v = np.asarray(values, dtype=np.float64).ravel()
+    if v.size == 0:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    order = np.argsort(v, kind="stable")
+    sv = v[order]
+    scale = np.maximum(1.0, np.maximum(np.abs(sv[1:]), np.abs(sv[:-1])))
+    new = np.diff(sv) > _REL_TOL * scale
+    gid = np.concatenate([[0], np.cumsum(new)]).astype(np.int64)
+    labels = np.empty(v.size, dtype=np.int64)
+    labels[order] = gid
+    levels = sv[np.concatenate([[True], new])]
+    return levels, labels
+
+
+class SortedSegments:
+    """S sorted arrays of distinct values stored back to back, bracketed in one vectorised
+    binary search: the entries are keyed by the complex number segment + 1j·value, which numpy
+    orders lexicographically, so ``np.searchsorted`` finds a value inside its own segment."""
+
+    def __init__(self, arrays: list[np.ndarray]) -> None:
+        counts = np.array([len(a) for a in arrays], dtype=np.int64)
+        if np.any(counts == 0):
+            raise ValueError("every segment needs at least one value")
+        self.values = np.concatenate([np.asarray(a, dtype=np.float64) for a in arrays])
+        self.count = counts
+        self.start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        seg = np.repeat(np.arange(len(arrays), dtype=np.float64), counts)
+        self._keys = seg + 1j * self.values
+
+    def bracket(
+        self, segments: np.ndarray, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each query (segment id, value x) the global indices (lo, hi) of the bracketing
+        entries v_lo ≤ x < v_hi of that segment and frac = (x − v_lo)/(v_hi − v_lo) clamped to
+        [0, 1] (eq. 2.2). A singleton segment gives lo = hi, frac = 0."""
+        segments = np.asarray(segments, dtype=np.int64)
+        x = np.asarray(x, dtype=np.float64)
+        start = self.start[segments]
+        n = self.count[segments]
+        j = np.searchsorted(self._keys, segments + 1j * x, side="right") - start  # #values <= x
+        i0 = np.clip(j - 1, 0, np.maximum(n - 2, 0))
+        i1 = np.minimum(i0 + 1, n - 1)
+        lo, hi = start + i0, start + i1
+        v0, v1 = self.values[lo], self.values[hi]
+        span = v1 - v0
+        frac = np.where(span > 0.0, (x - v0) / np.where(span > 0.0, span, 1.0), 0.0)
+        frac = np.clip(frac, 0.0, 1.0)
+        frac = np.where(frac < _SNAP, 0.0, np.where(frac > 1.0 - _SNAP, 1.0, frac))
+        return lo, hi, frac
+
+
+@dataclass(frozen=True)
+class TupleBlend:
+    """Within-key-view blends of Q queries (index order of the query arrays).
+
+    tau:       (Q,) time parameter (weight of time level b); 0 without sampling order.
+    times:     (Q, 2) bracketing sampling times (t_a, t_b); (0, 0) without sampling order.
+    gamma:     (Q, 2) focal parameter within time level a and b.
+    focals:    (Q, 2, 2) bracketing focal lengths (f_a, f_b) per time level.
+    beta:      (Q, 2, 2) distance parameter per (time level, focal level).
+    distances: (Q, 2, 2, 2) bracketing sample distances (d¹, d²) per (time, focal) level.
+    poses:     (Q, M) int64 pose indices, weights (Q, M) float64 their weights (≥ 0, each row
+               sums to 1; entries may repeat a pose or have weight 0).
+    """
+
+    tau: np.ndarray
+    times: np.ndarray
+    gamma: np.ndarray
+    focals: np.ndarray
+    beta: np.ndarray
+    distances: np.ndarray
+    poses: np.ndarray
+    weights: np.ndarray
+
+
+class TupleTable:
+    """Per key view sorted sample tables (time levels → focal levels → distances → poses),
+    built once from a ViewSpaceData. See the module docstring for the blending rules."""
+
+    def __init__(
+        self,
+        sample_key: np.ndarray,
+        sample_distance: np.ndarray,
+        sample_focal: np.ndarray,
+        sample_time: np.ndarray,
+        sample_pose: np.ndarray,
+        num_key_views: int,
+        use_sampling_order: bool,
+    ) -> None:
+        sample_key = np.asarray(sample_key, dtype=np.int64)
+        dist = np.asarray(sample_distance, dtype=np.float64)
+        focal = np.asarray(sample_focal, dtype=np.float64)
+        time = np.asarray(sample_time, dtype=np.float64)
+        pose = np.asarray(sample_pose, dtype=np.int64)
+        self.use_sampling_order = bool(use_sampling_order)
+        time_arrays: list[np.ndarray] = []
+        focal_arrays: list[np.ndarray] = []
+        dist_arrays: list[np.ndarray] = []
+        time_child: list[int] = []  # time entry -> focal segment
+        focal_child: list[int] = []  # focal entry -> distance segment
+        groups: list[np.ndarray] = []  # distance entry -> poses (equal weights)
+        for k in range(num_key_views):
+            idx = np.nonzero(sample_key == k)[0]
+            if idx.size == 0:
+                raise ValueError(f"key view {k} has no pose samples")
+            if self.use_sampling_order:
+                t_levels, t_labels = group_values(time[idx])
+            else:
+                t_levels, t_labels = np.zeros(1), np.zeros(idx.size, dtype=np.int64)
+            time_arrays.append(t_levels)
+            for ti in range(t_levels.size):
+                sub = idx[t_labels == ti]
+                f_levels, f_labels = group_values(focal[sub])
+                time_child.append(len(focal_arrays))
+                focal_arrays.append(f_levels)
+                for fi in range(f_levels.size):
+                    sub2 = sub[f_labels == fi]
+                    d_levels, d_labels = group_values(dist[sub2])
+                    focal_child.append(len(dist_arrays))
+                    dist_arrays.append(d_levels)
+                    groups.extend(pose[sub2[d_labels == di]] for di in range(d_levels.size))
+        self.time_levels = SortedSegments(time_arrays)
+        self.focal_levels = SortedSegments(focal_arrays)
+        self.distance_levels = SortedSegments(dist_arrays)
+        self._time_child = np.asarray(time_child, dtype=np.int64)
+        self._focal_child = np.asarray(focal_child, dtype=np.int64)
+        width = max(len(g) for g in groups)
+        self.group_poses = np.zeros((len(groups), width), dtype=np.int64)
+        self.group_weights = np.zeros((len(groups), width), dtype=np.float64)
+        for e, g in enumerate(groups):
+            self.group_poses[e, : len(g)] = g
+            self.group_weights[e, : len(g)] = 1.0 / len(g)
+
+    @classmethod
+    def from_data(cls, data: ViewSpaceData) -> TupleTable:
+        """The tables of a ViewSpaceData (uses its settings.use_sampling_order)."""
+        return cls(
+            data.sample_key,
+            data.sample_distance,
+            data.sample_focal,
+            data.sample_time,
+            data.sample_pose,
+            data.num_key_views,
+            data.settings.use_sampling_order,
+        )
+
+    def blend(
+        self,
+        keys: np.ndarray,
+        distance: np.ndarray,
+        focal_length: np.ndarray,
+        sampling_time: np.ndarray,
+    ) -> TupleBlend:
+        """Blend each query's key view samples.
+
+        keys (Q,) key view indices (≥ 0); distance (Q,) projected distance along the key
+        direction (view-space units); focal_length (Q,) (UsdGeomCamera units); sampling_time
+        (Q,) (ignored without sampling order). Returns the TupleBlend of the Q queries.
+        """
+        keys = np.asarray(keys, dtype=np.int64).ravel()
+        q = keys.size
+        x = np.broadcast_to(np.asarray(distance, dtype=np.float64), (q,))
+        f = np.broadcast_to(np.asarray(focal_length, dtype=np.float64), (q,))
+        s = np.broadcast_to(np.asarray(sampling_time, dtype=np.float64), (q,))
+        if not self.use_sampling_order:
+            s = np.zeros(q)
+        t_lo, t_hi, tau = self.time_levels.bracket(keys, s)
+        t_idx = np.stack([t_lo, t_hi], axis=1)  # (Q, 2)
+        w_t = np.stack([1.0 - tau, tau], axis=1)
+        f_lo, f_hi, gam = self.focal_levels.bracket(
+            self._time_child[t_idx].ravel(), np.repeat(f, 2)
+        )
+        f_idx = np.stack([f_lo, f_hi], axis=1).reshape(q, 2, 2)
+        gamma = gam.reshape(q, 2)
+        w_f = np.stack([1.0 - gamma, gamma], axis=-1)  # (Q, 2, 2)
+        d_lo, d_hi, bet = self.distance_levels.bracket(
+            self._focal_child[f_idx].ravel(), np.repeat(x, 4)
+        )
+        d_idx = np.stack([d_lo, d_hi], axis=1).reshape(q, 2, 2, 2)
+        beta = bet.reshape(q, 2, 2)
+        w_d = np.stack([1.0 - beta, beta], axis=-1)  # (Q, 2, 2, 2)
+        w = w_t[:, :, None, None] * w_f[:, :, :, None] * w_d
+        poses = self.group_poses[d_idx]  # (Q, 2, 2, 2, G)
+        weights = w[..., None] * self.group_weights[d_idx]
+        return TupleBlend(
+            tau=tau,
+            times=self.time_levels.values[t_idx],
+            gamma=gamma,
+            focals=self.focal_levels.values[f_idx],
+            beta=beta,
+            distances=self.distance_levels.values[d_idx],
+            poses=poses.reshape(q, -1),
+            weights=weights.reshape(q, -1),
+        )

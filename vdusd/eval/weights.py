@@ -1,0 +1,91 @@
+"""Blending weights of the selected key views: equation 3.14 of the book (§3.6.2).
+
+    w_k = (1 / d_k)^alpha,   normalised so that sum_k w_k = 1,
+
+where d_k is the distance between the current view and the selected key view k *in the
+selection metric* (vdusd uses the same distance for selecting and for weighting: radians for
+'geodesic', view-space units for 'chordal' and 'envelope').
+
+Relation to Algorithm 4.1 (line 9), which weights with d(q_v, q_v̄): the current viewpoint is
+q_v = d·v and, taking q_v̄ at the camera's distance along the key direction, q_v̄ = d·v̄, so
+d(q_v, q_v̄) = |d·v − d·v̄| = d·|v − v̄|, the chordal distance times the common factor d. A common
+factor cancels in the normalisation (and in the cut-off below), so the 'chordal' metric gives
+exactly Algorithm 4.1's weights.
+
+Rules (all vectorised over a leading batch axis, no Python loop per frame):
+
+* Exact key views: when a selected key view lies closer than ``epsilon`` it gets weight 1 and all
+  others 0, so its key pose is reproduced exactly (book §3.6.2). With several, the nearest wins.
+* Cut-off: the selection keeps only the r closest key views (and, radially, only those within
+  the threshold). Plain eq. 3.14 then jumps whenever a key view enters or leaves the selected set,
+  because it enters with the non-zero weight (1/d)^alpha. vdusd subtracts the weight a key view
+  has where it leaves the set (the modified Shepard method of Franke & Nielson):
+
+      w_k = (1 / d_k)^alpha − (1 / d_c)^alpha,   d_c = the cut-off distance,
+
+  d_c being the threshold (radial) or the distance of the nearest key view *not* selected,
+  whichever is smaller. Weights are then zero exactly at the edge of the selection and the
+  blended pose is continuous along any camera path. When nothing is cut off (every key view is
+  selected, d_c = ∞) this is eq. 3.14 unchanged.
+* Degenerate rows: if every selected key view lies exactly at the cut-off (all raw weights 0),
+  the nearest alone gets weight 1. Weights are never NaN and never divide by zero.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def inverse_distance_weights(
+    distances: np.ndarray,
+    alpha: float,
+    epsilon: float,
+    cutoff: np.ndarray | float = np.inf,
+    valid: np.ndarray | None = None,
+) -> np.ndarray:
+    """Normalised eq. 3.14 weights for each row of `distances`.
+
+    distances: (..., r) float, metric distances of the selected key views (>= 0).
+    alpha:     exponent (>= 1 in the book; any value > 0 works).
+    epsilon:   within this distance a key view gets weight 1, all others in its row 0.
+    cutoff:    (...,) or scalar, the distance d_c at which a key view leaves the selection
+               (np.inf: nothing cut off, plain eq. 3.14).
+    valid:     (..., r) bool, which entries are real selections (padding is False); default all.
+
+    Returns (..., r) float64 weights, >= 0, each row summing to 1 (rows without any valid entry
+    are all zero).
+    """
+    d = np.asarray(distances, dtype=np.float64)
+    if valid is None:
+        valid = np.ones(d.shape, dtype=bool)
+    else:
+        valid = np.asarray(valid, dtype=bool)
+    eps = max(float(epsilon), 0.0)
+    cut = np.broadcast_to(np.asarray(cutoff, dtype=np.float64), d.shape[:-1])[..., None]
+
+    # Nearest valid entry per row (used for the epsilon rule and the degenerate rows).
+    masked = np.where(valid, d, np.inf)
+    nearest = np.argmin(masked, axis=-1)[..., None]
+    nearest_d = np.take_along_axis(masked, nearest, axis=-1)
+    one_hot = np.zeros(d.shape, dtype=np.float64)
+    np.put_along_axis(one_hot, nearest, 1.0, axis=-1)
+    has_valid = np.isfinite(nearest_d)
+    one_hot *= has_valid
+
+    # d <= 0 can only be reached when epsilon <= 0: treat it as exact too, never 1/0.
+    exact = has_valid & ((nearest_d < eps) | (nearest_d <= 0.0))
+
+    # Scale by the nearest distance s (a common factor s^alpha cancels in the normalisation):
+    # (s/d)^alpha - (s/d_c)^alpha lies in [0, 1], so nothing overflows for any alpha.
+    a = float(alpha)
+    s = np.where(exact | ~has_valid, 1.0, nearest_d)
+    ratio = np.where(valid & (d > 0.0), s / np.where(d > 0.0, d, 1.0), 0.0)
+    cut_ratio = np.where(np.isinf(cut), 0.0, s / np.where(cut > 0.0, cut, np.inf))
+    cut_ratio = np.where(cut > 0.0, cut_ratio, np.inf)
+    with np.errstate(over="ignore", invalid="ignore"):
+        raw = ratio**a - cut_ratio**a
+    raw = np.where(valid & np.isfinite(raw) & (raw > 0.0), raw, 0.0)
+    total = raw.sum(axis=-1, keepdims=True)
+    ok = total > 0.0
+    w = np.where(ok, raw / np.where(ok, total, 1.0), one_hot)
+    return np.where(exact, one_hot, w)
