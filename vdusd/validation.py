@@ -31,6 +31,7 @@ The checks (validator name → what it reports):
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
@@ -342,7 +343,7 @@ def check_pose_samples_sorted(prim: Usd.Prim, time_range=None) -> list:
             vals.append(float(default if v is None else v))
         keys.append((tuple(vals), s.GetName()))
     out = []
-    for (k0, n0), (k1, n1) in zip(keys, keys[1:], strict=False):
+    for (k0, n0), (k1, n1) in itertools.pairwise(keys):
         if k1 < k0:
             out.append(_err(name, prim, f"pose samples are not sorted by distance: {n1} "
                             f"(distance {k1[0]:g}, focal {k1[1]:g}, time {k1[2]:g}) follows {n0} "

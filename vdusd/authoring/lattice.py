@@ -140,11 +140,11 @@ class Lattice:
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float32).astype(np.float64)
-        tets = np.asarray(self.tets, dtype=np.int64)
-        bone = np.asarray(self.cell_bone, dtype=np.int64).reshape(-1)
+        tets = np.array(self.tets, dtype=np.int64)
+        bone = np.array(self.cell_bone, dtype=np.int64).reshape(-1)
         joints = tuple(str(j) for j in self.joints)
         w = np.asarray(self.vertex_weights, dtype=np.float32).astype(np.float64)
-        cell = np.asarray(self.cell, dtype=np.int64).reshape(-1)
+        cell = np.array(self.cell, dtype=np.int64).reshape(-1)
         bary = np.asarray(self.bary, dtype=np.float32).astype(np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise VdError(f"lattice points have shape {pts.shape}, expected (V, 3)")
@@ -588,14 +588,16 @@ def embed_points(vertices: np.ndarray, tets: np.ndarray, points: np.ndarray, *,
     def consider(pt_idx: np.ndarray, tet_idx: np.ndarray) -> None:
         b = bary_of(pt_idx, tet_idx)
         score = np.where(good[tet_idx], b.min(axis=1), -np.inf)
-        # process in order of increasing score so the maximum wins in the scatter below
-        o = np.lexsort((-tet_idx, score))
-        pi, sc = pt_idx[o], score[o]
-        better = sc > best_score[pi]
-        pi, o2 = pi[better], o[better]
-        best_score[pi] = score[o2]
-        best_cell[pi] = tet_idx[o2]
-        best_bary[pi] = b[o2]
+        # per point, the candidate with the largest score (ties: the smallest tet index)
+        o = np.lexsort((-tet_idx, score, pt_idx))
+        pi = pt_idx[o]
+        last = np.flatnonzero(np.r_[pi[1:] != pi[:-1], True])
+        o, pi = o[last], pi[last]
+        better = score[o] > best_score[pi]
+        o, pi = o[better], pi[better]
+        best_score[pi] = score[o]
+        best_cell[pi] = tet_idx[o]
+        best_bary[pi] = b[o]
 
     pts_all = np.arange(n)
     boundaries = np.cumsum(cnt)

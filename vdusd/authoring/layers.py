@@ -21,7 +21,12 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, Vt
 
 from vdusd.atomic import check_output_path, export_layer
-from vdusd.authoring.poses import check_points, mesh_point_count, write_pose_variant
+from vdusd.authoring.poses import (
+    check_points,
+    make_rest_variant,
+    mesh_point_count,
+    write_pose_variant,
+)
 from vdusd.authoring.viewspace import (
     DIRECTION_TOLERANCE_DEG,
     KEY_CAMERAS,
@@ -109,9 +114,26 @@ class ShotFiles:
     extra: dict[str, Path] = field(default_factory=dict)
 
     @classmethod
-    def in_folder(cls, folder: str | os.PathLike[str]) -> ShotFiles:
+    def in_folder(cls, folder: str | os.PathLike[str], extension: str | None = None,
+                  ) -> ShotFiles:
+        """The layer paths in `folder`. `extension` None: crate character/camera and ASCII
+        viewspace (the default layout); ".usda" or ".usdc": every layer but shot.usda in that
+        format. For an existing folder, whatever character/viewspace/camera files exist win."""
         f = Path(folder).absolute()
-        return cls(f, f / CHARACTER, f / VIEWSPACE, f / CAMERA, f / SHOT)
+        names = {"character": CHARACTER, "viewspace": VIEWSPACE, "camera": CAMERA}
+        if extension is not None:
+            if extension not in (".usda", ".usdc"):
+                raise VdError(f"layer extension {extension!r} must be .usda or .usdc",
+                              file=str(f))
+            names = {k: Path(v).stem + extension for k, v in names.items()}
+        else:
+            for key, name in names.items():
+                for ext in (".usdc", ".usda", ".usd"):
+                    if (f / (Path(name).stem + ext)).exists():
+                        names[key] = Path(name).stem + ext
+                        break
+        return cls(f, f / names["character"], f / names["viewspace"], f / names["camera"],
+                   f / SHOT)
 
 
 def _set_stage_metrics(layer: Sdf.Layer, *, default_prim: str | None = "Character") -> None:
@@ -157,6 +179,11 @@ def pose_normals(stage: Usd.Stage, mesh_path: str, points: np.ndarray) -> np.nda
                          mesh.GetNormalsInterpolation()).compute(points)
 
 
+def _default_files(folder: str | os.PathLike[str]) -> tuple:
+    f = Path(folder).absolute()
+    return f, f / CHARACTER, f / VIEWSPACE, f / CAMERA, f / SHOT
+
+
 class ShotAuthoring:
     """The layers of a shot folder opened for authoring through one composed stage.
 
@@ -170,9 +197,10 @@ class ShotAuthoring:
         self.stage = stage
 
     @classmethod
-    def new(cls, folder: str | os.PathLike[str]) -> ShotAuthoring:
+    def new(cls, folder: str | os.PathLike[str], extension: str | None = None) -> ShotAuthoring:
         """Fresh in-memory layers for `folder` (nothing is written until :meth:`save`)."""
-        files = ShotFiles.in_folder(folder)
+        files = ShotFiles.in_folder(folder, extension) if extension else \
+            ShotFiles(*_default_files(folder))
         check_output_path(files.shot)
         layers = {k: Sdf.Layer.CreateAnonymous(Path(getattr(files, k)).name)
                   for k in ("camera", "viewspace", "character")}
@@ -224,7 +252,8 @@ def write_shot_layer(files: ShotFiles, extra_sublayers: Sequence[str] = (), *,
     camera, viewspace and character, with relative paths. Time range from `time_range` or the
     camera layer's."""
     shot = Sdf.Layer.CreateAnonymous("shot.usda")
-    shot.subLayerPaths = [*extra_sublayers, f"./{CAMERA}", f"./{VIEWSPACE}", f"./{CHARACTER}"]
+    shot.subLayerPaths = [*extra_sublayers, f"./{files.camera.name}", f"./{files.viewspace.name}",
+                          f"./{files.character.name}"]
     _set_stage_metrics(shot)
     cam_layer = Sdf.Layer.FindOrOpen(str(files.camera)) if files.camera.exists() else None
     if time_range is None and cam_layer is not None and cam_layer.HasStartTimeCode():
@@ -336,6 +365,7 @@ def write_view_space(
     view_space_path: str = DEFAULT_VIEW_SPACE,
     write_camera: Callable[[Usd.Stage], object] | None = None,
     tolerance_deg: float = DIRECTION_TOLERANCE_DEG,
+    extension: str | None = None,
 ) -> ShotFiles:
     """Write character.usda (base mesh via `mesh` or `write_character(stage) -> mesh path`, and
     one pose variant per sample), viewspace.usda (view space, key views, samples, key cameras),
@@ -346,9 +376,10 @@ def write_view_space(
         raise VdError("give exactly one of mesh= or write_character=", file=str(folder))
     if not samples:
         raise VdError("a view space needs at least one key sample", file=str(folder))
-    shot = ShotAuthoring.new(folder)
+    shot = ShotAuthoring.new(folder, extension)
     with shot.edit("character"):
         mesh_path = write_mesh(shot.stage, mesh) if mesh else write_character(shot.stage)
+    make_rest_variant(shot.layers["character"], mesh_path)
     count = mesh_point_count(shot.stage, mesh_path)
     names = [s.pose_name for s in samples]
     dup = {n for n in names if names.count(n) > 1}

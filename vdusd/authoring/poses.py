@@ -158,3 +158,45 @@ def read_pose_variants(prim: Usd.Prim, names: list[str] | None = None,
     if out is None:
         out = np.empty((0, count or 0, 3), dtype=np.float32)
     return wanted, out
+
+
+REST_VARIANT = "rest"
+_POSED_ATTRS = (UsdGeom.Tokens.points, UsdGeom.Tokens.normals, UsdGeom.Tokens.extent)
+
+
+def make_rest_variant(layer: Sdf.Layer, mesh_path: str | Sdf.Path,
+                      variant_set: str = DEFAULT_VARIANT_SET, name: str = REST_VARIANT) -> None:
+    """Move the mesh's own ``points``/``normals``/``extent`` opinions in `layer` into variant
+    `name` of `variant_set` and select it.
+
+    A local opinion is stronger than any variant (LIVRPS), so a base mesh whose points are
+    authored directly on the prim would hide every pose variant; with the base pose in a
+    selected ``rest`` variant, switching the selection shows each key pose. Time-sampled points
+    of a bake in a stronger sublayer still win over all variants."""
+    path = Sdf.Path(str(mesh_path))
+    spec = layer.GetPrimAtPath(path)
+    if spec is None:
+        raise VdError("no prim spec for the mesh in this layer", file=layer.identifier,
+                      prim=str(path))
+    if variant_set not in spec.variantSets:
+        Sdf.VariantSetSpec(spec, variant_set)
+    names = spec.variantSetNameList
+    if variant_set not in names.prependedItems and variant_set not in names.explicitItems:
+        names.prependedItems.append(variant_set)
+    vset = spec.variantSets[variant_set]
+    if name in vset.variants:
+        vset.RemoveVariant(vset.variants[name])
+    vspec = Sdf.VariantSpec(vset, name).primSpec
+    for attr_name in _POSED_ATTRS:
+        src = spec.attributes.get(attr_name)
+        if src is None:
+            continue
+        dst = Sdf.AttributeSpec(vspec, attr_name, src.typeName, src.variability)
+        if src.default is not None:
+            dst.default = src.default
+        interp = src.GetInfo("interpolation") if src.HasInfo("interpolation") else None
+        if interp:
+            dst.SetInfo("interpolation", interp)
+        # keep the property on the prim (type, interpolation) but move its value into the variant
+        src.ClearDefaultValue()
+    spec.variantSelections[variant_set] = name

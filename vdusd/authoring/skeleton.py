@@ -34,8 +34,8 @@ from vdusd.errors import VdError
 
 __all__ = [
     "LbsDeformer",
-    "SkinBinding",
     "Skeleton",
+    "SkinBinding",
     "compose_transforms",
     "decompose_transforms",
     "define_skeleton",

@@ -21,7 +21,8 @@ sampling order, the sampling time s.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -70,9 +71,9 @@ class Evaluation:
     center, direction (unit), focal_length, sampling_time: the state as evaluated; distance:
     d = |reference_look_at − C|; look_at: l = C + d v; keys (r,): selected key views, nearest
     first; key_weights (r,): their weights (sum 1); fallback: a documented selection fallback
-    was used; key_blends: per selected key view details; pose_weights (P,) float64: combined
-    weight of every pose (≥ 0, sum 1); points (N, 3) float32: the blended pose (None from
-    `Evaluator.weights_only`).
+    was used; pose_weights (P,) float64: combined weight of every pose (≥ 0, sum 1); points
+    (N, 3) float32: the blended pose (None from `Evaluator.weights_only`); key_blends: per
+    selected key view details (KeyViewBlend, built on first access).
     """
 
     center: np.ndarray
@@ -84,9 +85,38 @@ class Evaluation:
     keys: np.ndarray
     key_weights: np.ndarray
     fallback: bool
-    key_blends: tuple[KeyViewBlend, ...]
     pose_weights: np.ndarray
     points: np.ndarray | None
+    _metric_distances: np.ndarray = field(repr=False)
+    _projected: np.ndarray = field(repr=False)
+    _tuples: TupleBlend = field(repr=False)
+    _key_names: tuple[str, ...] = field(repr=False)
+
+    @cached_property
+    def key_blends(self) -> tuple[KeyViewBlend, ...]:
+        """How each selected key view contributes (same order as `keys`)."""
+        tb = self._tuples
+        p = self.pose_weights.shape[0]
+        out = []
+        for q, k in enumerate(self.keys.tolist()):
+            pw = np.bincount(tb.poses[q], weights=tb.weights[q], minlength=p)
+            nzp = np.flatnonzero(pw)
+            out.append(KeyViewBlend(
+                key=k,
+                name=self._key_names[k] if k < len(self._key_names) else "",
+                weight=float(self.key_weights[q]),
+                metric_distance=float(self._metric_distances[q]),
+                projected_distance=float(self._projected[q]),
+                tau=float(tb.tau[q]),
+                times=tb.times[q],
+                gamma=tb.gamma[q],
+                focals=tb.focals[q],
+                beta=tb.beta[q],
+                distances=tb.distances[q],
+                poses=nzp,
+                pose_weights=pw[nzp],
+            ))
+        return tuple(out)
 
 
 def _as_rows(a: object, what: str, frames: int | None = None) -> np.ndarray:
@@ -129,6 +159,8 @@ class Evaluator:
         )
         self.key_look_ats = np.asarray(data.look_ats, dtype=np.float64).reshape(-1, 3)
         self.reference_look_at = np.asarray(data.reference_look_at, dtype=np.float64).reshape(3)
+        # |C - reference look-at| at or below this counts as "camera at the look-at point".
+        self._zero_distance = 1e-12 * max(1.0, float(np.abs(self.reference_look_at).max()))
         self.selector = KeySelector(self.key_directions, self.key_look_ats, s)
         self.tuples = TupleTable.from_data(data)
         self.poses = np.ascontiguousarray(data.poses, dtype=np.float32)
@@ -216,21 +248,35 @@ class Evaluator:
     def _state(
         self, centers: object, directions: object, focals: object, times: object
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Validated (F, 3) centres, (F, 3) unit directions, (F,) focal lengths, (F,) sampling
+        times and (F,) current distances d = |reference_look_at − C|."""
         c = _as_rows(centers, "camera centre")
         f = c.shape[0]
         v = _as_rows(directions, "view direction", f)
         fl = _as_scalars(focals, "focal length", f)
         t = _as_scalars(times, "sampling time", f)
+        n = np.sqrt(np.einsum("fc,fc->f", v, v))
+        delta = self.reference_look_at - c
+        d = np.sqrt(np.einsum("fc,fc->f", delta, delta))
+        scale = self._zero_distance
+        if not (np.isfinite(c).all() and (n > 1e-12).all() and np.isfinite(n).all()
+                and (fl > 0.0).all() and np.isfinite(fl).all() and np.isfinite(t).all()
+                and (d > scale).all()):
+            self._raise_bad_state(c, n, fl, t, d, v)
+        return c, v / n[:, None], fl, t, d
+
+    def _raise_bad_state(
+        self, c: np.ndarray, n: np.ndarray, fl: np.ndarray, t: np.ndarray, d: np.ndarray,
+        v: np.ndarray,
+    ) -> None:
         bad = ~np.all(np.isfinite(c), axis=1)
         if bad.any():
             i = _first_bad(bad)
             raise VdError(f"frame {i}: camera centre {c[i].tolist()} is not finite")
-        n = np.linalg.norm(v, axis=1)
-        bad = ~np.isfinite(n) | (n < 1e-12)
+        bad = ~np.isfinite(n) | (n <= 1e-12)
         if bad.any():
             i = _first_bad(bad)
             raise VdError(f"frame {i}: view direction {v[i].tolist()} is not a non-zero vector")
-        v = v / n[:, None]
         bad = ~np.isfinite(fl) | (fl <= 0.0)
         if bad.any():
             i = _first_bad(bad)
@@ -239,15 +285,9 @@ class Evaluator:
         if bad.any():
             i = _first_bad(bad)
             raise VdError(f"frame {i}: sampling time {t[i]} is not finite")
-        d = np.linalg.norm(self.reference_look_at[None, :] - c, axis=1)
-        scale = max(1.0, float(np.abs(self.reference_look_at).max()))
-        bad = d <= 1e-12 * scale
-        if bad.any():
-            i = _first_bad(bad)
-            raise VdError(f"frame {i}: camera at the look-at point "
-                          f"{self.reference_look_at.tolist()} (distance 0): no view direction "
-                          "to the character")
-        return c, v, fl, t, d
+        i = _first_bad(~(d > self._zero_distance))
+        raise VdError(f"frame {i}: camera at the look-at point {self.reference_look_at.tolist()} "
+                      f"(distance {d[i]:g}): no view direction to the character")
 
     def _weights(
         self, c: np.ndarray, v: np.ndarray, fl: np.ndarray, t: np.ndarray
@@ -300,28 +340,7 @@ class Evaluator:
             raise VdError(f"camera centre has shape {np.shape(center)}, expected (3,)")
         sel, x, tb, used, dense = self._weights(c, v, fl, t)
         pose_w = dense[0]
-        slots = np.nonzero(used[0])[0]
-        names = self.data.key_names
-        blends = []
-        for q, slot in enumerate(slots):
-            k = int(sel.keys[0, slot])
-            pw = np.bincount(tb.poses[q], weights=tb.weights[q], minlength=self.num_poses)
-            nzp = np.flatnonzero(pw)
-            blends.append(KeyViewBlend(
-                key=k,
-                name=names[k] if k < len(names) else "",
-                weight=float(sel.weights[0, slot]),
-                metric_distance=float(sel.distances[0, slot]),
-                projected_distance=float(x[0, slot]),
-                tau=float(tb.tau[q]),
-                times=tb.times[q],
-                gamma=tb.gamma[q],
-                focals=tb.focals[q],
-                beta=tb.beta[q],
-                distances=tb.distances[q],
-                poses=nzp,
-                pose_weights=pw[nzp],
-            ))
+        slots = used[0]
         return Evaluation(
             center=c[0],
             direction=v[0],
@@ -332,9 +351,12 @@ class Evaluator:
             keys=sel.keys[0, slots],
             key_weights=sel.weights[0, slots],
             fallback=bool(sel.fallback[0]),
-            key_blends=tuple(blends),
             pose_weights=pose_w,
             points=self.blend(pose_w) if with_points else None,
+            _metric_distances=sel.distances[0, slots],
+            _projected=x[0, slots],
+            _tuples=tb,
+            _key_names=tuple(self.data.key_names),
         )
 
     def evaluate(

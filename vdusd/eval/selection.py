@@ -63,13 +63,23 @@ def unit_vectors(v: np.ndarray) -> np.ndarray:
     return v / np.where(n > 0.0, n, 1.0)
 
 
+def _cross_matrix(key_directions: np.ndarray) -> np.ndarray:
+    """(3, 3K) matrix M with (a @ M).reshape(K, 3)[k] = a × b_k for every row vector a."""
+    b = np.asarray(key_directions, dtype=np.float64).reshape(-1, 3)
+    return np.cross(np.eye(3)[:, None, :], b[None, :, :]).reshape(3, -1)
+
+
+def _geodesic(a: np.ndarray, b: np.ndarray, cross_m: np.ndarray) -> np.ndarray:
+    cross = (a @ cross_m).reshape(a.shape[0], b.shape[0], 3)
+    return np.arctan2(np.sqrt(np.einsum("fkc,fkc->fk", cross, cross)), a @ b.T)
+
+
 def geodesic_distance(directions: np.ndarray, key_directions: np.ndarray) -> np.ndarray:
     """Great-circle angle (radians, in [0, π]) between each unit direction (F, 3) and each unit
     key direction (K, 3): (F, K), computed as atan2(|a × b|, a · b)."""
     a = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     b = np.asarray(key_directions, dtype=np.float64).reshape(-1, 3)
-    cross = np.linalg.norm(np.cross(a[:, None, :], b[None, :, :]), axis=-1)
-    return np.arctan2(cross, a @ b.T)
+    return _geodesic(a, b, _cross_matrix(b))
 
 
 def chordal_distance(directions: np.ndarray, key_directions: np.ndarray) -> np.ndarray:
@@ -208,7 +218,7 @@ def _nearest(
     f, k = dist.shape
     width = min(r, k)
     order = np.argsort(dist, axis=1, kind="stable")
-    sorted_d = np.take_along_axis(dist, order, axis=1)
+    sorted_d = dist[np.arange(f)[:, None], order]
     keys = order[:, :width].astype(np.int64)
     dsel = sorted_d[:, :width]
     beyond = sorted_d[:, width] if k > width else np.full(f, np.inf)
@@ -248,6 +258,7 @@ class KeySelector:
         self.key_directions = unit_vectors(key_directions)
         self.key_look_ats = np.asarray(key_look_ats, dtype=np.float64).reshape(-1, 3)
         self.settings = settings
+        self._cross = _cross_matrix(self.key_directions)
         self.triangulation = (
             SphericalTriangulation(self.key_directions)
             if settings.selection == "barycentric"
@@ -265,6 +276,8 @@ class KeySelector:
     def distances(self, centers: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """(F, K) metric distances from F camera states (centres (F, 3), unit directions (F, 3))
         to every key view."""
+        if self.settings.metric == "geodesic":  # hot path: precomputed cross-product matrix
+            return _geodesic(directions, self.key_directions, self._cross)
         return metric_distances(
             self.settings.metric, centers, directions, self.key_directions, self.key_look_ats
         )
@@ -296,12 +309,14 @@ class KeySelector:
         tri_keys, tri_w, found = self.triangulation.locate(directions)
         if found.any():
             rows = np.nonzero(found)[0]
+            col = rows[:, None]
             tk = tri_keys[rows]
-            td = np.take_along_axis(dist[rows], tk, axis=1)
+            td = dist[col, tk]
             order = np.argsort(td, axis=1, kind="stable")  # nearest first
-            keys[rows] = np.take_along_axis(tk, order, axis=1)
-            w[rows] = np.take_along_axis(tri_w[rows], order, axis=1)
-            dsel[rows] = np.take_along_axis(td, order, axis=1)
+            local = np.arange(rows.size)[:, None]
+            keys[rows] = tk[local, order]
+            w[rows] = tri_w[rows][local, order]
+            dsel[rows] = td[local, order]
         # Within epsilon of a key view: that key view alone (exact key pose).
         nearest = np.argmin(dist, axis=1)
         near_d = dist[np.arange(f), nearest]

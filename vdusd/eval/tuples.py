@@ -76,27 +76,39 @@ class SortedSegments:
         self.start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
         seg = np.repeat(np.arange(len(arrays), dtype=np.float64), counts)
         self._keys = seg + 1j * self.values
+        # Per segment: the largest valid lower index and whether a pair exists (n >= 2).
+        self._lo_max = self.start + np.maximum(counts - 2, 0)
+        self._step = (counts >= 2).astype(np.int64)
+        self._all_single = bool(np.all(counts == 1))
+        # Per entry: 1 / (next value - value) inside the segment, 0 for a segment's last entry.
+        nxt = np.append(self.values[1:], np.inf)
+        last = np.zeros(self.values.size, dtype=bool)
+        last[self.start + counts - 1] = True
+        self._inv_span = np.where(last, 0.0, 1.0 / np.where(last, 1.0, nxt - self.values))
 
-    def bracket(
-        self, segments: np.ndarray, x: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For each query (segment id, value x) the global indices (lo, hi) of the bracketing
-        entries v_lo ≤ x < v_hi of that segment and frac = (x − v_lo)/(v_hi − v_lo) clamped to
-        [0, 1] (eq. 2.2). A singleton segment gives lo = hi, frac = 0."""
-        segments = np.asarray(segments, dtype=np.int64)
-        x = np.asarray(x, dtype=np.float64)
+    def bracket(self, segments: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each query (segment id, value x): the global indices (Q, 2) of the bracketing
+        entries v_lo ≤ x < v_hi of that segment and their weights (Q, 2) = (1 − frac, frac),
+        frac = (x − v_lo)/(v_hi − v_lo) clamped to [0, 1] (eq. 2.2–2.3) and snapped to 0 or 1
+        within 1e-12. A singleton segment gives lo = hi with weights (1, 0)."""
+        if self._all_single:  # every segment holds one value: nothing to search
+            lo = self.start[segments]
+            return np.stack([lo, lo], axis=1), np.broadcast_to(_PAIR_BASE, (lo.size, 2))
+        j = np.searchsorted(self._keys, segments + 1j * x, side="right")  # global: #keys <= q
         start = self.start[segments]
-        n = self.count[segments]
-        j = np.searchsorted(self._keys, segments + 1j * x, side="right") - start  # #values <= x
-        i0 = np.clip(j - 1, 0, np.maximum(n - 2, 0))
-        i1 = np.minimum(i0 + 1, n - 1)
-        lo, hi = start + i0, start + i1
-        v0, v1 = self.values[lo], self.values[hi]
-        span = v1 - v0
-        frac = np.where(span > 0.0, (x - v0) / np.where(span > 0.0, span, 1.0), 0.0)
-        frac = np.clip(frac, 0.0, 1.0)
-        frac = np.where(frac < _SNAP, 0.0, np.where(frac > 1.0 - _SNAP, 1.0, frac))
-        return lo, hi, frac
+        lo = np.minimum(np.maximum(j - 1, start), self._lo_max[segments])
+        frac = (x - self.values[lo]) * self._inv_span[lo]
+        frac = np.minimum(np.maximum(frac, 0.0), 1.0)
+        near = np.rint(frac)
+        frac = np.where(np.abs(frac - near) < _SNAP, near, frac)
+        idx = lo[:, None] + _PAIR * self._step[segments][:, None]
+        w = frac[:, None] * _PAIR_SIGN + _PAIR_BASE
+        return idx, w
+
+
+_PAIR = np.array([0, 1], dtype=np.int64)
+_PAIR_SIGN = np.array([-1.0, 1.0])
+_PAIR_BASE = np.array([1.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -209,35 +221,28 @@ class TupleTable:
         """
         keys = np.asarray(keys, dtype=np.int64).ravel()
         q = keys.size
-        x = np.broadcast_to(np.asarray(distance, dtype=np.float64), (q,))
-        f = np.broadcast_to(np.asarray(focal_length, dtype=np.float64), (q,))
-        s = np.broadcast_to(np.asarray(sampling_time, dtype=np.float64), (q,))
-        if not self.use_sampling_order:
+        x = np.asarray(distance, dtype=np.float64).ravel()
+        f = np.asarray(focal_length, dtype=np.float64).ravel()
+        if self.use_sampling_order:
+            s = np.asarray(sampling_time, dtype=np.float64).ravel()
+        else:
             s = np.zeros(q)
-        t_lo, t_hi, tau = self.time_levels.bracket(keys, s)
-        t_idx = np.stack([t_lo, t_hi], axis=1)  # (Q, 2)
-        w_t = np.stack([1.0 - tau, tau], axis=1)
-        f_lo, f_hi, gam = self.focal_levels.bracket(
-            self._time_child[t_idx].ravel(), np.repeat(f, 2)
-        )
-        f_idx = np.stack([f_lo, f_hi], axis=1).reshape(q, 2, 2)
-        gamma = gam.reshape(q, 2)
-        w_f = np.stack([1.0 - gamma, gamma], axis=-1)  # (Q, 2, 2)
-        d_lo, d_hi, bet = self.distance_levels.bracket(
+        t_idx, w_t = self.time_levels.bracket(keys, s)  # (Q, 2)
+        f_idx, w_f = self.focal_levels.bracket(self._time_child[t_idx].ravel(), np.repeat(f, 2))
+        d_idx, w_d = self.distance_levels.bracket(
             self._focal_child[f_idx].ravel(), np.repeat(x, 4)
         )
-        d_idx = np.stack([d_lo, d_hi], axis=1).reshape(q, 2, 2, 2)
-        beta = bet.reshape(q, 2, 2)
-        w_d = np.stack([1.0 - beta, beta], axis=-1)  # (Q, 2, 2, 2)
+        f_idx, w_f = f_idx.reshape(q, 2, 2), w_f.reshape(q, 2, 2)
+        d_idx, w_d = d_idx.reshape(q, 2, 2, 2), w_d.reshape(q, 2, 2, 2)
         w = w_t[:, :, None, None] * w_f[:, :, :, None] * w_d
         poses = self.group_poses[d_idx]  # (Q, 2, 2, 2, G)
         weights = w[..., None] * self.group_weights[d_idx]
         return TupleBlend(
-            tau=tau,
+            tau=w_t[:, 1],
             times=self.time_levels.values[t_idx],
-            gamma=gamma,
+            gamma=w_f[:, :, 1],
             focals=self.focal_levels.values[f_idx],
-            beta=beta,
+            beta=w_d[:, :, :, 1],
             distances=self.distance_levels.values[d_idx],
             poses=poses.reshape(q, -1),
             weights=weights.reshape(q, -1),

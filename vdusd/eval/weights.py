@@ -56,36 +56,37 @@ def inverse_distance_weights(
     are all zero).
     """
     d = np.asarray(distances, dtype=np.float64)
-    if valid is None:
-        valid = np.ones(d.shape, dtype=bool)
-    else:
-        valid = np.asarray(valid, dtype=bool)
+    if d.ndim == 1:
+        return inverse_distance_weights(
+            d[None, :], alpha, epsilon, np.asarray(cutoff, dtype=np.float64).reshape(1),
+            None if valid is None else np.asarray(valid, dtype=bool)[None, :],
+        )[0]
+    lead = d.shape[:-1]
+    d = d.reshape(-1, d.shape[-1])
+    rows = np.arange(d.shape[0])
+    masked = d if valid is None else np.where(np.asarray(valid, dtype=bool).reshape(d.shape),
+                                              d, np.inf)
+    cut = np.broadcast_to(np.asarray(cutoff, dtype=np.float64), lead).reshape(-1, 1)
     eps = max(float(epsilon), 0.0)
-    cut = np.broadcast_to(np.asarray(cutoff, dtype=np.float64), d.shape[:-1])[..., None]
 
-    # Nearest valid entry per row (used for the epsilon rule and the degenerate rows).
-    masked = np.where(valid, d, np.inf)
-    nearest = np.argmin(masked, axis=-1)[..., None]
-    nearest_d = np.take_along_axis(masked, nearest, axis=-1)
-    one_hot = np.zeros(d.shape, dtype=np.float64)
-    np.put_along_axis(one_hot, nearest, 1.0, axis=-1)
-    has_valid = np.isfinite(nearest_d)
-    one_hot *= has_valid
-
-    # d <= 0 can only be reached when epsilon <= 0: treat it as exact too, never 1/0.
+    nearest = np.argmin(masked, axis=-1)  # nearest valid entry per row
+    nearest_d = masked[rows, nearest]
+    has_valid = nearest_d < np.inf
+    # d == 0 can only pass the epsilon test when epsilon == 0: it is exact too, never 1/0.
     exact = has_valid & ((nearest_d < eps) | (nearest_d <= 0.0))
 
-    # Scale by the nearest distance s (a common factor s^alpha cancels in the normalisation):
+    # Scale by the nearest distance s (the common factor s^alpha cancels in the normalisation):
     # (s/d)^alpha - (s/d_c)^alpha lies in [0, 1], so nothing overflows for any alpha.
     a = float(alpha)
-    s = np.where(exact | ~has_valid, 1.0, nearest_d)
-    ratio = np.where(valid & (d > 0.0), s / np.where(d > 0.0, d, 1.0), 0.0)
-    cut_ratio = np.where(np.isinf(cut), 0.0, s / np.where(cut > 0.0, cut, np.inf))
-    cut_ratio = np.where(cut > 0.0, cut_ratio, np.inf)
-    with np.errstate(over="ignore", invalid="ignore"):
-        raw = ratio**a - cut_ratio**a
-    raw = np.where(valid & np.isfinite(raw) & (raw > 0.0), raw, 0.0)
-    total = raw.sum(axis=-1, keepdims=True)
-    ok = total > 0.0
-    w = np.where(ok, raw / np.where(ok, total, 1.0), one_hot)
-    return np.where(exact, one_hot, w)
+    scale = np.where(exact | ~has_valid, 1.0, nearest_d)[:, None]
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        raw = (scale / masked) ** a - (scale / cut) ** a
+    raw = np.where(raw > 0.0, raw, 0.0)  # also removes NaN of the exact rows
+    total = raw.sum(axis=-1)
+    ok = (total > 0.0) & ~exact
+    w = raw / np.where(ok, total, 1.0)[:, None]
+    one_hot = ~ok & has_valid
+    if not ok.all():
+        w[~ok] = 0.0
+        w[one_hot, nearest[one_hot]] = 1.0
+    return w.reshape(*lead, d.shape[-1])

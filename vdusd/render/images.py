@@ -32,7 +32,7 @@ def write_image(path: str | os.PathLike[str], pixels: np.ndarray) -> Path:
     """Write `pixels` to `path` (format from the extension: .png, .exr, .jpg, .tif) through a
     temporary file renamed into place. Returns the absolute path. Raises VdError when the
     extension is unknown or OpenImageIO fails."""
-    import OpenImageIO as oiio
+    import OpenImageIO as oiio  # noqa: N813
 
     out = Path(path)
     ext = out.suffix.lower()
@@ -73,7 +73,7 @@ def write_image(path: str | os.PathLike[str], pixels: np.ndarray) -> Path:
 def read_image(path: str | os.PathLike[str], *, dtype: str = "uint8") -> np.ndarray:
     """Read an image as an (H, W, C) array: uint8 (`dtype="uint8"`) or float32 in [0, 1]
     (`dtype="float"`). Raises VdError when the file cannot be read."""
-    import OpenImageIO as oiio
+    import OpenImageIO as oiio  # noqa: N813
 
     p = str(path)
     if not os.path.isfile(p):

@@ -1,0 +1,623 @@
+"""Recover the camera of a sketch from 2D↔3D point correspondences (book §3.4, appendix A).
+
+Estimators (all followed by a nonlinear refinement of the reprojection error with
+``scipy.optimize.least_squares``, starting from the linear solution):
+
+=====================  ====  =====  ==================================================
+model                  DOF   min n  linear solution
+=====================  ====  =====  ==================================================
+projective             11    6      normalised DLT (Algorithm A.1)
+affine                 8     4      Gold Standard affine camera (Algorithm A.2)
+weak-perspective       7     4      Gold Standard, rows made orthogonal (eq. A.7)
+scaled-orthographic    6     3      Gold Standard, rows orthogonal with equal norms
+                                    (eq. A.6); 3 points / coplanar: closed form
+orthographic           5     3      as scaled-orthographic with the known scale
+                                    (pixels per frame unit, eq. A.5 in pixels)
+=====================  ====  =====  ==================================================
+
+The refinement keeps every model's constraints exact by its parameterisation: the projective
+camera as K (fx, fy, skew, cx, cy), rotation vector and translation; the affine camera as its
+8 free entries; weak-perspective, scaled-orthographic and orthographic cameras as axis scales
+(two, one, none), a rotation vector and the two pixel offsets.
+
+Robustness (§3.4): nearly coplanar 3D points produce a warning (the solution is then unique
+only up to a flip about the plane) and both flips are refined, the better kept; a projective
+camera that ends up with points behind it is replaced by its reflection through the points'
+plane and refined again (if no camera in front fits, VdError); too few points raise a VdError
+naming the minimum; optional RANSAC rejects mis-clicked points and reports them.
+
+All 3D points are in the view space frame (frame units); pixels have their origin at the
+top-left corner, y down (see vdusd.cameras).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from vdusd import cameras
+from vdusd.errors import VdError
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """A camera model: CLI name, vd:projection token, degrees of freedom, minimum points."""
+
+    name: str
+    token: str
+    dof: int
+    min_points: int
+
+
+MODELS: dict[str, CameraModel] = {
+    m.name: m for m in (
+        CameraModel("projective", "perspective", 11, 6),
+        CameraModel("affine", "affine", 8, 4),
+        CameraModel("weak-perspective", "weakPerspective", 7, 4),
+        CameraModel("scaled-orthographic", "scaledOrthographic", 6, 3),
+        CameraModel("orthographic", "orthographic", 5, 3),
+    )
+}
+_ALIASES = {"perspective": "projective", "weakPerspective": "weak-perspective",
+            "scaledOrthographic": "scaled-orthographic"}
+
+#: Thickness ratio σ3/σ1 of the centred 3D points below which they count as nearly coplanar.
+COPLANAR_WARNING_RATIO = 0.05
+#: Below this σ3/σ1 the points are coplanar: projective and affine cameras are undetermined.
+COPLANAR_ERROR_RATIO = 1e-7
+
+
+def get_model(name: str) -> CameraModel:
+    """The CameraModel of a name (CLI spelling or vd:projection token); VdError if unknown."""
+    key = _ALIASES.get(name, name)
+    if key not in MODELS:
+        raise VdError(f"unknown camera model {name!r}; expected one of {', '.join(MODELS)}")
+    return MODELS[key]
+
+
+class DegenerateError(ValueError):
+    """The correspondences do not determine a camera of the model (e.g. coplanar points for the
+    DLT); raised by the linear estimators."""
+
+
+# --------------------------------------------------------------------------------------------
+# Normalisation (Algorithms A.1 / A.2, steps 2-3)
+# --------------------------------------------------------------------------------------------
+
+def normalizing_similarity(points: np.ndarray) -> np.ndarray:
+    """Similarity (d+1)×(d+1) moving the centroid of ``points`` (n, d) to the origin and
+    scaling their mean distance from it to sqrt(d)."""
+    points = np.asarray(points, dtype=np.float64)
+    d = points.shape[1]
+    c = points.mean(axis=0)
+    mean_dist = float(np.mean(np.linalg.norm(points - c, axis=1)))
+    if mean_dist <= 0:
+        raise DegenerateError("all points coincide")
+    s = math.sqrt(d) / mean_dist
+    T = np.eye(d + 1)
+    T[:d, :d] *= s
+    T[:d, d] = -s * c
+    return T
+
+
+def _apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    d = points.shape[1]
+    return points @ T[:d, :d].T + T[:d, d]
+
+
+# --------------------------------------------------------------------------------------------
+# Linear estimators
+# --------------------------------------------------------------------------------------------
+
+def dlt(X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Normalised DLT (Algorithm A.1): the 3×4 P minimising the algebraic error ‖Ap‖, ‖p‖ = 1,
+    in normalised coordinates, for n ≥ 6 frame points X (n, 3) and pixels x (n, 2).
+
+    Raises DegenerateError when the solution is not unique (coplanar or too few points)."""
+    X = np.asarray(X, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    n = len(X)
+    if n < 6:
+        raise DegenerateError(f"the DLT needs at least 6 points, got {n}")
+    S = normalizing_similarity(X)
+    T = normalizing_similarity(x)
+    Xh = np.hstack([_apply(S, X), np.ones((n, 1))])
+    xn = _apply(T, x)
+    A = np.zeros((2 * n, 12))
+    A[0::2, 4:8] = -Xh
+    A[0::2, 8:12] = xn[:, 1:2] * Xh
+    A[1::2, 0:4] = Xh
+    A[1::2, 8:12] = -xn[:, 0:1] * Xh
+    _, sv, vt = np.linalg.svd(A)
+    if n > 6 and sv[-2] <= 1e-9 * sv[0]:
+        raise DegenerateError("the DLT solution is not unique (coplanar or collinear points)")
+    P = np.linalg.inv(T) @ vt[-1].reshape(3, 4) @ S
+    return cameras.normalize_matrix(P) if not cameras.is_affine(P) else P
+
+
+def gold_standard_affine(X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Gold Standard affine camera (Algorithm A.2): the 3×4 P_A with last row (0, 0, 0, 1)
+    minimising the geometric (pixel) error, for n ≥ 4 non-coplanar points.
+
+    Raises DegenerateError for coplanar points (P_A is then not unique)."""
+    X = np.asarray(X, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    n = len(X)
+    if n < 4:
+        raise DegenerateError(f"the affine camera needs at least 4 points, got {n}")
+    S = normalizing_similarity(X)
+    T = normalizing_similarity(x)
+    A = np.hstack([_apply(S, X), np.ones((n, 1))])
+    sv = np.linalg.svd(A, compute_uv=False)
+    if sv[-1] <= 1e-9 * sv[0]:
+        raise DegenerateError("the affine camera is not unique (coplanar points)")
+    p8, *_ = np.linalg.lstsq(A, _apply(T, x), rcond=None)  # (4, 2): both rows at once
+    Pn = np.vstack([p8.T, [0.0, 0.0, 0.0, 1.0]])
+    P = np.linalg.inv(T) @ Pn @ S
+    P[2] = (0.0, 0.0, 0.0, 1.0)
+    return P
+
+
+def _polar_rows(M2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest 2×3 matrix with orthonormal rows to M2 (polar factor) and M2's singular values."""
+    U, s, Vt = np.linalg.svd(M2, full_matrices=False)
+    return U @ Vt, s
+
+
+def _constrained_from_M2(M2: np.ndarray, t: np.ndarray, model: CameraModel,
+                         scale: float | None) -> np.ndarray:
+    """Affine-family camera of ``model`` nearest (linear, closed form) to the affine 2×3 block
+    M2, with pixel offset t (2,)."""
+    if model.name == "affine":
+        return np.vstack([np.hstack([M2, t[:, None]]), [0.0, 0.0, 0.0, 1.0]])
+    if model.name == "weak-perspective":
+        norms = np.linalg.norm(M2, axis=1)
+        R2, _ = _polar_rows(M2 / norms[:, None])
+        k = np.einsum("ij,ij->i", M2, R2)
+    else:
+        R2, s = _polar_rows(M2)
+        k = np.full(2, float(s.mean()) if scale is None else float(scale))
+    return np.vstack([np.hstack([k[:, None] * R2, t[:, None]]), [0.0, 0.0, 0.0, 1.0]])
+
+
+def _plane_frame(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroid, singular values and right singular vectors (rows) of the centred points."""
+    c = X.mean(axis=0)
+    _, s, vt = np.linalg.svd(X - c, full_matrices=False)
+    if len(s) < 3:
+        s = np.concatenate([s, np.zeros(3 - len(s))])
+        vt = np.vstack([vt, np.cross(vt[0], vt[1])]) if len(vt) == 2 else vt
+    return c, s, vt
+
+
+def _three_point_scaled_orthographic(X: np.ndarray, x: np.ndarray) -> list[np.ndarray]:
+    """Both scaled-orthographic cameras (a Necker pair) fitting the best plane of X: the
+    in-plane affine map is fitted by least squares and the out-of-plane components of the two
+    rows solved in closed form for orthogonal rows of equal norm (Huttenlocher & Ullman)."""
+    c, _, vt = _plane_frame(X)
+    e = vt[:2]  # in-plane basis (2, 3)
+    nrm = np.cross(vt[0], vt[1])
+    Q = (X - c) @ e.T
+    xc = x.mean(axis=0)
+    A, *_ = np.linalg.lstsq(Q, x - xc, rcond=None)  # (2, 2): x - xc = Q @ A
+    M0 = A.T @ e  # (2, 3), rows in the plane
+    a11, a22, c12 = M0[0] @ M0[0], M0[1] @ M0[1], M0[0] @ M0[1]
+    z = np.sqrt(complex(a22 - a11, -2.0 * c12))
+    out = []
+    for sign in (1.0, -1.0):
+        alpha = sign * np.array([z.real, z.imag])
+        M2 = M0 + alpha[:, None] * nrm[None, :]
+        t = xc - M2 @ c
+        out.append(np.vstack([np.hstack([M2, t[:, None]]), [0.0, 0.0, 0.0, 1.0]]))
+    return out
+
+
+def reflection_through_plane(X: np.ndarray) -> np.ndarray:
+    """4×4 (column-vector) reflection of space through the least-squares plane of X (n, 3)."""
+    c, _, vt = _plane_frame(np.asarray(X, dtype=np.float64))
+    nrm = vt[2]
+    S = np.eye(4)
+    S[:3, :3] -= 2.0 * np.outer(nrm, nrm)
+    S[:3, 3] = 2.0 * (c @ nrm) * nrm
+    return S
+
+
+def linear_candidates(X: np.ndarray, x: np.ndarray, model: CameraModel,
+                      scale: float | None = None, *, planar: bool | None = None
+                      ) -> list[np.ndarray]:
+    """Linear camera estimates of ``model`` (one, or the two flips for nearly coplanar points).
+
+    ``scale`` is the orthographic model's fixed pixels per frame unit. Raises DegenerateError
+    when the points cannot determine the model."""
+    X = np.asarray(X, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    _, sv, _ = _plane_frame(X)
+    if sv[1] <= 1e-9 * sv[0]:
+        raise DegenerateError("the 3D points are collinear")
+    ratio = sv[2] / sv[0]
+    if planar is None:
+        planar = ratio < COPLANAR_WARNING_RATIO
+    if model.name == "projective":
+        P = dlt(X, x)
+        if planar:
+            return [P, cameras.normalize_matrix(P @ reflection_through_plane(X))]
+        return [P]
+    if model.name == "affine":
+        P = gold_standard_affine(X, x)
+        if planar:
+            return [P, P @ reflection_through_plane(X)]
+        return [P]
+    cands: list[np.ndarray] = []
+    if len(X) >= 4 and ratio > COPLANAR_ERROR_RATIO:
+        A = gold_standard_affine(X, x)
+        P = _constrained_from_M2(A[:2, :3], A[:2, 3], model, scale)
+        cands.append(P)
+        if planar:
+            cands.append(P @ reflection_through_plane(X))
+    if not cands or planar:
+        for P in _three_point_scaled_orthographic(X, x):
+            cands.append(_constrained_from_M2(P[:2, :3], P[:2, 3], model, scale))
+    return cands
+
+
+# --------------------------------------------------------------------------------------------
+# Nonlinear refinement
+# --------------------------------------------------------------------------------------------
+
+def _rotation_from(M2: np.ndarray) -> np.ndarray:
+    R2, _ = _polar_rows(M2)
+    return np.vstack([R2, np.cross(R2[0], R2[1])])
+
+
+def _pack(P: np.ndarray, model: CameraModel, scale: float | None
+          ) -> tuple[np.ndarray, object]:
+    """Parameter vector of P for ``model`` and a function params -> P (constraints exact)."""
+    if model.name == "projective":
+        d = cameras.decompose(P)
+        R0 = d.R
+        K = d.K
+        theta = np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2], 0, 0, 0, *d.t])
+
+        def build(th):
+            K = np.array([[th[0], th[2], th[3]], [0.0, th[1], th[4]], [0.0, 0.0, 1.0]])
+            R = Rotation.from_rotvec(th[5:8]).as_matrix() @ R0
+            return cameras.compose(K, R, th[8:11])
+        return theta, build
+    A = P / P[2, 3]
+    if model.name == "affine":
+        def build(th):
+            return np.vstack([th.reshape(2, 4), [0.0, 0.0, 0.0, 1.0]])
+        return A[:2].reshape(-1).copy(), build
+    R0 = _rotation_from(A[:2, :3])
+    k = np.einsum("ij,ij->i", A[:2, :3], R0[:2])
+    t = A[:2, 3]
+
+    def assemble(kx, ky, w, tx, ty):
+        R = Rotation.from_rotvec(w).as_matrix() @ R0
+        return np.array([[*(kx * R[0]), tx], [*(ky * R[1]), ty], [0.0, 0.0, 0.0, 1.0]])
+
+    if model.name == "weak-perspective":
+        return (np.array([k[0], k[1], 0, 0, 0, t[0], t[1]]),
+                lambda th: assemble(th[0], th[1], th[2:5], th[5], th[6]))
+    if model.name == "scaled-orthographic":
+        return (np.array([k.mean(), 0, 0, 0, t[0], t[1]]),
+                lambda th: assemble(th[0], th[0], th[1:4], th[4], th[5]))
+    s = float(scale)
+    return (np.array([0, 0, 0, t[0], t[1]], dtype=float),
+            lambda th: assemble(s, s, th[0:3], th[3], th[4]))
+
+
+def reprojection_residuals(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Per-point reprojection error in pixels, (n,)."""
+    return np.linalg.norm(cameras.project(P, X) - x, axis=1)
+
+
+def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | str,
+           scale: float | None = None, *, max_nfev: int | None = None) -> np.ndarray:
+    """The camera of ``model`` minimising the sum of squared pixel reprojection errors
+    (scipy least_squares, Levenberg–Marquardt when there are at least as many residuals as
+    parameters), started from P0 (which must already satisfy the model's constraints, up to
+    the projection onto them done here)."""
+    model = get_model(model) if isinstance(model, str) else model
+    X = np.asarray(X, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    theta0, build = _pack(np.asarray(P0, dtype=np.float64), model, scale)
+
+    def fun(th):
+        P = build(th)
+        h = X @ P[:, :3].T + P[:, 3]
+        w = h[:, 2:3]
+        w = np.where(np.abs(w) < 1e-300, 1e-300, w)
+        return (h[:, :2] / w - x).ravel()
+
+    method = "lm" if 2 * len(X) >= len(theta0) else "trf"
+    r0 = fun(theta0)
+    if not np.all(np.isfinite(r0)):
+        return build(theta0)
+    res = least_squares(fun, theta0, method=method, x_scale="jac", xtol=1e-14, ftol=1e-14,
+                        gtol=1e-14, max_nfev=max_nfev)
+    P = build(res.x)
+    if float(np.sum(res.fun ** 2)) > float(np.sum(r0 ** 2)):
+        P = build(theta0)
+    return P
+
+
+# --------------------------------------------------------------------------------------------
+# The estimator
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class CameraEstimate:
+    """A recovered camera and what it says (frame units, pixels).
+
+    model:          the CameraModel used.
+    P:              3×4 camera matrix after refinement (canonical scale, see
+                    vdusd.cameras.normalize_matrix).
+    P_linear:       the linear estimate refinement started from.
+    residuals_px:   per-point reprojection error (n,) of every input point.
+    inliers:        boolean mask (n,) of the points used (all unless RANSAC rejected some).
+    rms_px:         root mean square reprojection error over the inliers.
+    decomposition:  vdusd.cameras.CameraDecomposition of P.
+    view_direction: unit v (eq. 3.12), camera centre -> look-at.
+    center:         finite camera centre or None (affine family, centre at infinity).
+    look_at:        eq. 3.13 by the rule of vdusd.cameras.look_at_point.
+    distance:       |C - look_at|, None at infinity.
+    flipped:        the camera is the reflection of the linear solution through the points'
+                    plane (§3.4 fix of a camera behind the points, or the better Necker flip).
+    rejected:       indices of the points RANSAC rejected.
+    warnings:       one-line warnings (coplanarity, flips).
+    """
+
+    model: CameraModel
+    P: np.ndarray
+    P_linear: np.ndarray
+    residuals_px: np.ndarray
+    inliers: np.ndarray
+    rms_px: float
+    decomposition: cameras.CameraDecomposition
+    view_direction: np.ndarray
+    center: np.ndarray | None
+    look_at: np.ndarray
+    distance: float | None
+    flipped: bool = False
+    rejected: list[int] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
+         warnings: list[str], where: str) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Linear candidates -> refined cameras -> the best valid one (P, P_linear, flipped)."""
+    _, sv, _ = _plane_frame(X)
+    ratio = sv[2] / sv[0]
+    if sv[1] <= 1e-9 * sv[0]:
+        raise VdError(f"the {len(X)} 3D points are collinear: no camera is determined; "
+                      "expected points spread over the character", file=where)
+    planar = ratio < COPLANAR_WARNING_RATIO
+    if ratio <= COPLANAR_ERROR_RATIO and model.name in ("projective", "affine"):
+        raise VdError(f"the 3D points are coplanar (thickness ratio {ratio:.2g}): a {model.name} "
+                      "camera is not determined; add points off the plane or use "
+                      "--model scaled-orthographic", file=where)
+    if planar:
+        warnings.append(f"the 3D points are nearly coplanar (thickness ratio {ratio:.3f} < "
+                        f"{COPLANAR_WARNING_RATIO}): the camera is unique only up to a flip "
+                        "about their plane; add points off the plane to be sure")
+    try:
+        cands = linear_candidates(X, x, model, scale, planar=planar)
+    except DegenerateError as exc:
+        raise VdError(f"{exc}: the {model.name} camera is not determined", file=where) from None
+    flips = [False] + [True] * (len(cands) - 1)
+    if model.name == "projective":
+        P0 = cands[0]
+        if np.any(cameras.depths(P0, X) <= 0) and len(cands) == 1:
+            cands.append(cameras.normalize_matrix(P0 @ reflection_through_plane(X)))
+            flips.append(True)
+    results = []
+    for P_lin, flip in zip(cands, flips, strict=True):
+        try:
+            P = refine(P_lin, X, x, model, scale)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        if not np.all(np.isfinite(P)):
+            continue
+        front = model.name != "projective" or bool(np.all(cameras.depths(P, X) > 0))
+        rms = float(np.sqrt(np.mean(reprojection_residuals(P, X, x) ** 2)))
+        results.append((not front, rms, flip, P, P_lin))
+    if not results:
+        raise VdError(f"no {model.name} camera could be fitted to the points", file=where)
+    results.sort(key=lambda r: (r[0], r[1]))
+    behind, rms, flip, P, P_lin = results[0]
+    if behind:
+        raise VdError(f"every {model.name} camera fitting the points has some of them behind "
+                      f"it (best RMS {rms:.3g} px): check the correspondences or add points off "
+                      "the plane of the others", file=where)
+    if model.name == "projective" and flip and not planar:
+        warnings.append("the linear camera was behind the points; its reflection through their "
+                        "plane was used (book 3.4)")
+    return P, P_lin, flip
+
+
+def _ransac(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
+            threshold: float, rng: np.random.Generator, max_iterations: int = 2000,
+            confidence: float = 0.999) -> np.ndarray:
+    """MSAC over minimal samples; returns the inlier mask of the best hypothesis."""
+    n = len(X)
+    s = model.min_points
+    best_mask = None
+    best_score = np.inf
+    needed = max_iterations
+    it = 0
+    thr2 = threshold ** 2
+    while it < min(needed, max_iterations):
+        it += 1
+        idx = rng.choice(n, s, replace=False)
+        try:
+            cands = linear_candidates(X[idx], x[idx], model, scale)
+        except (DegenerateError, np.linalg.LinAlgError, ValueError):
+            continue
+        for P in cands:
+            if not np.all(np.isfinite(P)):
+                continue
+            with np.errstate(all="ignore"):
+                r2 = np.sum((cameras.project(P, X) - x) ** 2, axis=1)
+            r2 = np.where(np.isfinite(r2), r2, np.inf)
+            if model.name == "projective":
+                r2 = np.where(cameras.depths(P, X) > 0, r2, np.inf)
+            score = float(np.sum(np.minimum(r2, thr2)))
+            if score < best_score:
+                best_score = score
+                best_mask = r2 < thr2
+                w = best_mask.mean()
+                if w >= 1.0:
+                    needed = 0
+                elif w > 0:
+                    needed = int(math.ceil(math.log(1 - confidence) / math.log(1 - w ** s)))
+    if best_mask is None:
+        best_mask = np.ones(n, dtype=bool)
+    return best_mask
+
+
+def recover_camera(
+    points3d: np.ndarray,
+    pixels: np.ndarray,
+    model: str | CameraModel = "projective",
+    *,
+    image_size: tuple[int, int] | None = None,
+    scale: float | None = None,
+    ransac: bool = False,
+    ransac_threshold_px: float | None = None,
+    seed: int = 0,
+    source: str | None = None,
+) -> CameraEstimate:
+    """Recover a camera of ``model`` from frame points (n, 3) and their pixels (n, 2).
+
+    image_size:           (W, H); used for the look-at rule of the affine family and the
+                          default RANSAC threshold.
+    scale:                pixels per frame unit, required by the orthographic model.
+    ransac:               reject mis-clicked points by RANSAC (MSAC on minimal samples),
+                          threshold ``ransac_threshold_px`` (default 1% of the image diagonal,
+                          or 10 px without image size), then refit on the inliers.
+    source:               file name for error messages.
+    Raises VdError for too few points (naming the minimum), collinear or (for projective and
+    affine) coplanar points, a missing orthographic scale, or no camera in front."""
+    m = get_model(model) if isinstance(model, str) else model
+    X = np.asarray(points3d, dtype=np.float64)
+    x = np.asarray(pixels, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 3 or x.shape != (len(X), 2):
+        raise VdError(f"expected n 3D points and n pixels, got shapes {X.shape} and {x.shape}",
+                      file=source)
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(x))):
+        raise VdError("points and pixels must be finite numbers", file=source)
+    n = len(X)
+    if n < m.min_points:
+        raise VdError(f"the {m.name} camera needs at least {m.min_points} points, got {n}",
+                      file=source)
+    if m.name == "orthographic":
+        if scale is None or not np.isfinite(scale) or scale <= 0:
+            raise VdError(f"the orthographic camera needs its scale (pixels per unit > 0), got "
+                          f"{scale!r}; set image.pixels_per_unit or use scaled-orthographic",
+                          file=source)
+    warnings: list[str] = []
+    inliers = np.ones(n, dtype=bool)
+    if ransac:
+        if n < m.min_points + 2:
+            raise VdError(f"RANSAC with the {m.name} camera needs at least {m.min_points + 2} "
+                          f"points to reject any, got {n}", file=source)
+        if ransac_threshold_px is None:
+            ransac_threshold_px = (0.01 * float(np.hypot(*image_size)) if image_size is not None
+                                   else 10.0)
+        rng = np.random.default_rng(seed)
+        inliers = _ransac(X, x, m, scale, float(ransac_threshold_px), rng)
+        if inliers.sum() < m.min_points:
+            raise VdError(f"RANSAC kept only {int(inliers.sum())} points within "
+                          f"{ransac_threshold_px:g} px; the {m.name} camera needs "
+                          f"{m.min_points}", file=source)
+        for _ in range(3):  # refit on inliers, re-classify with the refined camera
+            P, P_lin, flipped = _fit(X[inliers], x[inliers], m, scale, [], source)
+            new = reprojection_residuals(P, X, x) < ransac_threshold_px
+            if new.sum() < m.min_points or np.array_equal(new, inliers):
+                break
+            inliers = new
+    P, P_lin, flipped = _fit(X[inliers], x[inliers], m, scale, warnings, source)
+    P = cameras.normalize_matrix(P)
+    res = reprojection_residuals(P, X, x)
+    rms = float(np.sqrt(np.mean(res[inliers] ** 2)))
+    dec = cameras.decompose(P)
+    look, dist = cameras.look_at_point(P, X[inliers], image_size)
+    return CameraEstimate(
+        model=m, P=P, P_linear=P_lin, residuals_px=res, inliers=inliers, rms_px=rms,
+        decomposition=dec, view_direction=dec.view_direction, center=dec.center,
+        look_at=look, distance=dist, flipped=flipped,
+        rejected=[int(i) for i in np.flatnonzero(~inliers)], warnings=warnings)
+
+
+def ml_floor(sigma: float, model: CameraModel | str, n: int) -> float:
+    """Expected RMS reprojection error of the maximum-likelihood estimate under isotropic
+    Gaussian pixel noise σ: σ·sqrt(1 − k/(2n)), k the model's degrees of freedom."""
+    m = get_model(model) if isinstance(model, str) else model
+    return float(sigma * math.sqrt(max(0.0, 1.0 - m.dof / (2.0 * n))))
+
+
+def write_key_view(
+    stage,
+    view_space_path: str,
+    name: str,
+    estimate: CameraEstimate,
+    image_size: tuple[int, int],
+    *,
+    points3d: np.ndarray | None = None,
+    sketch: str | None = None,
+    target: str | None = None,
+    names: Sequence[str] | None = None,
+):
+    """Write the recovered camera as ``<view space>/KeyCameras/<name>`` (a UsdGeomCamera under a
+    UsdGeom.Scope; see vdusd.cameras.define_usd_camera_from_matrix) and a VdKeyView
+    ``<view space>/<name>`` (direction, look-at, P, image size, projection token, sketch) in the
+    stage's edit target. Defines the VdViewSpace prim (with vd:target when ``target`` is given)
+    if it does not exist. Provenance (model, RMS, distance, focal length, rejected points) goes
+    into the key view's customData ``vdusd:cameraRecovery``. Returns (key view prim, camera)."""
+    from pxr import Sdf, UsdGeom
+
+    from vdusd.authoring.viewspace import KEY_CAMERAS, define_key_view
+
+    vs_path = Sdf.Path(str(view_space_path))
+    if not Sdf.Path.IsValidIdentifier(name):
+        raise VdError(f"key view name {name!r} is not a valid prim name",
+                      prim=str(vs_path))
+    vs = stage.GetPrimAtPath(vs_path)
+    if not vs:
+        vs = stage.DefinePrim(vs_path, "VdViewSpace")
+        if target:
+            vs.CreateRelationship("vd:target").SetTargets([Sdf.Path(target)])
+    elif vs.GetTypeName() != "VdViewSpace":
+        raise VdError(f"prim is a {vs.GetTypeName() or 'typeless prim'}, expected a VdViewSpace",
+                      prim=str(vs_path))
+    scope_path = vs_path.AppendChild(KEY_CAMERAS)
+    if not stage.GetPrimAtPath(scope_path):
+        UsdGeom.Scope.Define(stage, scope_path)
+    cam_path = scope_path.AppendChild(name)
+    pts = points3d if points3d is not None else None
+    cam = cameras.define_usd_camera_from_matrix(stage, str(cam_path), estimate.P, image_size,
+                                                estimate.model.token, points=pts)
+    kv = define_key_view(stage, vs_path, name, direction=estimate.view_direction,
+                         look_at=estimate.look_at, camera_path=cam_path,
+                         camera_matrix=estimate.P, image_size=image_size,
+                         projection=estimate.model.token, sketch=sketch)
+    d = estimate.decomposition
+    info = {"model": estimate.model.name, "rmsPx": estimate.rms_px,
+            "flipped": estimate.flipped}
+    if estimate.distance is not None:
+        info["distance"] = float(estimate.distance)
+    if d.focal_px is not None:
+        info["focalPx"] = [float(f) for f in d.focal_px]
+    if d.pixels_per_unit is not None:
+        info["pixelsPerUnit"] = [float(f) for f in d.pixels_per_unit]
+    if estimate.rejected:
+        info["rejected"] = [str(names[i]) if names is not None else str(i)
+                            for i in estimate.rejected]
+    kv.SetCustomDataByKey("vdusd:cameraRecovery", info)
+    return kv, cam

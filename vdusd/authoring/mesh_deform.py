@@ -1,0 +1,423 @@
+"""The view-dependent mesh deformation algorithm (book §3.5.4, Algorithm 3.2, eq. 3.11).
+
+Input: the posed mesh of a key pose, its control lattice (the barycentric embedding of the mesh
+points, :mod:`vdusd.authoring.lattice`), the key camera P (3×4, pixels) and *input points*:
+mesh point indices paired with 2D points of the sketch. Then, repeated until the deformation
+is achieved:
+
+1. each sketch point is back-projected through P as a ray (eq. 3.7);
+2. the point of the ray nearest to its mesh point's current position is its *target*
+   (eq. 3.8, :func:`vdusd.authoring.backproject.nearest_point_on_ray`);
+3. DFFD (:mod:`vdusd.authoring.dffd`) moves the input points to their targets: the minimal-norm
+   least-squares lattice displacement ΔS, and every mesh point follows through its barycentric
+   coordinates. Clamped points are input points whose target is their own position.
+
+With a radius r_max the effect is localised by the radial decay of eq. 3.11: a mesh point
+moves by ``w · (B ΔS)`` with ``w`` the largest decay weight over the moved input points (1 at
+a moved point, 0 beyond r_max from all of them), so points outside every radius stay put.
+
+Frames and units: mesh points, targets, ΔS and r_max are in the frame P maps from (normally
+the mesh's local frame, see :func:`key_camera_matrix`), in its units; pixels have their origin
+at the top-left of the image, x right, y down.
+
+Points file (JSON) pairing mesh points with sketch pixels — :func:`read_points_file`::
+
+    {
+      "version": 1,
+      "image_size": [1280, 720],          # optional: W, H in pixels of the sketch
+      "radius": 0.15,                     # optional: r_max of eq. 3.11, mesh units
+      "pairs": [                          # input points: mesh point index <-> sketch pixel
+        {"point": 1234, "pixel": [612.5, 201.0]},
+        ...
+      ],
+      "clamp": [17, 18, 19]               # optional: mesh points that must not move
+    }
+
+Pixel coordinates are continuous, origin at the top-left corner of the image, x right, y down
+(the centre of the top-left pixel is (0.5, 0.5)). Extra keys are ignored (``"source"`` marks
+pairs proposed by :mod:`vdusd.authoring.silhouette`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from pxr import Gf, Sdf, Usd, UsdGeom
+
+from vdusd.atomic import atomic_output
+from vdusd.authoring.backproject import nearest_point_on_ray
+from vdusd.authoring.dffd import DffdSolution, apply_dffd, radial_decay_weights, solve_dffd
+from vdusd.authoring.lattice import Lattice
+from vdusd.cameras import camera_matrix_from_usd, project
+from vdusd.errors import VdError
+
+__all__ = [
+    "DeformResult",
+    "PointPairs",
+    "key_camera_matrix",
+    "merge_pairs",
+    "read_points_file",
+    "reprojection_rms",
+    "vertex_normals",
+    "view_dependent_deform",
+    "write_points_file",
+]
+
+
+# ----------------------------------------------------------------------------------------------
+# Input points
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PointPairs:
+    """Input points of Algorithm 3.2.
+
+    indices: (m,) int64 mesh point indices; pixels: (m, 2) float64 sketch points (pixels,
+    origin top-left, y down); clamp: (c,) int64 mesh points held in place; image_size: (W, H)
+    of the sketch when known; radius: r_max of eq. 3.11 when given (mesh units); source: (m,)
+    where each pair came from ("manual" or "silhouette")."""
+
+    indices: np.ndarray
+    pixels: np.ndarray
+    clamp: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    image_size: tuple[int, int] | None = None
+    radius: float | None = None
+    source: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        idx = np.asarray(self.indices, dtype=np.int64).reshape(-1)
+        pix = np.asarray(self.pixels, dtype=np.float64).reshape(-1, 2)
+        clamp = np.unique(np.asarray(self.clamp, dtype=np.int64).reshape(-1))
+        if pix.shape[0] != idx.shape[0]:
+            raise VdError(f"{idx.shape[0]} point indices for {pix.shape[0]} pixels")
+        src = tuple(self.source) if self.source else ("manual",) * len(idx)
+        if len(src) != len(idx):
+            raise VdError(f"{len(src)} pair sources for {len(idx)} pairs")
+        object.__setattr__(self, "indices", idx)
+        object.__setattr__(self, "pixels", pix)
+        object.__setattr__(self, "clamp", clamp)
+        object.__setattr__(self, "source", src)
+
+    def __len__(self) -> int:
+        return int(self.indices.shape[0])
+
+    def check(self, num_points: int, *, file: str | None = None) -> None:
+        """Raise VdError (naming `file` and the offending value) unless every index is a point
+        of an N-point mesh, every pixel is finite, no point is paired twice and no clamped
+        point is also paired."""
+        for what, arr in (("pair point", self.indices), ("clamp point", self.clamp)):
+            bad = np.flatnonzero((arr < 0) | (arr >= num_points))
+            if bad.size:
+                raise VdError(f"{what} index {int(arr[bad[0]])} is not a mesh point "
+                              f"(expected 0..{num_points - 1})", file=file)
+        if not np.all(np.isfinite(self.pixels)):
+            i = int(np.flatnonzero(~np.all(np.isfinite(self.pixels), axis=1))[0])
+            raise VdError(f"pair {i} has a non-finite pixel {self.pixels[i].tolist()}", file=file)
+        uniq, counts = np.unique(self.indices, return_counts=True)
+        if np.any(counts > 1):
+            raise VdError(f"mesh point {int(uniq[counts > 1][0])} is paired more than once "
+                          "(expected one sketch point per mesh point)", file=file)
+        both = np.intersect1d(self.indices, self.clamp)
+        if both.size:
+            raise VdError(f"mesh point {int(both[0])} is both paired and clamped", file=file)
+
+
+def _as_int(value, what: str, file: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not float(value).is_integer():
+        raise VdError(f"{what} is {value!r}, expected an integer", file=file)
+    return int(value)
+
+
+def read_points_file(path: str | os.PathLike[str]) -> PointPairs:
+    """Read a points file (format in the module docstring). Raises VdError with the file name
+    and the offending value on malformed JSON or entries."""
+    file = str(path)
+    try:
+        with open(file, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except FileNotFoundError:
+        raise VdError("points file does not exist", file=file) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise VdError(f"cannot read points file: {exc}", file=file) from None
+    except json.JSONDecodeError as exc:
+        raise VdError(f"points file is not valid JSON: {exc.msg} at line {exc.lineno}",
+                      file=file) from None
+    if not isinstance(data, dict):
+        raise VdError("points file must hold a JSON object with a 'pairs' list", file=file)
+    pairs = data.get("pairs", [])
+    if not isinstance(pairs, list):
+        raise VdError("'pairs' must be a list of {\"point\": i, \"pixel\": [x, y]}", file=file)
+    idx, pix, src = [], [], []
+    for n, pair in enumerate(pairs):
+        if not isinstance(pair, dict) or "point" not in pair or "pixel" not in pair:
+            raise VdError(f"pair {n} is {pair!r}, expected {{\"point\": i, \"pixel\": [x, y]}}",
+                          file=file)
+        idx.append(_as_int(pair["point"], f"pair {n} point", file))
+        px = pair["pixel"]
+        if (not isinstance(px, list | tuple) or len(px) != 2
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in px)
+                or not all(math.isfinite(float(v)) for v in px)):
+            raise VdError(f"pair {n} pixel is {px!r}, expected two finite numbers [x, y]",
+                          file=file)
+        pix.append([float(px[0]), float(px[1])])
+        src.append(str(pair.get("source", "manual")))
+    clamp_raw = data.get("clamp", [])
+    if not isinstance(clamp_raw, list):
+        raise VdError(f"'clamp' is {clamp_raw!r}, expected a list of mesh point indices",
+                      file=file)
+    clamp = [_as_int(v, f"clamp entry {n}", file) for n, v in enumerate(clamp_raw)]
+    size = data.get("image_size")
+    image_size = None
+    if size is not None:
+        if (not isinstance(size, list | tuple) or len(size) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0
+                           for v in size)):
+            raise VdError(f"'image_size' is {size!r}, expected [width, height] in pixels",
+                          file=file)
+        image_size = (int(size[0]), int(size[1]))
+    radius = data.get("radius")
+    if radius is not None:
+        if (isinstance(radius, bool) or not isinstance(radius, int | float)
+                or not math.isfinite(radius) or radius <= 0):
+            raise VdError(f"'radius' is {radius!r}, expected a positive number", file=file)
+        radius = float(radius)
+    return PointPairs(np.array(idx, np.int64), np.array(pix, np.float64).reshape(-1, 2),
+                      np.array(clamp, np.int64), image_size, radius, tuple(src))
+
+
+def write_points_file(path: str | os.PathLike[str], pairs: PointPairs) -> Path:
+    """Write `pairs` as a points file (atomically), editable and readable by
+    :func:`read_points_file`."""
+    data: dict = {"version": 1}
+    if pairs.image_size is not None:
+        data["image_size"] = [int(pairs.image_size[0]), int(pairs.image_size[1])]
+    if pairs.radius is not None:
+        data["radius"] = float(pairs.radius)
+    data["pairs"] = [{"point": int(i), "pixel": [round(float(x), 4), round(float(y), 4)],
+                      "source": s}
+                     for i, (x, y), s in zip(pairs.indices, pairs.pixels, pairs.source,
+                                             strict=True)]
+    data["clamp"] = [int(i) for i in pairs.clamp]
+    with atomic_output(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    return Path(path).absolute()
+
+
+def merge_pairs(manual: PointPairs | None, proposed: PointPairs | None) -> PointPairs:
+    """Manual pairs and clamps plus proposed pairs for the other points (a manual pair or a
+    clamp of the same mesh point wins). Image size and radius come from `manual` when set."""
+    if manual is None and proposed is None:
+        raise VdError("no input points (expected a points file or --auto-silhouette)")
+    if proposed is None:
+        return manual  # type: ignore[return-value]
+    if manual is None:
+        return proposed
+    keep = ~np.isin(proposed.indices, np.concatenate([manual.indices, manual.clamp]))
+    return PointPairs(
+        np.concatenate([manual.indices, proposed.indices[keep]]),
+        np.concatenate([manual.pixels, proposed.pixels[keep]]),
+        manual.clamp,
+        manual.image_size or proposed.image_size,
+        manual.radius if manual.radius is not None else proposed.radius,
+        manual.source + tuple(np.array(proposed.source, dtype=object)[keep].tolist()),
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Algorithm 3.2
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DeformResult:
+    """Result of :func:`view_dependent_deform`.
+
+    points: (N, 3) float64 deformed mesh points. targets: (m, 3) target points of the last
+    iteration (on the sketch points' rays). delta_s: (V, 3) total lattice displacement.
+    weights: (N,) radial decay weights of the last iteration (None without a radius).
+    rms_before_px / rms_after_px: RMS distance (pixels) between the projected input points
+    and their sketch points before and after. iterations: iterations run. solution: the last
+    DFFD solve."""
+
+    points: np.ndarray
+    targets: np.ndarray
+    delta_s: np.ndarray
+    weights: np.ndarray | None
+    rms_before_px: float
+    rms_after_px: float
+    iterations: int
+    solution: DffdSolution
+
+    def moved_points(self, original: np.ndarray, tol: float = 0.0) -> np.ndarray:
+        """Indices of mesh points that moved by more than `tol` from `original` (N, 3)."""
+        d = np.linalg.norm(self.points - np.asarray(original, dtype=np.float64), axis=1)
+        return np.flatnonzero(d > tol)
+
+
+def reprojection_rms(P: np.ndarray, points: np.ndarray, pixels: np.ndarray) -> float:
+    """RMS pixel distance between the projections of points (m, 3) through P and pixels
+    (m, 2); 0 for no points."""
+    if len(points) == 0:
+        return 0.0
+    d = project(P, points) - np.asarray(pixels, dtype=np.float64)
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+def view_dependent_deform(
+    points: np.ndarray,
+    lattice: Lattice | sp.spmatrix,
+    P: np.ndarray,
+    pairs: PointPairs,
+    *,
+    radius: float | None = None,
+    method: str = "auto",
+    iterations: int = 1,
+    tolerance_px: float = 1e-3,
+    clamp_weight: float = 1.0,
+) -> DeformResult:
+    """Algorithm 3.2 on the posed mesh `points` (N, 3) in P's frame.
+
+    lattice: the mesh's :class:`Lattice` (only its embedding is used, so the rest-pose
+    embedding serves any pose) or directly the (N, V) blending matrix B. P: the key camera
+    (3×4). pairs: input points (mesh indices ↔ sketch pixels) and clamps. radius: r_max of
+    eq. 3.11 (None: no decay; defaults to ``pairs.radius``). method: DFFD solver. iterations:
+    how many times steps 1–3 are repeated at most (stops early below `tolerance_px` RMS).
+    clamp_weight: least-squares weight of clamp rows relative to moves (> 1 makes clamps
+    stiffer when the constraints cannot all be met)."""
+    q0 = np.asarray(points, dtype=np.float64)
+    if q0.ndim != 2 or q0.shape[1] != 3 or not np.all(np.isfinite(q0)):
+        raise VdError(f"mesh points have shape {q0.shape}, expected finite (N, 3)")
+    n = len(q0)
+    B_all = lattice.barycentric_matrix() if isinstance(lattice, Lattice) else sp.csr_matrix(
+        lattice)
+    if B_all.shape[0] != n:
+        raise VdError(f"the lattice embeds {B_all.shape[0]} points, the mesh has {n}")
+    pairs.check(n)
+    if len(pairs) == 0:
+        raise VdError("no input points to move (expected at least one pair)")
+    if iterations < 1:
+        raise VdError(f"iterations is {iterations}, expected >= 1")
+    r = pairs.radius if radius is None else radius
+    P = np.asarray(P, dtype=np.float64)
+    rows = np.concatenate([pairs.indices, pairs.clamp])
+    m = len(pairs)
+    B_in = sp.csr_matrix(B_all[rows])
+    row_w = np.concatenate([np.ones(m), np.full(len(pairs.clamp), float(clamp_weight))])
+    q = q0.copy()
+    rms_before = reprojection_rms(P, q[pairs.indices], pairs.pixels)
+    total_ds = np.zeros((B_all.shape[1], 3))
+    weights = None
+    targets = q[pairs.indices].copy()
+    solution = None
+    done = 0
+    for _ in range(iterations):
+        current = q[pairs.indices]
+        targets = nearest_point_on_ray(P, pairs.pixels, current)  # steps 1-2 (eq. 3.7-3.8)
+        dq = np.zeros((len(rows), 3))
+        dq[:m] = targets - current
+        # clamps: target = original position (so earlier iterations' drift is undone too)
+        dq[m:] = q0[pairs.clamp] - q[pairs.clamp]
+        solution = solve_dffd(B_in, dq, row_weights=row_w, method=method)  # step 3
+        if r is not None:
+            moved = np.linalg.norm(dq[:m], axis=1) > 0
+            weights = radial_decay_weights(q, current[moved], r)
+            weights[rows] = 1.0
+        q = apply_dffd(q, B_all, solution.delta_s, weights)
+        total_ds += solution.delta_s
+        done += 1
+        if reprojection_rms(P, q[pairs.indices], pairs.pixels) < tolerance_px:
+            break
+    rms_after = reprojection_rms(P, q[pairs.indices], pairs.pixels)
+    assert solution is not None
+    return DeformResult(q, targets, total_ds, weights, rms_before, rms_after, done, solution)
+
+
+# ----------------------------------------------------------------------------------------------
+# USD helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def _np4(m: Gf.Matrix4d) -> np.ndarray:
+    return np.array(m, dtype=np.float64).reshape(4, 4)
+
+
+def key_camera_matrix(
+    stage: Usd.Stage,
+    camera_path: str | Sdf.Path,
+    frame_xform: np.ndarray | None = None,
+    image_size: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, tuple[int, int]]:
+    """(P, (W, H)): the 3×4 camera matrix of a key camera mapping points of the frame whose
+    row-vector local-to-world transform is `frame_xform` (e.g. the mesh's) to pixels.
+
+    `camera_path` names a UsdGeomCamera (then `image_size` is required) or a VdKeyView: its
+    ``vd:cameraMatrix`` (in its view space's frame) and ``vd:imageSize`` when authored, else
+    its ``vd:camera`` target. A given `image_size` that differs from a key view's
+    ``vd:imageSize`` is an error (P is only valid for its own image)."""
+    file = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
+    prim = stage.GetPrimAtPath(Sdf.Path(str(camera_path)))
+    if not prim or not prim.IsValid():
+        raise VdError("no camera prim here (expected a Camera or VdKeyView)", file=file,
+                      prim=str(camera_path))
+    F = np.eye(4) if frame_xform is None else np.asarray(frame_xform, dtype=np.float64)
+    if prim.IsA(UsdGeom.Camera):
+        if image_size is None:
+            raise VdError("the image size of the key camera is unknown (give --image-size "
+                          "WxH, an image_size in the points file or a sketch image)",
+                          file=file, prim=str(camera_path))
+        return camera_matrix_from_usd(prim, image_size=image_size, frame_xform=F), image_size
+    if prim.GetTypeName() != "VdKeyView":
+        raise VdError(f"prim is a {prim.GetTypeName() or 'typeless prim'}, expected a Camera "
+                      "or VdKeyView", file=file, prim=str(camera_path))
+    size_attr = prim.GetAttribute("vd:imageSize")
+    own = tuple(int(v) for v in size_attr.Get()) if size_attr and size_attr.HasAuthoredValue() \
+        else None
+    if own is not None and image_size is not None and tuple(image_size) != own:
+        raise VdError(f"image size {image_size[0]}x{image_size[1]} differs from the key view's "
+                      f"vd:imageSize {own[0]}x{own[1]}", file=file, prim=str(camera_path))
+    size = own or image_size
+    mat_attr = prim.GetAttribute("vd:cameraMatrix")
+    values = mat_attr.Get() if mat_attr and mat_attr.HasAuthoredValue() else None
+    if values is not None and len(values) == 12 and size is not None:
+        P_vs = np.array(values, dtype=np.float64).reshape(3, 4)
+        parent = prim.GetParent()
+        vs_world = (_np4(UsdGeom.Xformable(parent).ComputeLocalToWorldTransform(
+            Usd.TimeCode.Default())) if parent and parent.IsA(UsdGeom.Xformable) else np.eye(4))
+        frame_to_vs = F @ np.linalg.inv(vs_world)  # row vectors: frame -> world -> view space
+        return P_vs @ frame_to_vs.T, size
+    if values is not None and len(values) != 12:
+        raise VdError(f"vd:cameraMatrix has {len(values)} values, expected 12", file=file,
+                      prim=str(camera_path))
+    rel = prim.GetRelationship("vd:camera")
+    targets = rel.GetTargets() if rel else []
+    if not targets:
+        raise VdError("key view has neither vd:cameraMatrix with vd:imageSize nor a vd:camera",
+                      file=file, prim=str(camera_path))
+    return key_camera_matrix(stage, targets[0], F, size)
+
+
+def vertex_normals(points: np.ndarray, face_vertex_counts: Sequence[int] | np.ndarray,
+                   face_vertex_indices: Sequence[int] | np.ndarray,
+                   orientation: str = "rightHanded") -> np.ndarray:
+    """Area-weighted unit vertex normals (N, 3) float32 of a polygon mesh (fan-triangulated),
+    counter-clockwise faces facing out for ``rightHanded`` (flipped for ``leftHanded``)."""
+    from vdusd.render.raster import triangulate
+
+    p = np.asarray(points, dtype=np.float64)
+    tri = triangulate(face_vertex_counts, face_vertex_indices)
+    fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+    if orientation == "leftHanded":
+        fn = -fn
+    nrm = np.zeros_like(p)
+    for k in range(3):
+        np.add.at(nrm, tri[:, k], fn)
+    length = np.linalg.norm(nrm, axis=1, keepdims=True)
+    return (nrm / np.where(length > 0, length, 1.0)).astype(np.float32)

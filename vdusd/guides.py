@@ -1,0 +1,535 @@
+"""Guides: a USD layer of visual aids (purpose = guide) showing what a view space is and what a
+shot camera does on it, for usdview or any Hydra viewer (book Fig. 2.8, 2.9, 3.13, 4.9, 4.10).
+
+For every VdViewSpace of a stage, under ``<view space>/vdGuides`` (so everything lives in the
+view space frame, the character's frame, and moves with it):
+
+* ``KeyViewpoints/<key>_<sample>``: a small Sphere at each key camera centre
+  C = l_k − d_s v_k, one colour per key view; per frame (time-sampled) ``displayColor`` is the
+  key view's colour while the key view is among the r-closest selection and grey otherwise, and
+  the custom primvar ``primvars:vd:weight`` holds its blend weight (eq. 3.14).
+* ``ViewDirections``: BasisCurves (linear), one segment per key viewpoint from C to l_k.
+* ``Envelope/Sphere_<i>``: translucent view spheres (``displayOpacity`` 0.12), one per distinct
+  look-at point, radius = the mean distance of the key samples looking at it (book §2.2: the
+  union of the view spheres is the envelope).
+* ``CameraPath/Trail``: the shot camera's centres over the frames — the trail of q_v at its
+  distances (Fig. 4.10); ``CameraPath/OnEnvelope``: its projection on the envelope, l − R v
+  with l, R the view sphere of the nearest selected key view; ``CameraPath/Current``: a sphere
+  at the camera centre and ``CameraPath/CurrentDirection`` the current view direction, both
+  time-sampled (the green sphere and line of Fig. 4.9).
+* ``Sketches/<key>``: where a key view has ``vd:sketch`` and a key camera, a textured card
+  (UsdPreviewSurface + UsdUVTexture, 50 % opaque) filling the key camera's frustum just in
+  front of the key pose, so looking through the key camera shows the sketch over the mesh.
+
+Every Imageable prim authored here has ``purpose = guide``, so final renders ignore it.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
+
+import vdusd  # noqa: F401  (registers the schema plugin)
+from vdusd.atomic import check_output_path, export_layer
+from vdusd.errors import VdError
+
+GUIDES = "vdGuides"
+UNSELECTED = (0.35, 0.35, 0.38)
+TRAIL_COLOR = (0.1, 0.85, 0.2)
+ENVELOPE_PATH_COLOR = (0.95, 0.85, 0.1)
+ENVELOPE_COLOR = (0.55, 0.7, 0.95)
+ENVELOPE_OPACITY = 0.12
+CARD_OPACITY = 0.5
+
+
+def key_colors(k: int) -> np.ndarray:
+    """(k, 3) distinct saturated RGB colours in [0, 1] (golden-ratio hues), one per key view."""
+    hues = (np.arange(k) * 0.61803398875 + 0.02) % 1.0
+    return np.array([colorsys.hsv_to_rgb(h, 0.75, 0.95) for h in hues]).reshape(-1, 3)
+
+
+@dataclass
+class ViewSpaceScene:
+    """Everything a picture of one view space needs, in its frame (see module doc).
+
+    K key views, S pose samples, G view spheres, F frames of the shot camera (F = 0 without
+    one). Positions in view space units; directions unit."""
+
+    path: str
+    key_names: list[str]
+    directions: np.ndarray          # (K, 3)
+    look_ats: np.ndarray            # (K, 3)
+    colors: np.ndarray              # (K, 3)
+    sample_key: np.ndarray          # (S,)
+    sample_names: list[str]
+    sample_centres: np.ndarray      # (S, 3)  l_k - d_s v_k
+    sphere_centres: np.ndarray      # (G, 3)
+    sphere_radii: np.ndarray        # (G,)
+    key_sphere: np.ndarray          # (K,) index of each key view's view sphere
+    key_cameras: list[str | None]
+    sketches: list[str | None]      # resolved sketch file per key view
+    camera: str | None = None
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0))        # (F,)
+    cam_centres: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    cam_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    envelope_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    key_weights: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (F, K)
+    settings: object = None
+
+    @property
+    def scale(self) -> float:
+        """A characteristic length: the largest view sphere radius (for glyph sizes)."""
+        return float(self.sphere_radii.max()) if self.sphere_radii.size else 1.0
+
+    def selected(self) -> np.ndarray:
+        """(F, K) bool: key view k is in frame f's r-closest selection (weight > 0)."""
+        return self.key_weights > 0
+
+
+def _resolve_sketch(kv: Usd.Prim) -> str | None:
+    attr = kv.GetAttribute("vd:sketch")
+    if not attr or not attr.HasAuthoredValue():
+        return None
+    value = attr.Get()
+    if value is None:
+        return None
+    path = value.resolvedPath or value.path
+    if not path:
+        return None
+    if not os.path.isabs(path):
+        stack = attr.GetPropertyStack(Usd.TimeCode.Default())
+        if stack and not stack[0].layer.anonymous:
+            path = os.path.join(os.path.dirname(stack[0].layer.realPath), path)
+    return path
+
+
+def find_shot_camera(stage: Usd.Stage, view_space: Usd.Prim) -> Usd.Prim | None:
+    """The shot camera of a view space, or None: the camera named by a bake layer's provenance
+    for this view space; else a VdCameraPath whose vd:viewSpace targets it; else the first
+    animated (then the first) Camera that is no key camera (not a vd:camera target and not under
+    a KeyCameras scope)."""
+    from vdusd.validation import bake_provenance
+
+    vs_path = view_space.GetPath()
+    for layer in stage.GetLayerStack(includeSessionLayers=False):
+        prov = bake_provenance(layer)
+        if prov and str(prov.get("viewSpace", vs_path)) == str(vs_path):
+            cam = stage.GetPrimAtPath(str(prov.get("camera", "")))
+            if cam and (cam.IsA(UsdGeom.Camera) or cam.IsA("VdCameraPath")):
+                return cam
+    key_cams: set[Sdf.Path] = set()
+    paths = []
+    cams = []
+    for p in stage.Traverse():
+        rel = p.GetRelationship("vd:camera")
+        if rel:
+            key_cams.update(rel.GetForwardedTargets())
+        if p.IsA("VdCameraPath"):
+            rel = p.GetRelationship("vd:viewSpace")
+            if rel and vs_path in rel.GetForwardedTargets():
+                paths.append(p)
+        if p.IsA(UsdGeom.Camera):
+            cams.append(p)
+    if paths:
+        return paths[0]
+    shot = [c for c in cams if c.GetPath() not in key_cams
+            and "KeyCameras" not in [a.name for a in c.GetPath().GetPrefixes()]]
+    if not shot:
+        return None
+
+    def animated(c: Usd.Prim) -> bool:
+        p = c
+        while p and not p.IsPseudoRoot():
+            x = UsdGeom.Xformable(p)
+            if x and x.GetTimeSamples():
+                return True
+            p = p.GetParent()
+        return bool(UsdGeom.Camera(c).GetFocalLengthAttr().GetTimeSamples())
+
+    moving = [c for c in shot if animated(c)]
+    return (moving or shot)[0]
+
+
+def _group_look_ats(look_ats: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(G, 3) distinct look-at points (within tol) and the (K,) group index of each."""
+    centres: list[np.ndarray] = []
+    index = np.empty(len(look_ats), dtype=np.int64)
+    for i, p in enumerate(look_ats):
+        for g, c in enumerate(centres):
+            if np.linalg.norm(p - c) <= tol:
+                index[i] = g
+                break
+        else:
+            index[i] = len(centres)
+            centres.append(p)
+    return np.asarray(centres).reshape(-1, 3), index
+
+
+def build_scene(stage: Usd.Stage, view_space: Usd.Prim | str, *,
+                camera: Usd.Prim | str | None = None, auto_camera: bool = True,
+                frames: list[float] | None = None) -> ViewSpaceScene:
+    """Read view space `view_space` (a VdViewSpace prim or path) with
+    :class:`vdusd.eval.query.ViewSpaceQuery` and, when a shot camera is given (or found with
+    :func:`find_shot_camera` when `auto_camera`), sample it at `frames` (default: its animated
+    time codes, see vdusd.eval.camera_sampling.default_frames; else the stage's start..end) and
+    compute the per-frame key view weights with the view space's own selection."""
+    from vdusd.eval.camera_sampling import default_frames, resolve_camera, sample_camera
+    from vdusd.eval.query import ViewSpaceQuery
+    from vdusd.eval.selection import KeySelector
+
+    vs = view_space if isinstance(view_space, Usd.Prim) else stage.GetPrimAtPath(str(view_space))
+    query = ViewSpaceQuery(vs)
+    data = query.data
+    k = data.num_key_views
+    sk = np.asarray(data.sample_key, dtype=np.int64)
+    centres = data.look_ats[sk] - data.sample_distance[:, None] * data.directions[sk]
+    span = float(np.ptp(np.vstack([centres, data.look_ats]), axis=0).max()) or 1.0
+    sphere_c, key_sphere = _group_look_ats(data.look_ats, 1e-6 * span)
+    radii = np.empty(len(sphere_c))
+    for g in range(len(sphere_c)):
+        radii[g] = float(np.mean(data.sample_distance[key_sphere[sk] == g]))
+    kv_prims = [stage.GetPrimAtPath(p) for p in query.key_paths]
+    scene = ViewSpaceScene(
+        path=str(vs.GetPath()), key_names=list(data.key_names),
+        directions=np.asarray(data.directions), look_ats=np.asarray(data.look_ats),
+        colors=key_colors(k), sample_key=sk,
+        sample_names=[Sdf.Path(s.path).name for s in query.samples],
+        sample_centres=centres, sphere_centres=sphere_c, sphere_radii=radii,
+        key_sphere=key_sphere, key_cameras=list(query.key_cameras),
+        sketches=[_resolve_sketch(p) for p in kv_prims], settings=data.settings)
+    cam = None
+    if camera is not None:
+        cam = camera if isinstance(camera, Usd.Prim) else resolve_camera(stage, str(camera))
+    elif auto_camera:
+        cam = find_shot_camera(stage, vs)
+    if cam is None:
+        return scene
+    if frames is None:
+        times: list = list(default_frames(stage, cam, vs))
+        if not times and stage.HasAuthoredTimeCodeRange():
+            lo, hi = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+            times = list(np.arange(lo, hi + 0.5))
+        if not times:
+            times = [Usd.TimeCode.Default()]
+    else:
+        times = list(frames)
+    samples = sample_camera(cam, vs, times)
+    selector = KeySelector(data.directions, data.look_ats, data.settings)
+    sel = selector.select(samples.centers, samples.directions)
+    f = len(samples.times)
+    kw = np.zeros((f, k))
+    rows = np.repeat(np.arange(f), sel.keys.shape[1])
+    keys = sel.keys.reshape(-1)
+    ok = keys >= 0
+    np.add.at(kw, (rows[ok], keys[ok]), sel.weights.reshape(-1)[ok])
+    nearest = np.where(sel.keys[:, 0] >= 0, sel.keys[:, 0], 0)
+    g = key_sphere[nearest]
+    env = sphere_c[g] - radii[g][:, None] * samples.directions
+    scene.camera = str(cam.GetPath())
+    scene.times = np.asarray(samples.times, dtype=np.float64)
+    scene.cam_centres = np.asarray(samples.centers)
+    scene.cam_directions = np.asarray(samples.directions)
+    scene.envelope_points = env
+    scene.key_weights = kw
+    return scene
+
+
+# ----------------------------------------------------------------------------------------------
+# authoring
+
+
+def _guide(prim) -> None:
+    UsdGeom.Imageable(prim).CreatePurposeAttr(UsdGeom.Tokens.guide)
+
+
+def _color(gprim: UsdGeom.Gprim, rgb, opacity: float | None = None) -> None:
+    gprim.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, rgb))]))
+    if opacity is not None:
+        gprim.CreateDisplayOpacityAttr(Vt.FloatArray([float(opacity)]))
+
+
+def _sphere(stage: Usd.Stage, path: Sdf.Path, centre, radius: float, rgb,
+            opacity: float | None = None) -> UsdGeom.Sphere:
+    s = UsdGeom.Sphere.Define(stage, path)
+    s.CreateRadiusAttr(float(radius))
+    r = float(radius)
+    s.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(-r, -r, -r), Gf.Vec3f(r, r, r)]))
+    s.AddTranslateOp().Set(Gf.Vec3d(*map(float, centre)))
+    _color(s, rgb, opacity)
+    _guide(s)
+    return s
+
+
+def _curves(stage: Usd.Stage, path: Sdf.Path, segments: list[np.ndarray], width: float,
+            colors: np.ndarray | None = None) -> UsdGeom.BasisCurves:
+    """Linear BasisCurves, one curve per (n_i, 3) polyline, uniform colour per curve."""
+    c = UsdGeom.BasisCurves.Define(stage, path)
+    c.CreateTypeAttr(UsdGeom.Tokens.linear)
+    pts = np.vstack(segments).astype(np.float32)
+    c.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
+    c.CreateCurveVertexCountsAttr(Vt.IntArray([len(s) for s in segments]))
+    c.CreateWidthsAttr(Vt.FloatArray([float(width)]))
+    c.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    c.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0) - width,
+                                                         pts.max(0) + width])))
+    if colors is not None:
+        pv = c.CreateDisplayColorPrimvar(UsdGeom.Tokens.uniform)
+        pv.Set(Vt.Vec3fArray.FromNumpy(np.asarray(colors, dtype=np.float32).reshape(-1, 3)))
+    _guide(c)
+    return c
+
+
+def _frame_time(t: float) -> Usd.TimeCode:
+    return Usd.TimeCode.Default() if not np.isfinite(t) else Usd.TimeCode(float(t))
+
+
+def _relative_asset(path: str, out_dir: Path) -> str:
+    try:
+        rel = os.path.relpath(path, out_dir)
+    except ValueError:
+        return path
+    return rel if rel.startswith("..") or rel.startswith(".") else f"./{rel}"
+
+
+def _sketch_card(stage: Usd.Stage, root: Sdf.Path, scene: ViewSpaceScene, k: int,
+                 vs_prim: Usd.Prim, out_dir: Path, pose_points: np.ndarray | None,
+                 mesh_to_frame: np.ndarray | None) -> bool:
+    cam_path = scene.key_cameras[k]
+    sketch = scene.sketches[k]
+    if not cam_path or not sketch:
+        return False
+    cam_prim = stage.GetPrimAtPath(cam_path)
+    if not cam_prim or not cam_prim.IsA(UsdGeom.Camera):
+        return False
+    cam = UsdGeom.Camera(cam_prim)
+    gf_cam = cam.GetCamera(Usd.TimeCode.Default())
+    frustum = gf_cam.frustum
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    cam_w = np.asarray(cache.GetLocalToWorldTransform(cam_prim), dtype=np.float64)
+    vs_w = np.asarray(cache.GetLocalToWorldTransform(vs_prim), dtype=np.float64)
+    cam_in_frame = cam_w @ np.linalg.inv(vs_w)
+    # depth of the card: just in front of the key pose (or half way to the look-at point)
+    centre = cam_in_frame[3, :3]
+    fwd = -cam_in_frame[2, :3] / np.linalg.norm(cam_in_frame[2, :3])
+    near, _far = gf_cam.clippingRange.min, gf_cam.clippingRange.max
+    depth = 0.5 * float(np.linalg.norm(scene.look_ats[k] - centre))
+    if pose_points is not None and mesh_to_frame is not None and len(pose_points):
+        pf = pose_points @ mesh_to_frame[:3, :3] + mesh_to_frame[3, :3]
+        d = (pf - centre) @ fwd
+        d = d[d > 0]
+        if d.size:
+            depth = 0.9 * float(d.min())
+    depth = max(depth, 1.5 * float(near))
+    (xmin, ymin), (xmax, ymax) = frustum.window.min, frustum.window.max
+    if frustum.projectionType == Gf.Frustum.Perspective:
+        xmin, xmax, ymin, ymax = (v * depth for v in (xmin, xmax, ymin, ymax))
+    # Gf.Camera's frustum excludes scale/shear of the camera transform; use its rigid part
+    rigid = np.asarray(frustum.ComputeViewInverse(), dtype=np.float64) @ np.linalg.inv(vs_w)
+    name = scene.key_names[k]
+    xf = UsdGeom.Xform.Define(stage, root.AppendChild(name))
+    xf.MakeMatrixXform().Set(Gf.Matrix4d(rigid.tolist()))
+    _guide(xf)
+    mesh = UsdGeom.Mesh.Define(stage, xf.GetPath().AppendChild("Card"))
+    z = -depth
+    pts = [(xmin, ymin, z), (xmax, ymin, z), (xmax, ymax, z), (xmin, ymax, z)]
+    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, p)) for p in pts]))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([4]))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray([0, 1, 2, 3]))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateDoubleSidedAttr(True)
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(float(xmin), float(ymin), float(z)),
+                                         Gf.Vec3f(float(xmax), float(ymax), float(z))]))
+    st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                 UsdGeom.Tokens.vertex)
+    st.Set(Vt.Vec2fArray([Gf.Vec2f(0, 0), Gf.Vec2f(1, 0), Gf.Vec2f(1, 1), Gf.Vec2f(0, 1)]))
+    _color(mesh, (1.0, 1.0, 1.0), CARD_OPACITY)
+    _guide(mesh)
+    looks = root.GetParentPath().AppendChild("Looks")
+    if not stage.GetPrimAtPath(looks):
+        _guide(UsdGeom.Scope.Define(stage, looks))
+    mat = UsdShade.Material.Define(stage, looks.AppendChild(f"Sketch_{name}"))
+    surf = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("PreviewSurface"))
+    surf.CreateIdAttr("UsdPreviewSurface")
+    tex = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("Sketch"))
+    tex.CreateIdAttr("UsdUVTexture")
+    reader = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("StReader"))
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(
+        Sdf.AssetPath(_relative_asset(sketch, out_dir)))
+    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+    tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
+    tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
+        reader.ConnectableAPI(), "result")
+    rgb = tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+    surf.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+    surf.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(CARD_OPACITY)
+    surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
+    return True
+
+
+def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict:
+    """Author the guide prims of `scene` under ``<view space>/vdGuides`` in `stage`'s edit
+    target. Returns a summary (prim counts, camera, frames)."""
+    from vdusd.authoring.poses import read_pose_variants
+
+    vs_prim = stage.GetPrimAtPath(scene.path)
+    root = Sdf.Path(scene.path).AppendChild(GUIDES)
+    top = UsdGeom.Xform.Define(stage, root)
+    _guide(top)
+    top.GetPrim().SetCustomDataByKey("vdusd", {"role": "guides", "viewSpace": scene.path})
+    glyph = 0.03 * scene.scale
+    width = 0.006 * scene.scale
+    sel = scene.selected() if scene.key_weights.size else None
+
+    kp = root.AppendChild("KeyViewpoints")
+    _guide(UsdGeom.Scope.Define(stage, kp))
+    for s, (ki, c) in enumerate(zip(scene.sample_key, scene.sample_centres, strict=True)):
+        name = f"{scene.key_names[ki]}_{scene.sample_names[s]}"
+        sph = _sphere(stage, kp.AppendChild(name), c, glyph, scene.colors[ki])
+        sph.GetPrim().SetCustomDataByKey("vdusd:keyView", scene.key_names[ki])
+        if sel is not None:
+            col = sph.GetDisplayColorAttr()
+            wpv = UsdGeom.PrimvarsAPI(sph).CreatePrimvar("vd:weight", Sdf.ValueTypeNames.Float,
+                                                         UsdGeom.Tokens.constant)
+            for f, t in enumerate(scene.times):
+                tc = _frame_time(t)
+                rgb = scene.colors[ki] if sel[f, ki] else UNSELECTED
+                col.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, rgb))]), tc)
+                wpv.Set(float(scene.key_weights[f, ki]), tc)
+
+    segs = [np.stack([c, scene.look_ats[ki]]) for ki, c in
+            zip(scene.sample_key, scene.sample_centres, strict=True)]
+    _curves(stage, root.AppendChild("ViewDirections"), segs, width,
+            scene.colors[scene.sample_key])
+
+    env = root.AppendChild("Envelope")
+    _guide(UsdGeom.Scope.Define(stage, env))
+    for g, (c, r) in enumerate(zip(scene.sphere_centres, scene.sphere_radii, strict=True)):
+        _sphere(stage, env.AppendChild(f"Sphere_{g}"), c, r, ENVELOPE_COLOR, ENVELOPE_OPACITY)
+
+    n_frames = len(scene.times)
+    if n_frames:
+        cp = root.AppendChild("CameraPath")
+        _guide(UsdGeom.Scope.Define(stage, cp))
+        stage.GetPrimAtPath(cp).SetCustomDataByKey("vdusd:camera", scene.camera)
+        if n_frames >= 2:
+            _curves(stage, cp.AppendChild("Trail"), [scene.cam_centres], 1.5 * width,
+                    np.asarray([TRAIL_COLOR]))
+            _curves(stage, cp.AppendChild("OnEnvelope"), [scene.envelope_points], width,
+                    np.asarray([ENVELOPE_PATH_COLOR]))
+        cur = _sphere(stage, cp.AppendChild("Current"), scene.cam_centres[0], 1.6 * glyph,
+                      TRAIL_COLOR)
+        op = cur.GetOrderedXformOps()[0]
+        line = _curves(stage, cp.AppendChild("CurrentDirection"),
+                       [np.stack([scene.cam_centres[0],
+                                  scene.cam_centres[0] + scene.scale * 0.5
+                                  * scene.cam_directions[0]])],
+                       1.5 * width, np.asarray([TRAIL_COLOR]))
+        if n_frames >= 2 or np.isfinite(scene.times[0]):
+            for f, t in enumerate(scene.times):
+                tc = _frame_time(t)
+                c = scene.cam_centres[f]
+                op.Set(Gf.Vec3d(*map(float, c)), tc)
+                tip = c + scene.scale * 0.5 * scene.cam_directions[f]
+                line.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, c)),
+                                                        Gf.Vec3f(*map(float, tip))]), tc)
+            lo = np.minimum(scene.cam_centres, scene.cam_centres
+                            + scene.scale * 0.5 * scene.cam_directions).min(0) - width
+            hi = np.maximum(scene.cam_centres, scene.cam_centres
+                            + scene.scale * 0.5 * scene.cam_directions).max(0) + width
+            line.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),
+                                                    Gf.Vec3f(*map(float, hi))]))
+
+    cards = 0
+    if any(s for s in scene.sketches):
+        mesh_prim = None
+        rel = vs_prim.GetRelationship("vd:target")
+        targets = rel.GetForwardedTargets() if rel else []
+        if targets:
+            mesh_prim = stage.GetPrimAtPath(targets[0])
+        cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+        mesh_to_frame = None
+        poses: dict[str, np.ndarray] = {}
+        if mesh_prim:
+            mesh_to_frame = (np.asarray(cache.GetLocalToWorldTransform(mesh_prim))
+                             @ np.linalg.inv(np.asarray(cache.GetLocalToWorldTransform(vs_prim))))
+        sk_root = root.AppendChild("Sketches")
+        _guide(UsdGeom.Scope.Define(stage, sk_root))
+        for k in range(len(scene.key_names)):
+            pts = None
+            if mesh_prim and scene.sketches[k]:
+                first = [s for s in range(len(scene.sample_key)) if scene.sample_key[s] == k]
+                kv = stage.GetPrimAtPath(Sdf.Path(scene.path).AppendChild(scene.key_names[k]))
+                sp = kv.GetChild(scene.sample_names[first[0]]) if first else None
+                pose = sp.GetAttribute("vd:pose").Get() if sp else None
+                if pose:
+                    try:
+                        if pose not in poses:
+                            from vdusd.validation import pose_variant_set_name
+                            _n, arr = read_pose_variants(mesh_prim, [pose],
+                                                         pose_variant_set_name(mesh_prim))
+                            poses[pose] = arr[0]
+                        pts = poses[pose]
+                    except VdError:
+                        pts = None
+            cards += _sketch_card(stage, sk_root, scene, k, vs_prim, out_dir, pts,
+                                  mesh_to_frame)
+    return {"viewSpace": scene.path, "camera": scene.camera, "keyViews": len(scene.key_names),
+            "samples": len(scene.sample_key), "viewSpheres": len(scene.sphere_radii),
+            "frames": n_frames, "sketchCards": cards, "root": str(root)}
+
+
+def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
+                 camera: str | None = None, frames: list[float] | None = None,
+                 sublayer_stage: bool = True) -> tuple[Path, list[dict]]:
+    """Write the guides layer for every VdViewSpace of `stage` to `out` (.usda/.usdc/.usd),
+    atomically. With `sublayer_stage` the layer sublayers the stage's root layer (relative
+    path), so opening it shows the shot with its guides; without, it holds the guide opinions
+    only, to be added to a shot's subLayers. Returns (path, per view space summaries)."""
+    from vdusd.eval.query import find_view_spaces
+
+    out_path = check_output_path(out)
+    if out_path.suffix not in (".usd", ".usda", ".usdc"):
+        raise VdError("guides output must end in .usda, .usdc or .usd", file=str(out_path))
+    src = stage.GetRootLayer()
+    if not src.anonymous and Path(src.realPath).absolute() == out_path:
+        raise VdError("the guides layer would overwrite the input stage", file=str(out_path))
+    spaces = find_view_spaces(stage)
+    if not spaces:
+        raise VdError("stage has no VdViewSpace prims (nothing to draw guides for)",
+                      file=src.identifier)
+    layer = Sdf.Layer.CreateAnonymous(out_path.suffix)
+    layer.subLayerPaths = [src.identifier]
+    work = Usd.Stage.Open(layer)
+    work.SetEditTarget(Usd.EditTarget(layer))
+    summaries = []
+    for vs in spaces:
+        scene = build_scene(stage, vs, camera=camera, frames=frames)
+        summaries.append(author_scene(work, scene, out_path.parent))
+    if stage.HasAuthoredTimeCodeRange():
+        layer.startTimeCode, layer.endTimeCode = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    layer.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
+    layer.framesPerSecond = stage.GetFramesPerSecond()
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
+    if stage.GetDefaultPrim():
+        layer.defaultPrim = stage.GetDefaultPrim().GetName()
+    layer.customLayerData = {"vdusd": {
+        "role": "guides", "viewSpaces": Vt.StringArray([s["viewSpace"] for s in summaries])}}
+    del work  # no stage may recompose while the sublayer path is made relative
+    if sublayer_stage and not src.anonymous:
+        layer.subLayerPaths = [_relative_asset(src.realPath, out_path.parent)]
+    else:
+        layer.subLayerPaths = []
+    export_layer(layer, out_path, comment="vdusd guides (purpose = guide)")
+    return out_path, summaries
