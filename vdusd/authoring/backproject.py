@@ -97,7 +97,7 @@ def pixel_rays(P: ArrayLike, pixels: ArrayLike
     origin is the point of the line nearest the frame origin and the direction the null
     direction ``p₁ × p₂`` of the constraints."""
     P, e = _check(P, pixels)
-    A, b = _constraints(P, e)
+    A, _ = _constraints(P, e)
     d = np.cross(A[:, 0], A[:, 1])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     M = P[:, :3]

@@ -32,7 +32,12 @@ from pxr import Sdf, Usd
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
-from vdusd.authoring.skeleton import Skeleton, define_skinned_mesh, world_transforms
+from vdusd.authoring.skeleton import (
+    Skeleton,
+    define_skinned_mesh,
+    parents_from_joint_paths,
+    world_transforms,
+)
 from vdusd.errors import VdError
 
 __all__ = [
@@ -122,8 +127,6 @@ def figure_skeleton() -> Skeleton:
 
 
 def _skeleton_from_positions(joints: list[str], pos: np.ndarray) -> Skeleton:
-    from vdusd.authoring.skeleton import parents_from_joint_paths
-
     parents = parents_from_joint_paths(joints)
     rest = np.tile(np.eye(4), (len(joints), 1, 1))
     rest[:, 3, :3] = pos - np.where(parents[:, None] >= 0, pos[np.maximum(parents, 0)], 0.0)
@@ -217,7 +220,7 @@ def _parts(pos: dict[str, np.ndarray]) -> list[_Part]:
         ((0.07, 0.082, 0.088, 0.0), (0.25, 0.075, 0.08, 0.005), (s_kn - 0.05, 0.056, 0.058, 0.0),
          (s_kn + 0.02, 0.05, 0.054, 0.0), (s_kn + 0.13, 0.054, 0.06, -0.012),
          (s_an - 0.12, 0.04, 0.042, -0.004), (s_an - 0.03, 0.034, 0.036, 0.0)),
-        ("Hips", "LeftUpperLeg", "LowerLeg".join(["Left", ""]), "LeftFoot"), z,
+        ("Hips", "LeftUpperLeg", "LeftLowerLeg", "LeftFoot"), z,
     ))
     parts.append(_Part(
         "LeftFoot", np.array([0.105, 0.048, -0.075]), np.array([0.11, 0.03, 0.222]), x,
@@ -275,7 +278,7 @@ def _tube_mesh(
     p: _Part, dense: np.ndarray, arc: np.ndarray, rings: int, segs: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Points (2 + rings*segs, 3) and outward triangles (2*segs*rings, 3) of one part."""
-    ax, e1, e2, length = _frame(p)
+    ax, e1, e2, _ = _frame(p)
     off_dir = np.zeros(3) if p.off_dir is None else p.off_dir
     t = arc[-1] * (np.arange(1, rings + 1) / (rings + 1))
     s, rx, rz, off = (np.interp(t, arc, dense[:, c]) for c in range(4))
@@ -506,11 +509,9 @@ class _PoseBuilder:
 
     def _bone_dir(self, j: int) -> np.ndarray:
         kids = self.skel.children(j)
-        if len(kids):
-            v = self.skel.rest_local[kids[0], 3, :3]
-        else:
-            v = self.skel.rest_local[j, 3, :3]
-        return _unit(v @ np.linalg.inv(self.skel.rest_local[j, :3, :3]) if False else v)
+        # towards the first child, or along the joint's own offset for a leaf
+        v = self.skel.rest_local[kids[0] if len(kids) else j, 3, :3]
+        return _unit(v)
 
     def rotate(self, joint: str, rot: Rotation) -> _PoseBuilder:
         """Pre-multiply the joint's local rotation (turn in its own frame)."""

@@ -42,6 +42,12 @@ class BakeResult:
     eval_seconds: float = 0.0
 
 
+def _time_label(tc: float | Usd.TimeCode) -> str:
+    if isinstance(tc, Usd.TimeCode):
+        return "default" if tc.IsDefault() else f"{tc.GetValue():g}"
+    return f"{float(tc):g}"
+
+
 def choose_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim,
                   frames: list[float] | None) -> tuple[list[float | Usd.TimeCode], list[str]]:
     """The time codes to bake and the warnings about them (see camera_sampling.default_frames).
@@ -74,10 +80,10 @@ def _provenance(query: ViewSpaceQuery, cam: CameraSamples, stage: Usd.Stage,
         "settings": {"selection": s.selection, "metric": s.metric, "threshold": s.threshold,
                      "maxKeyViews": s.max_key_views, "alpha": s.alpha, "epsilon": s.epsilon,
                      "useSamplingOrder": s.use_sampling_order},
-        "sourceLayers": [layer.identifier for layer in stage.GetLayerStack()
-                         if not layer.anonymous],
-        "frames": [float(np.nanmin(frames)), float(np.nanmax(frames))] if np.isfinite(
-            frames).any() else [],
+        "sourceLayers": Vt.StringArray([layer.identifier for layer in stage.GetLayerStack()
+                                        if not layer.anonymous]),
+        "frames": Vt.DoubleArray([float(np.nanmin(frames)), float(np.nanmax(frames))]
+                                 if np.isfinite(frames).any() else []),
         "frameCount": len(frames),
     }}
 
@@ -103,14 +109,15 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
     data = query.data
     evaluator = Evaluator(data)
 
+    dist = np.linalg.norm(data.reference_look_at - cam.centers, axis=1)
+    at = np.flatnonzero(dist <= 1e-9 * max(1.0, float(np.abs(data.reference_look_at).max())))
+    if at.size:
+        raise VdError(f"camera is at the look-at point {data.reference_look_at.tolist()} at time "
+                      f"{_time_label(times[at[0]])} (distance 0): no view direction to the "
+                      "character", file=stage.GetRootLayer().identifier, prim=cam.camera)
     t_eval = _time.perf_counter()
-    pose_w = evaluator.evaluate_many(cam.centers, cam.directions, cam.focals, cam.sampling_times)
-    key_w = np.zeros((len(times), data.num_key_views))
-    sample_w = np.zeros(len(data.sample_key))
-    del sample_w
-    key_w = evaluator.key_weights_many(cam.centers, cam.directions, cam.focals,
-                                       cam.sampling_times) if hasattr(
-        evaluator, "key_weights_many") else key_w
+    pose_w, key_w = evaluator.frame_weights(cam.centers, cam.directions, cam.focals,
+                                            cam.sampling_times)
     eval_seconds = _time.perf_counter() - t_eval
 
     mesh = query.mesh
@@ -155,13 +162,11 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
         pw_spec = Sdf.AttributeSpec(spec, "vd:poseWeights", Sdf.ValueTypeNames.FloatArray)
         kw_spec.custom = pw_spec.custom = True
 
-    poses = data.poses
+    buffer = np.empty((data.num_points, 3), dtype=np.float32)
     with Progress(len(times), "bake", quiet=quiet) as progress:
         for i, tc in enumerate(times):
             w = pose_w[i]
-            nz = np.flatnonzero(w)
-            pts = np.tensordot(w[nz].astype(np.float32), poses[nz], axes=1) if len(nz) > 1 \
-                else poses[nz[0]]
+            pts = evaluator.blend(w, out=buffer)
             value_time = tc if isinstance(tc, Usd.TimeCode) and tc.IsDefault() else float(
                 tc.GetValue() if isinstance(tc, Usd.TimeCode) else tc)
             lo, hi = pts.min(axis=0), pts.max(axis=0)

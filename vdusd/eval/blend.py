@@ -384,3 +384,15 @@ class Evaluator:
         with the camera at the look-at point raises VdError naming the frame index."""
         c, v, fl, t, _ = self._state(centers, directions, focals, times)
         return self._weights(c, v, fl, t)[4]
+
+    def frame_weights(
+        self, centers: object, directions: object, focals: object, times: object = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Like `evaluate_many`, also returning the key view weights: ((F, P) pose weights,
+        (F, K) key view weights), both with rows summing to 1."""
+        c, v, fl, t, _ = self._state(centers, directions, focals, times)
+        sel, _, _, used, dense = self._weights(c, v, fl, t)
+        keys = np.zeros((c.shape[0], self.data.num_key_views))
+        fi, ri = np.nonzero(used)
+        np.add.at(keys, (fi, sel.keys[fi, ri]), sel.weights[fi, ri])
+        return dense, keys

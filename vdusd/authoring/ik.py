@@ -1,0 +1,490 @@
+"""Inverse kinematics on UsdSkel skeletons with exponential maps and damped least squares
+(book §3.5.1, appendix B).
+
+Pose parameterisation
+---------------------
+Every joint j has an exponential map ``v_j`` (radians) relative to its rest transform: in USD
+row-vector form its local transform is ``diag(E(v_j)ᵀ, 1) · rest_local[j]`` with its local
+translation replaced by ``translations[j]`` (default: the rest translation). In words: the joint
+turns about its own origin, in its own rest frame (the same rule as
+:func:`vdusd.authoring.skeleton.pose_from_rotations`). ``v = 0`` is the rest pose; the reach
+cones of :mod:`vdusd.authoring.reach_cone` live in that rest frame.
+
+Kinematic chains
+----------------
+A chain runs from a *base* joint down to an *end-effector* (a descendant; it never spans a
+branch). Its degrees of freedom are the exponential maps of the base and every joint below it
+on the path, excluding the end-effector (whose own rotation does not move it). A joint limited as
+``universal`` contributes 2 parameters (``v ⟂ axis``), a ``hinge`` 1 (``v = θ h``), any other
+joint 3. Several chains (end-effectors with 3D goals) can be solved together: their parameters
+are the union, their residuals stacked.
+
+Solver
+------
+Damped least squares through the SVD ``J = U Σ Vᵀ``: ``Δu = V diag(σ/(σ² + λ²)) Uᵀ e``, with
+
+* ``λ² = max(μ², λ_s²)``: ``μ`` is adapted Levenberg–Marquardt style (÷3 after a step that
+  lowers the error, ×4 after one that does not, which is then rejected) and ``λ_s`` regularises
+  near singularities (Maciejewski's numerical filtering): ``λ_s² = λ_max² (1 − (σ_min/ε)²)``
+  when the smallest singular value ``σ_min < ε``, else 0 — so far from singularities the step is
+  the undamped Gauss–Newton step and near them its norm stays bounded;
+* each effector's error vector clamped to ``clamp`` × reach (Buss & Kim's error clamping) and
+  each joint's rotation change to ``max_step`` radians;
+* after every step the joint limits are enforced (reach cone projection C.3, twist clamping C.4,
+  hinge clamping) and exponential maps with |v| > π reparameterised.
+
+Stopping (``IKSettings``; lengths relative to the chain's reach, the largest distance from a
+chain joint to an effector it moves): converged when every effector is within ``tolerance``
+of its goal; stationary when the gradient ``‖Jᵀ e‖ ≤ gtol · ‖J‖ ‖e‖``, or ``μ`` exceeds
+``max_damping``, or a step lowers the squared error by less than ``ftol`` relative. A stationary
+point that is not a solution (e.g. a straight arm whose goal lies along it, where ``Jᵀ e = 0``)
+is retried from up to ``escapes`` small deterministic perturbations and the best pose kept; an
+out-of-reach goal thus ends at the closest reachable pose (the arm straight toward it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vdusd.authoring import expmap
+from vdusd.authoring.reach_cone import JointLimit
+from vdusd.authoring.skeleton import Skeleton
+from vdusd.errors import VdError
+
+__all__ = [
+    "IKProblem",
+    "IKResult",
+    "IKSettings",
+    "chain_dofs",
+    "limits_by_index",
+    "local_from_params",
+    "params_from_local",
+    "solve_chain",
+    "solve_ik",
+]
+
+Array = NDArray[np.float64]
+
+
+# --------------------------------------------------------------------------------------------
+# Parameterisation
+# --------------------------------------------------------------------------------------------
+
+def local_from_params(skeleton: Skeleton, params: ArrayLike,
+                      translations: ArrayLike | None = None) -> Array:
+    """Local transforms (J, 4, 4), USD row-vector, of exponential maps ``params`` (J, 3)
+    relative to the rest pose: ``diag(E(v)ᵀ, 1) · rest_local`` with translations (J, 3)
+    (default: the rest translations). Vectorised over joints."""
+    V = np.asarray(params, dtype=np.float64)
+    rest = skeleton.rest_local
+    if V.shape != (skeleton.num_joints, 3):
+        raise VdError(f"joint parameters have shape {V.shape}, expected "
+                      f"({skeleton.num_joints}, 3)")
+    out = rest.copy()
+    E = expmap.expmap_to_matrix(V)
+    out[:, :3, :3] = np.swapaxes(E, -1, -2) @ rest[:, :3, :3]
+    if translations is not None:
+        out[:, 3, :3] = np.asarray(translations, dtype=np.float64)
+    return out
+
+
+def params_from_local(skeleton: Skeleton, local: ArrayLike) -> tuple[Array, Array]:
+    """Inverse of :func:`local_from_params`: (params (J, 3), translations (J, 3)) of local
+    transforms (J, 4, 4) whose 3×3 parts are a rotation of the rest ones. Raises VdError when a
+    joint's 3×3 part is not (rotation · rest), e.g. a changed scale."""
+    M = np.asarray(local, dtype=np.float64)
+    J = skeleton.num_joints
+    if M.shape != (J, 4, 4) or not np.all(np.isfinite(M)):
+        raise VdError(f"local transforms have shape {M.shape}, expected finite ({J}, 4, 4)")
+    Et = M[:, :3, :3] @ np.linalg.inv(skeleton.rest_local[:, :3, :3])
+    E = np.swapaxes(Et, -1, -2)
+    err = np.abs(E @ Et - np.eye(3)).max(axis=(1, 2))
+    if np.any(err > 1e-5) or np.any(np.linalg.det(E) < 0):
+        bad = int(np.argmax(err))
+        raise VdError(f"joint {skeleton.joints[bad]!r}: local transform is not a rotation of its "
+                      "rest transform (IK keeps rest scales)")
+    return expmap.matrix_to_expmap(E), M[:, 3, :3].copy()
+
+
+def limits_by_index(skeleton: Skeleton, limits: Mapping[str | int, JointLimit] | None
+                    ) -> dict[int, JointLimit]:
+    """Joint limits keyed by joint index (keys may be paths, unique names or indices)."""
+    if not limits:
+        return {}
+    return {skeleton.index(k): v for k, v in limits.items()}
+
+
+def chain_dofs(skeleton: Skeleton, base: str | int, end: str | int) -> list[int]:
+    """The joints whose rotations move ``end`` in the chain from ``base``: ``base`` and every
+    joint on the path below it, excluding ``end`` (base first). Raises VdError when ``base`` is
+    not a proper ancestor of ``end``."""
+    path = [int(j) for j in skeleton.chain(base, end)]
+    if len(path) < 2:
+        raise VdError("a chain needs a base above its end-effector, got "
+                      f"{skeleton.joints[path[0]]!r} for both")
+    return path[:-1]
+
+
+# --------------------------------------------------------------------------------------------
+# Problem
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class IKSettings:
+    """Solver settings; lengths are relative to the chain's reach (see the module docstring)."""
+
+    tolerance: float = 1e-7      #: converged when every effector is this close (× reach)
+    max_iterations: int = 100    #: damped least squares iterations per solve (escapes included)
+    max_step: float = 0.5        #: largest rotation change of one joint in one step, radians
+    clamp: float = 0.5           #: largest error vector used per effector per step (× reach)
+    initial_damping: float = 1e-3  #: μ at the start (× reach)
+    max_damping: float = 1e3     #: stationary when μ exceeds this (× reach)
+    singular_epsilon: float = 1e-2  #: ε of the singularity damping (× reach)
+    singular_damping: float = 5e-2  #: λ_max of the singularity damping (× reach)
+    gtol: float = 1e-9           #: stationary when ‖Jᵀe‖ ≤ gtol ‖J‖ ‖e‖
+    ftol: float = 1e-10          #: stationary when a step lowers ‖e‖² by less than this, relative
+    escapes: int = 2             #: perturbed restarts from a stationary non-solution
+    escape_size: float = 0.15    #: size of those perturbations, radians per parameter
+    escape_trial: int = 10       #: iterations a restart gets to beat the stationary pose
+    use_limits: bool = True      #: enforce the joint limits (read by the problem builders)
+
+
+@dataclass
+class IKResult:
+    """Outcome of a solve: parameters (J, 3) for every joint (non-chain joints unchanged),
+    distances (m,) of the effectors from their goals in skeleton units, iterations used, and
+    ``status``: ``converged`` (within tolerance), ``stationary`` (closest reachable: the error
+    cannot be lowered further) or ``max_iterations``."""
+
+    params: Array
+    distances: Array
+    iterations: int
+    status: str
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+
+class IKProblem:
+    """Effector positions as a function of the chain parameters ``u`` (concatenated per-joint
+    coordinates in each joint's DOF basis), with analytic Jacobian (eq. B.6–B.8) and limits.
+
+    ``params``/``translations`` give the current pose of every joint; only the joints in
+    ``dof_joints`` move. Forward kinematics is evaluated only over the joints between the
+    chains' bases and the effectors; everything above is fixed for the problem's lifetime."""
+
+    def __init__(self, skeleton: Skeleton, params: ArrayLike, dof_joints: Sequence[int],
+                 effectors: Sequence[int], *, translations: ArrayLike | None = None,
+                 limits: Mapping[int, JointLimit] | None = None, use_limits: bool = True) -> None:
+        self.skeleton = skeleton
+        J = skeleton.num_joints
+        self.params = np.array(params, dtype=np.float64).reshape(J, 3)
+        self.translations = (skeleton.rest_local[:, 3, :3].copy() if translations is None
+                             else np.array(translations, dtype=np.float64).reshape(J, 3))
+        self.dof = [int(k) for k in dof_joints]
+        self.effectors = [int(e) for e in effectors]
+        if not self.dof:
+            raise VdError("an IK problem needs at least one chain joint")
+        if len(set(self.dof)) != len(self.dof):
+            raise VdError("chain joints repeat")
+        parents = skeleton.parents
+        limits = limits or {}
+        self.limits = {k: lim for k, lim in limits.items() if k in self.dof and lim.enabled
+                       and use_limits}
+        # DOF bases and slices into u
+        bases, slices, start = [], [], 0
+        for k in self.dof:
+            lim = self.limits.get(k)
+            B = lim.dof_basis if lim is not None else np.eye(3)
+            bases.append(B)
+            slices.append(slice(start, start + B.shape[1]))
+            start += B.shape[1]
+        self.bases = bases
+        self.slices = slices
+        self.n = start
+        self.block = np.zeros((3 * len(self.dof), self.n))
+        for i, (B, sl) in enumerate(zip(bases, slices, strict=True)):
+            self.block[3 * i:3 * i + 3, sl] = B
+        # ancestry: which dof joints move which effector
+        anc = np.zeros((len(self.effectors), len(self.dof)), dtype=bool)
+        dofset = {k: i for i, k in enumerate(self.dof)}
+        moving: set[int] = set()
+        for m, e in enumerate(self.effectors):
+            j = int(parents[e])
+            path = [e]
+            while j >= 0:
+                if j in dofset:
+                    anc[m, dofset[j]] = True
+                path.append(j)
+                j = int(parents[j])
+            # joints on the root path below the topmost dof ancestor are "dynamic"
+            top = max((i for i, p in enumerate(path) if p in dofset), default=-1)
+            if top >= 0:
+                moving.update(path[:top + 1])
+        self.ancestor = anc
+        # dynamic joints in topological order (parents before children: index order)
+        dyn = sorted(moving | set(self.dof))
+        slot = {j: i for i, j in enumerate(dyn)}
+        self.dyn = dyn
+        self.dyn_parent = [slot.get(int(parents[j]), -1) for j in dyn]
+        # fixed world transforms of the static joints (full FK once, current pose)
+        local = local_from_params(skeleton, self.params, self.translations)
+        world = skeleton.world_transforms(local)
+        self._static_world = world
+        self.parent_fixed_lin = np.array([world[parents[j]][:3, :3] if parents[j] >= 0
+                                          and self.dyn_parent[i] < 0 else np.eye(3)
+                                          for i, j in enumerate(dyn)])
+        self.parent_fixed_org = np.array([world[parents[j]][3, :3] if parents[j] >= 0
+                                          and self.dyn_parent[i] < 0 else np.zeros(3)
+                                          for i, j in enumerate(dyn)])
+        self.local_lin = local[dyn][:, :3, :3].copy()   # row-vector 3×3 of the dynamic joints
+        self.local_t = local[dyn][:, 3, :3].copy()
+        self.rest_lin = skeleton.rest_local[self.dof][:, :3, :3].copy()
+        self.dof_slot = np.array([slot[k] for k in self.dof])
+        self.eff_slot = [slot.get(e, -1) for e in self.effectors]
+        self.eff_static = np.array([world[e][3, :3] for e in self.effectors])
+        self.u0 = self.u_from_params(self.params)
+        # characteristic length: the largest distance from a chain joint to an effector it moves
+        pos = world[:, 3, :3]
+        d = [np.linalg.norm(pos[e] - pos[k]) for m, e in enumerate(self.effectors)
+             for i, k in enumerate(self.dof) if anc[m, i]]
+        self.reach = float(max(d, default=0.0)) or 1.0
+        # per effector: topmost moving joint's (fixed) position and the path length below it
+        self.anchor = np.zeros((len(self.effectors), 3))
+        self.max_reach = np.zeros(len(self.effectors))
+        for m, e in enumerate(self.effectors):
+            path = [e]
+            while parents[path[-1]] >= 0:
+                path.append(int(parents[path[-1]]))
+            top = max((i for i, j in enumerate(path) if j in dofset), default=-1)
+            if top >= 0:
+                seg = np.linalg.norm(np.diff(pos[path[:top + 1]], axis=0), axis=1)
+                self.anchor[m] = pos[path[top]]
+                self.max_reach[m] = float(seg.sum())
+            else:
+                self.anchor[m] = pos[e]
+
+    def out_of_reach(self, goals: ArrayLike) -> NDArray[np.bool_]:
+        """Whether each goal (m, 3) is farther from its effector's topmost moving joint than
+        the summed bone lengths below it (so no pose reaches it)."""
+        g = np.asarray(goals, dtype=np.float64).reshape(-1, 3)
+        return np.linalg.norm(g - self.anchor, axis=1) > self.max_reach * (1 + 1e-9)
+
+    # -- parameters ------------------------------------------------------------------------
+    def u_from_params(self, params: ArrayLike) -> Array:
+        """Chain coordinates u (n,) of full joint parameters (J, 3) (projected on each basis)."""
+        V = np.asarray(params, dtype=np.float64)
+        return np.concatenate([B.T @ V[k] for k, B in zip(self.dof, self.bases, strict=True)])
+
+    def dof_params(self, u: ArrayLike) -> Array:
+        """Exponential maps (k, 3) of the chain joints for chain coordinates u (n,)."""
+        u = np.asarray(u, dtype=np.float64)
+        return (self.block @ u).reshape(len(self.dof), 3)
+
+    def params_from_u(self, u: ArrayLike) -> Array:
+        """Full joint parameters (J, 3): the problem's pose with the chain joints from u."""
+        out = self.params.copy()
+        out[self.dof] = self.dof_params(u)
+        return out
+
+    def enforce(self, u: ArrayLike, u_prev: ArrayLike | None = None) -> Array:
+        """Chain coordinates with every limited joint moved into its limit (starting from
+        ``u_prev``'s direction for the reach cone projection) and free joints reparameterised
+        to |v| ≤ π."""
+        V = self.dof_params(u)
+        Vp = None if u_prev is None else self.dof_params(u_prev)
+        V = expmap.reparameterize(V)
+        for i, k in enumerate(self.dof):
+            lim = self.limits.get(k)
+            if lim is not None:
+                V[i] = lim.enforce(V[i], None if Vp is None else Vp[i])
+        return np.concatenate([B.T @ V[i] for i, B in enumerate(self.bases)])
+
+    # -- kinematics ------------------------------------------------------------------------
+    def _forward(self, u: Array) -> tuple[Array, Array, Array, Array]:
+        V = self.dof_params(u)
+        E = expmap.expmap_to_matrix(V)  # column form
+        lin = self.local_lin.copy()
+        lin[self.dof_slot] = np.swapaxes(E, -1, -2) @ self.rest_lin
+        n = len(self.dyn)
+        wl = np.empty((n, 3, 3))
+        wo = np.empty((n, 3))
+        plin = np.empty((n, 3, 3))
+        for i in range(n):
+            p = self.dyn_parent[i]
+            if p < 0:
+                PL, PO = self.parent_fixed_lin[i], self.parent_fixed_org[i]
+            else:
+                PL, PO = wl[p], wo[p]
+            plin[i] = PL
+            wl[i] = lin[i] @ PL
+            wo[i] = self.local_t[i] @ PL + PO
+        return V, wl, wo, plin
+
+    def _effector_positions(self, wo: Array) -> Array:
+        out = self.eff_static.copy()
+        for m, s in enumerate(self.eff_slot):
+            if s >= 0:
+                out[m] = wo[s]
+        return out
+
+    def positions(self, u: ArrayLike) -> Array:
+        """Effector positions (m, 3), skeleton space, for chain coordinates u."""
+        _, _, wo, _ = self._forward(np.asarray(u, dtype=np.float64))
+        return self._effector_positions(wo)
+
+    def positions_and_jacobian(self, u: ArrayLike) -> tuple[Array, Array]:
+        """Effector positions (m, 3) and the Jacobian ∂p/∂u (3m, n), analytic:
+        ``∂p_e/∂v_{k,n} = d_{k,e} (∂E_k/∂v_n)ᵀ Pre_k`` (row vectors), where ``Pre_k`` is joint
+        k's rest 3×3 times its parent's world 3×3, ``∂E/∂v`` eq. B.6–B.8, and ``d_{k,e}`` the
+        effector's position in joint k's posed frame."""
+        u = np.asarray(u, dtype=np.float64)
+        V, wl, wo, plin = self._forward(u)
+        p = self._effector_positions(wo)
+        ds = self.dof_slot
+        pre = self.rest_lin @ plin[ds]                      # (k, 3, 3) row form
+        inv_w = np.linalg.inv(wl[ds])                       # (k, 3, 3)
+        diff = p[:, None, :] - wo[ds][None, :, :]           # (m, k, 3)
+        d = np.einsum("mkj,kjl->mkl", diff, inv_w)          # effector in joint frames
+        dE = expmap.dmatrix_dexpmap(V)                      # (k, 3, 3, 3): [i, j, n]
+        cols = np.einsum("kil,kijn,mkj->mlkn", pre, dE, d)  # (m, 3, k, 3)
+        cols *= self.ancestor[:, None, :, None]
+        m = len(self.effectors)
+        Jfull = cols.reshape(3 * m, 3 * len(self.dof))
+        return p, Jfull @ self.block
+
+    def jacobian(self, u: ArrayLike) -> Array:
+        """∂p/∂u (3m, n), see :meth:`positions_and_jacobian`."""
+        return self.positions_and_jacobian(u)[1]
+
+
+# --------------------------------------------------------------------------------------------
+# Solver
+# --------------------------------------------------------------------------------------------
+
+def _dls_step(J: Array, e: Array, lam2_mu: float, eps: float, lam_max: float) -> Array:
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    smin = S[-1] if S.size else 0.0
+    lam2_s = lam_max ** 2 * (1.0 - (smin / eps) ** 2) if smin < eps else 0.0
+    lam2 = max(lam2_mu, lam2_s)
+    return Vt.T @ ((S / (S * S + lam2)) * (U.T @ e))
+
+
+@dataclass
+class _Run:
+    u: Array
+    f: float
+    it: int
+    status: str
+    extras: dict = field(default_factory=dict)
+
+
+def _errors(goals: Array, p: Array, clamp_len: float) -> tuple[Array, float]:
+    e = goals - p
+    f = float(np.sum(e * e))
+    n = np.linalg.norm(e, axis=1, keepdims=True)
+    scale = np.where(n > clamp_len, clamp_len / np.where(n > 0, n, 1.0), 1.0)
+    return (e * scale).reshape(-1), f
+
+
+def _lm(problem: IKProblem, goals: Array, u: Array, s: IKSettings, budget: int) -> _Run:
+    R = problem.reach
+    tol2 = (s.tolerance * R) ** 2
+    clamp_len = s.clamp * R
+    mu = s.initial_damping * R
+    p, J = problem.positions_and_jacobian(u)
+    e, f = _errors(goals, p, clamp_len)
+    it = 0
+    while True:
+        if np.max(np.sum((goals - p) ** 2, axis=1)) <= tol2:
+            return _Run(u, f, it, "converged")
+        if it >= budget:
+            return _Run(u, f, it, "max_iterations")
+        g = J.T @ (goals - p).reshape(-1)
+        if np.linalg.norm(g) <= s.gtol * max(np.linalg.norm(J), 1e-300) * math.sqrt(f):
+            return _Run(u, f, it, "stationary")
+        accepted = False
+        while not accepted:
+            it += 1
+            du = _dls_step(J, e, mu * mu, s.singular_epsilon * R, s.singular_damping * R)
+            # per-joint trust region on the rotation change
+            dv = (problem.block @ du).reshape(-1, 3)
+            big = float(np.max(np.linalg.norm(dv, axis=1))) if dv.size else 0.0
+            if big > s.max_step:
+                du = du * (s.max_step / big)
+            un = problem.enforce(u + du, u)
+            pn = problem.positions(un)
+            fn = float(np.sum((goals - pn) ** 2))
+            if np.isfinite(fn) and fn < f:
+                accepted = True
+                mu = max(mu / 3.0, 1e-12 * R)
+                rel = (f - fn) / max(f, 1e-300)
+                u, f = un, fn
+                p, J = problem.positions_and_jacobian(u)
+                e, f = _errors(goals, p, clamp_len)
+                if rel < s.ftol:
+                    return _Run(u, f, it, "stationary")
+            else:
+                mu *= 4.0
+                if mu > s.max_damping * R:
+                    return _Run(u, f, it, "stationary")
+            if it >= budget and not accepted:
+                return _Run(u, f, it, "max_iterations")
+
+
+def _perturbation(problem: IKProblem, k: int, size: float) -> Array:
+    """Deterministic pseudo-random perturbation of the chain coordinates (k-th restart)."""
+    rng = np.random.default_rng(7919 + 104729 * k)
+    return rng.uniform(-size, size, problem.n)
+
+
+def solve_ik(problem: IKProblem, goals: ArrayLike, settings: IKSettings | None = None,
+             u0: ArrayLike | None = None) -> IKResult:
+    """Solve ``problem`` for effector ``goals`` (m, 3) (skeleton space) by damped least squares
+    from ``u0`` (default: the problem's current pose), with the stopping rules and restarts of
+    the module docstring. Never returns NaN: a step whose pose is not finite is rejected."""
+    s = settings or IKSettings()
+    goals = np.asarray(goals, dtype=np.float64).reshape(len(problem.effectors), 3)
+    if not np.all(np.isfinite(goals)):
+        raise VdError("IK goals must be finite")
+    u = problem.u0.copy() if u0 is None else np.asarray(u0, dtype=np.float64).copy()
+    u = problem.enforce(u)
+    best = _lm(problem, goals, u, s, s.max_iterations)
+    used = best.it
+    tries = 0
+    hopeless = bool(np.any(problem.out_of_reach(goals)))
+    while (best.status == "stationary" and not hopeless and tries < s.escapes
+           and used < s.max_iterations):
+        tries += 1
+        start = problem.enforce(best.u + _perturbation(problem, tries, s.escape_size))
+        trial = _lm(problem, goals, start, s, min(s.escape_trial, s.max_iterations - used))
+        used += trial.it
+        if trial.f < best.f * (1.0 - 1e-9):
+            run = trial
+            if trial.status == "max_iterations" and used < s.max_iterations:
+                run = _lm(problem, goals, trial.u, s, s.max_iterations - used)
+                used += run.it
+            if run.f < best.f:
+                best = run
+    params = problem.params_from_u(best.u)
+    dist = np.linalg.norm(goals - problem.positions(best.u), axis=1)
+    return IKResult(params, dist, used, best.status)
+
+
+def solve_chain(skeleton: Skeleton, params: ArrayLike, base: str | int, end: str | int,
+                goal: ArrayLike, *, translations: ArrayLike | None = None,
+                limits: Mapping[str | int, JointLimit] | None = None,
+                settings: IKSettings | None = None) -> IKResult:
+    """Pose one kinematic chain ``base`` → ``end`` so that ``end`` reaches ``goal`` (3,)
+    (skeleton space) from the pose ``params`` (J, 3); the interactive IK of §3.5.1."""
+    s = settings or IKSettings()
+    prob = IKProblem(skeleton, params, chain_dofs(skeleton, base, end), [skeleton.index(end)],
+                     translations=translations, limits=limits_by_index(skeleton, limits),
+                     use_limits=s.use_limits)
+    return solve_ik(prob, np.asarray(goal, dtype=np.float64).reshape(1, 3), s)
