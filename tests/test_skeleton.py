@@ -113,6 +113,15 @@ def test_fk_matches_usdskel_concat(seed: int, with_scale: bool) -> None:
 
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**31 - 1))
+def test_inverse_fk_round_trip(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    s = _random_skeleton(rng, with_scale=True)
+    local = np.stack([_random_pose(rng, s), s.rest_local])
+    np.testing.assert_allclose(s.local_transforms(s.world_transforms(local)), local, atol=1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1))
 def test_compose_decompose_match_usdskel(seed: int) -> None:
     rng = np.random.default_rng(seed)
     n = 5
@@ -389,3 +398,29 @@ def test_animation_default_time_and_shape_errors() -> None:
         sk.write_skel_animation(stage, "/Anim2", s, np.stack([pose, pose]), 1.0)
     with pytest.raises(VdError, match="expected"):
         sk.write_skel_animation(stage, "/Anim3", s, np.eye(4))
+
+
+def test_lbs_many_joints_sparse_path() -> None:
+    """More than 128 joints uses the sparse weight matrix; same result as the formula."""
+    rng = np.random.default_rng(7)
+    j = 150
+    joints = ["J0"]
+    for i in range(1, j):
+        joints.append(f"{joints[-1]}/J{i}" if i % 2 else f"J0/J{i}")
+    rest = sk.compose_transforms(rng.normal(scale=0.1, size=(j, 3)), Rotation.identity(j))
+    s = sk.Skeleton.from_joints(joints, rest)
+    n = 500
+    pts = rng.normal(size=(n, 3))
+    idx, w = _influences(rng, n, j, 4)
+    idx[:, 1] = idx[:, 0]  # duplicate influences are summed
+    pose = sk.compose_transforms(rng.normal(size=(j, 3)), Rotation.random(j, rng))
+    skin = s.skinning_transforms(pose)
+    ref = np.zeros((n, 4))
+    ph = np.c_[pts, np.ones(n)]
+    for k in range(4):
+        ref += w[:, k, None] * np.einsum("ni,nij->nj", ph, skin[idx[:, k]])
+    np.testing.assert_allclose(sk.pose_points(s, pts, idx, w, pose), ref[:, :3], atol=2e-5)
+    # and the dense path agrees on a subset of 100 joints' worth of influences
+    dense = sk.LbsDeformer(pts, idx % 100, w, 100)
+    sparse = sk.LbsDeformer(pts, idx % 100, w, 150)
+    np.testing.assert_allclose(dense.deform(skin[:100]), sparse.deform(skin), atol=1e-5)

@@ -317,6 +317,12 @@ def reprojection_residuals(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.nd
     return np.linalg.norm(cameras.project(P, X) - x, axis=1)
 
 
+def rms_px(residuals: np.ndarray) -> float:
+    """RMS of the x and y residuals, sqrt(Σ|r_i|² / 2n), from per-point errors |r_i| (px)."""
+    r = np.asarray(residuals, dtype=np.float64)
+    return float(np.sqrt(np.sum(r ** 2) / (2 * len(r)))) if len(r) else 0.0
+
+
 def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | str,
            scale: float | None = None, *, max_nfev: int | None = None) -> np.ndarray:
     """The camera of ``model`` minimising the sum of squared pixel reprojection errors
@@ -361,7 +367,9 @@ class CameraEstimate:
     P_linear:       the linear estimate refinement started from.
     residuals_px:   per-point reprojection error (n,) of every input point.
     inliers:        boolean mask (n,) of the points used (all unless RANSAC rejected some).
-    rms_px:         root mean square reprojection error over the inliers.
+    rms_px:         root mean square of the x and y pixel residuals over the inliers,
+                    sqrt(Σ|r_i|² / 2n) (Hartley & Zisserman's convention, the one the ML floor
+                    σ·sqrt(1 − k/2n) refers to; the RMS of the 2D distances is √2 larger).
     decomposition:  vdusd.cameras.CameraDecomposition of P.
     view_direction: unit v (eq. 3.12), camera centre -> look-at.
     center:         finite camera centre or None (affine family, centre at infinity).
@@ -425,7 +433,7 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
         if not np.all(np.isfinite(P)):
             continue
         front = model.name != "projective" or bool(np.all(cameras.depths(P, X) > 0))
-        rms = float(np.sqrt(np.mean(reprojection_residuals(P, X, x) ** 2)))
+        rms = rms_px(reprojection_residuals(P, X, x))
         results.append((not front, rms, flip, P, P_lin))
     if not results:
         raise VdError(f"no {model.name} camera could be fitted to the points", file=where)
@@ -475,7 +483,7 @@ def _ransac(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | Non
                 if w >= 1.0:
                     needed = 0
                 elif w > 0:
-                    needed = int(math.ceil(math.log(1 - confidence) / math.log(1 - w ** s)))
+                    needed = math.ceil(math.log(1 - confidence) / math.log(1 - w ** s))
     if best_mask is None:
         best_mask = np.ones(n, dtype=bool)
     return best_mask
@@ -516,11 +524,10 @@ def recover_camera(
     if n < m.min_points:
         raise VdError(f"the {m.name} camera needs at least {m.min_points} points, got {n}",
                       file=source)
-    if m.name == "orthographic":
-        if scale is None or not np.isfinite(scale) or scale <= 0:
-            raise VdError(f"the orthographic camera needs its scale (pixels per unit > 0), got "
-                          f"{scale!r}; set image.pixels_per_unit or use scaled-orthographic",
-                          file=source)
+    if m.name == "orthographic" and (scale is None or not np.isfinite(scale) or scale <= 0):
+        raise VdError(f"the orthographic camera needs its scale (pixels per unit > 0), got "
+                      f"{scale!r}; set image.pixels_per_unit or use scaled-orthographic",
+                      file=source)
     warnings: list[str] = []
     inliers = np.ones(n, dtype=bool)
     if ransac:
@@ -545,7 +552,7 @@ def recover_camera(
     P, P_lin, flipped = _fit(X[inliers], x[inliers], m, scale, warnings, source)
     P = cameras.normalize_matrix(P)
     res = reprojection_residuals(P, X, x)
-    rms = float(np.sqrt(np.mean(res[inliers] ** 2)))
+    rms = rms_px(res[inliers])
     dec = cameras.decompose(P)
     look, dist = cameras.look_at_point(P, X[inliers], image_size)
     return CameraEstimate(

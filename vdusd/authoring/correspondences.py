@@ -99,7 +99,7 @@ def _positive_int(value, file: str, pointer: str) -> int:
 
 def read_image_size(path: str, *, file: str, pointer: str) -> tuple[int, int]:
     """(width, height) of an image file read with OpenImageIO (any format it reads)."""
-    import OpenImageIO as oiio
+    import OpenImageIO as oiio  # noqa: N813
 
     if not os.path.isfile(path):
         raise _err(file, pointer, f"image {path} does not exist")

@@ -73,29 +73,36 @@ class DffdSolution:
         return float(np.linalg.norm(self.residual, axis=1).max())
 
 
-def _svd_solve(A: np.ndarray, rhs: np.ndarray, rcond: float) -> tuple[np.ndarray, int]:
-    """Minimal-norm least-squares solution of A X = rhs through the SVD pseudoinverse."""
+def _svd_solve(A: np.ndarray, rhs: np.ndarray, rcond: float, damping: float
+               ) -> tuple[np.ndarray, int]:
+    """Minimal-norm (damped) least-squares solution of A X = rhs from the SVD of A: the
+    pseudoinverse ``V diag(1/s) Uᵀ`` (singular values below rcond × the largest dropped), or
+    with damping λ > 0 the damped pseudoinverse ``V diag(s / (s² + λ²)) Uᵀ``."""
     U, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s.size == 0 or s[0] == 0:
         return np.zeros((A.shape[1], rhs.shape[1])), 0
     keep = s > rcond * s[0]
-    inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+    safe = np.where(keep, s, 1.0)
+    inv = np.where(keep, safe / (safe * safe + damping * damping), 0.0)
     return Vt.T @ (inv[:, None] * (U.T @ rhs)), int(keep.sum())
 
 
-def _normal_solve(A: sp.csr_matrix, rhs: np.ndarray, tikhonov: float) -> np.ndarray:
-    """ΔS = Aᵀ (A Aᵀ + λ I)⁻¹ rhs with λ = tikhonov × mean diagonal of A Aᵀ (sparse LU)."""
+def _normal_solve(A: sp.csr_matrix, rhs: np.ndarray, tikhonov: float, damping: float
+                  ) -> np.ndarray:
+    """ΔS = Aᵀ (A Aᵀ + (λ² + ε) I)⁻¹ rhs, λ the damping and ε = tikhonov × the mean diagonal
+    of A Aᵀ (a tiny term that keeps rank deficient systems solvable); one sparse LU."""
     G = (A @ A.T).tocsc()
-    lam = tikhonov * float(G.diagonal().mean()) if G.shape[0] else 0.0
-    G = G + lam * sp.identity(G.shape[0], format="csc")
+    eps = tikhonov * float(G.diagonal().mean()) if G.shape[0] else 0.0
+    G = G + (damping * damping + eps) * sp.identity(G.shape[0], format="csc")
     lu = spla.splu(G)
     return A.T @ lu.solve(np.ascontiguousarray(rhs))
 
 
-def _lsmr_solve(A: sp.csr_matrix, rhs: np.ndarray, tol: float) -> np.ndarray:
+def _lsmr_solve(A: sp.csr_matrix, rhs: np.ndarray, tol: float, damping: float) -> np.ndarray:
     out = np.zeros((A.shape[1], rhs.shape[1]))
     for d in range(rhs.shape[1]):
-        out[:, d] = spla.lsmr(A, rhs[:, d], atol=tol, btol=tol, maxiter=20 * A.shape[1])[0]
+        out[:, d] = spla.lsmr(A, rhs[:, d], damp=damping, atol=tol, btol=tol,
+                              maxiter=20 * A.shape[1])[0]
     return out
 
 
@@ -107,13 +114,18 @@ def solve_dffd(
     method: str = "auto",
     rcond: float = 1e-10,
     tikhonov: float = 1e-12,
+    damping: float = 0.0,
 ) -> DffdSolution:
     """Solve eq. 3.10, ``Δq = B ΔS``, for the minimal-norm least-squares ``ΔS`` (V, 3).
 
     B: (m, V) blending matrix of the input points (sparse or dense). delta_q: (m, 3) wanted
     displacements of the input points (zero rows clamp). row_weights: optional (m,) positive
     weights w_i; the solve then minimises ``sum_i w_i |B_i ΔS − Δq_i|²``. method: one of
-    :data:`METHODS` (see the module docstring). Raises VdError on bad shapes or values."""
+    :data:`METHODS` (see the module docstring). damping: λ ≥ 0 of damped least squares,
+    ``min |W^½ (B ΔS − Δq)|² + λ² |ΔS|²`` (0: the plain pseudoinverse of the book; a small
+    λ such as 0.01–0.05 keeps nearly conflicting input points, e.g. two close points of one
+    cell asked to move apart, from producing huge lattice displacements). Raises VdError on
+    bad shapes or values."""
     if method not in METHODS:
         raise VdError(f"unknown DFFD method {method!r}, expected one of {', '.join(METHODS)}")
     Bs = sp.csr_matrix(B, dtype=np.float64)
@@ -123,6 +135,8 @@ def solve_dffd(
         raise VdError(f"point displacements have shape {dq.shape}, expected ({m}, 3)")
     if not np.all(np.isfinite(dq)) or not np.all(np.isfinite(Bs.data)):
         raise VdError("DFFD input contains NaN or infinite values")
+    if not np.isfinite(damping) or damping < 0:
+        raise VdError(f"DFFD damping {damping} is not a non-negative number")
     if m == 0:
         return DffdSolution(np.zeros((nv, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), 0,
                             method)
@@ -144,11 +158,11 @@ def solve_dffd(
         method_used = method
     rank = -1
     if method_used == "svd":
-        x, rank = _svd_solve(Aw.toarray(), rhs, rcond)
+        x, rank = _svd_solve(Aw.toarray(), rhs, rcond, damping)
     elif method_used == "normal":
-        x = _normal_solve(sp.csr_matrix(Aw), rhs, tikhonov)
+        x = _normal_solve(sp.csr_matrix(Aw), rhs, tikhonov, damping)
     else:
-        x = _lsmr_solve(sp.csr_matrix(Aw), rhs, 1e-14)
+        x = _lsmr_solve(sp.csr_matrix(Aw), rhs, 1e-14, damping)
     delta_s = np.zeros((nv, 3))
     delta_s[active] = x
     residual = A @ x - dq

@@ -24,11 +24,12 @@ Mesh ``/Character/Body`` (UsdSkel-bound, vertex normals, primvars:skel:* element
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from pxr import Sdf, Usd
+from pxr import Sdf, Usd, UsdGeom
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
@@ -36,6 +37,7 @@ from vdusd.authoring.skeleton import (
     Skeleton,
     define_skinned_mesh,
     parents_from_joint_paths,
+    pose_points,
     world_transforms,
 )
 from vdusd.errors import VdError
@@ -43,12 +45,14 @@ from vdusd.errors import VdError
 __all__ = [
     "DEFAULT_POINTS",
     "KEY_POSE_DESCRIPTIONS",
+    "KEY_VIEW_DIRECTIONS",
     "SMALL_POINTS",
     "Figure",
     "build_figure",
     "demo_key_poses",
     "figure_skeleton",
     "random_pose",
+    "vertex_normals",
     "write_figure",
 ]
 
@@ -67,6 +71,20 @@ KEY_POSE_DESCRIPTIONS: dict[str, str] = {
     "bottom": "deep crouch, arms reaching forward",
     "front_near": "jump preparation: half crouch, arms swung back",
     "front_far": "leap: airborne, arms up, left knee driven up, right leg trailing",
+}
+
+# View direction (unit vector from the camera centre toward the character) each key pose is
+# meant for, in the character's frame (faces +Z, left = +X, Y up). "left" is the camera on the
+# character's left side. front_near / front_far share the front direction (near / far distance).
+KEY_VIEW_DIRECTIONS: dict[str, tuple[float, float, float]] = {
+    "front": (0.0, 0.0, -1.0),
+    "back": (0.0, 0.0, 1.0),
+    "left": (-1.0, 0.0, 0.0),
+    "right": (1.0, 0.0, 0.0),
+    "top": (0.0, -1.0, 0.0),
+    "bottom": (0.0, 1.0, 0.0),
+    "front_near": (0.0, 0.0, -1.0),
+    "front_far": (0.0, 0.0, -1.0),
 }
 
 
@@ -121,9 +139,9 @@ def _joint_positions() -> tuple[list[str], np.ndarray, dict[str, np.ndarray]]:
 
 
 def figure_skeleton() -> Skeleton:
-    """The figure's 21-joint skeleton (rest = bind pose, identity joint rotations)."""
-    joints, pos, _ = _joint_positions()
-    return _skeleton_from_positions(joints, pos)
+    """The figure's 21-joint skeleton (rest = bind pose, identity joint rotations), the same for
+    every resolution (``build_figure(...).skeleton``)."""
+    return _template().skeleton
 
 
 def _skeleton_from_positions(joints: list[str], pos: np.ndarray) -> Skeleton:
@@ -266,6 +284,53 @@ def _profile(p: _Part, length: float) -> tuple[np.ndarray, ...]:
     return dense, arc
 
 
+def _lowest_y(p: _Part, dense: np.ndarray) -> float:
+    """Lowest y of the part's surface: per profile sample, centre_y - |(rx e1_y, rz e2_y)|.
+    Rings interpolated between samples (and their points) cannot go lower (convexity)."""
+    ax, e1, e2, _ = _frame(p)
+    off_y = 0.0 if p.off_dir is None else p.off_dir[1]
+    cy = p.a[1] + dense[:, 0] * ax[1] + dense[:, 3] * off_y
+    return float(np.min(cy - np.hypot(dense[:, 1] * e1[1], dense[:, 2] * e2[1])))
+
+
+@dataclass(frozen=True)
+class _Template:
+    """Resolution-independent data: grounded joints, bone segments, parts and profiles."""
+
+    skeleton: Skeleton
+    names: tuple[str, ...]
+    seg_a: np.ndarray
+    seg_b: np.ndarray
+    parts: tuple[_Part, ...]
+    profiles: tuple[tuple[np.ndarray, np.ndarray], ...]
+    ground: float
+
+
+@functools.cache
+def _template() -> _Template:
+    joints, pos, tips = _joint_positions()
+    names = tuple(j.rsplit("/", 1)[-1] for j in joints)
+    parts = tuple(_parts(dict(zip(names, pos, strict=True))))
+    profiles = tuple(_profile(p, _frame(p)[3]) for p in parts)
+    ground = min(_lowest_y(p, dense) for p, (dense, _) in zip(parts, profiles, strict=True))
+    shift = np.array([0.0, ground, 0.0])
+    pos = pos - shift
+    skel = _skeleton_from_positions(joints, pos)
+    seg_b = np.empty_like(pos)
+    for j, name in enumerate(names):
+        if name in tips:
+            seg_b[j] = tips[name] - shift
+        elif name == "Hips":
+            seg_b[j] = pos[skel.index("Spine")]
+        elif name == "Chest":
+            seg_b[j] = pos[skel.index("Neck")]
+        else:
+            seg_b[j] = pos[skel.children(j)[0]]
+    for arr in (pos, seg_b):
+        arr.setflags(write=False)
+    return _Template(skel, names, pos, seg_b, parts, profiles, ground)
+
+
 def _ring_counts(dense: np.ndarray, arc: np.ndarray, h: float) -> tuple[int, int]:
     rx, rz = dense[:, 1], dense[:, 2]
     perim = np.pi * (3 * (rx + rz) - np.sqrt((3 * rx + rz) * (rx + 3 * rz)))  # Ramanujan
@@ -336,7 +401,8 @@ def _skin_weights(
     return top.astype(np.int32), tw.astype(np.float32)
 
 
-def _vertex_normals(pts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+def vertex_normals(pts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Unit area-weighted vertex normals (N, 3) of a triangle mesh (outward for CCW faces)."""
     fn = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
     n = np.zeros_like(pts)
     for c in range(3):
@@ -375,6 +441,13 @@ class Figure:
         """Faces as (F, 3) point indices."""
         return self.face_vertex_indices.reshape(-1, 3)
 
+    def posed(self, local_transforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points and vertex normals (N, 3) float32 of the figure skinned (LBS) into a pose
+        given as local joint transforms (J, 4, 4); normals recomputed from the posed mesh."""
+        pts = pose_points(self.skeleton, self.points, self.joint_indices, self.joint_weights,
+                          local_transforms)
+        return pts, vertex_normals(pts.astype(np.float64), self.triangles).astype(np.float32)
+
 
 def _target_points(resolution: str | int) -> int:
     if isinstance(resolution, str):
@@ -394,11 +467,8 @@ def build_figure(resolution: str | int = "default") -> Figure:
     """Build the demo humanoid with about `resolution` points ("default" ≈ 25k, "small" ≈ 2k,
     or an integer target, matched within a few percent)."""
     target = _target_points(resolution)
-    joints, pos, tips = _joint_positions()
-    names = [j.rsplit("/", 1)[-1] for j in joints]
-    posd = dict(zip(names, pos, strict=True))
-    parts = _parts(posd)
-    profiles = [_profile(p, _frame(p)[3]) for p in parts]
+    tpl = _template()
+    parts, profiles = list(tpl.parts), tpl.profiles
 
     def count(h: float) -> int:
         total = 0
@@ -428,27 +498,10 @@ def build_figure(resolution: str | int = "default") -> Figure:
     pts = np.vstack(all_pts)
     tris = np.vstack(all_tris)
     part = np.concatenate(part_of)
-
-    # ground the figure: lowest surface point at y = 0
-    ground = pts[:, 1].min()
-    pts[:, 1] -= ground
-    pos = pos.copy()
-    pos[:, 1] -= ground
-    skel = _skeleton_from_positions(joints, pos)
-    seg_a = pos
-    seg_b = np.empty_like(pos)
-    for j, name in enumerate(names):
-        kids = skel.children(j)
-        if name in tips:
-            seg_b[j] = tips[name] - np.array([0.0, ground, 0.0])
-        elif name == "Hips":
-            seg_b[j] = pos[skel.index("Spine")]
-        elif name == "Chest":
-            seg_b[j] = pos[skel.index("Neck")]
-        else:
-            seg_b[j] = pos[kids[0]]
-    idx, w = _skin_weights(pts, part, parts, skel, seg_a, seg_b)
-    normals = _vertex_normals(pts, tris)
+    pts[:, 1] -= tpl.ground  # stand on y = 0 (the lowest point of the exact surface)
+    skel = tpl.skeleton
+    idx, w = _skin_weights(pts, part, parts, skel, tpl.seg_a, tpl.seg_b)
+    normals = vertex_normals(pts, tris)
     return Figure(
         points=pts.astype(np.float32),
         face_vertex_counts=np.full(len(tris), 3, dtype=np.int32),
@@ -467,12 +520,22 @@ def write_figure(
     stage: Usd.Stage, figure: Figure, root_path: str | Sdf.Path = "/Character"
 ) -> tuple[Sdf.Path, Sdf.Path]:
     """Write the figure as SkelRoot `root_path`, Skeleton `root_path/Skel` and skinned Mesh
-    `root_path/Body` (see :func:`define_skinned_mesh`). Returns (mesh path, skeleton path)."""
-    return define_skinned_mesh(
+    `root_path/Body` (see :func:`define_skinned_mesh`). Stage metadata the figure implies is
+    filled in only where the root layer has none: upAxis Y, metersPerUnit 1, and defaultPrim
+    = the SkelRoot when it is a root prim. Returns (mesh path, skeleton path)."""
+    mesh_path, skel_path = define_skinned_mesh(
         stage, root_path, "Body", figure.points, figure.face_vertex_counts,
         figure.face_vertex_indices, figure.skeleton, figure.joint_indices, figure.joint_weights,
         figure.normals, skel_name="Skel",
     )
+    if not stage.HasAuthoredMetadata(UsdGeom.Tokens.upAxis):
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    if not stage.HasAuthoredMetadata(UsdGeom.Tokens.metersPerUnit):
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    root = Sdf.Path(str(root_path))
+    if not stage.HasDefaultPrim() and root.GetParentPath() == Sdf.Path.absoluteRootPath:
+        stage.SetDefaultPrim(stage.GetPrimAtPath(root))
+    return mesh_path, skel_path
 
 
 # ----------------------------------------------------------------------------------------------

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -57,6 +57,7 @@ from vdusd.authoring.skeleton import Skeleton
 from vdusd.errors import VdError
 
 __all__ = [
+    "Goals",
     "IKProblem",
     "IKResult",
     "IKSettings",
@@ -270,12 +271,6 @@ class IKProblem:
             else:
                 self.anchor[m] = pos[e]
 
-    def out_of_reach(self, goals: ArrayLike) -> NDArray[np.bool_]:
-        """Whether each goal (m, 3) is farther from its effector's topmost moving joint than
-        the summed bone lengths below it (so no pose reaches it)."""
-        g = np.asarray(goals, dtype=np.float64).reshape(-1, 3)
-        return np.linalg.norm(g - self.anchor, axis=1) > self.max_reach * (1 + 1e-9)
-
     # -- parameters ------------------------------------------------------------------------
     def u_from_params(self, params: ArrayLike) -> Array:
         """Chain coordinates u (n,) of full joint parameters (J, 3) (projected on each basis)."""
@@ -369,11 +364,76 @@ class IKProblem:
 # --------------------------------------------------------------------------------------------
 
 def _dls_step(J: Array, e: Array, lam2_mu: float, eps: float, lam_max: float) -> Array:
+    """Damped least squares through the SVD: Δu = V diag(σ/(σ² + λ²)) Uᵀ e with
+    λ² = max(μ², λ_s²) (module docstring)."""
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
     smin = S[-1] if S.size else 0.0
     lam2_s = lam_max ** 2 * (1.0 - (smin / eps) ** 2) if smin < eps else 0.0
     lam2 = max(lam2_mu, lam2_s)
     return Vt.T @ ((S / (S * S + lam2)) * (U.T @ e))
+
+
+class Goals:
+    """Effector goals: points (m, 3), or lines through those points along unit ``directions``
+    (m, 3) (rows of NaN, or ``None`` for all, mean "point"). The residual of a point goal is
+    ``g − p`` (3 rows); of a line goal, ``g − p`` projected on two orthonormal vectors ⟂ the
+    line (2 rows) — the offset from ``p`` to its nearest point on the line, i.e. the
+    back-projection of eq. 3.8 redone at every iteration."""
+
+    def __init__(self, points: ArrayLike, directions: ArrayLike | None = None) -> None:
+        g = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if not np.all(np.isfinite(g)):
+            raise VdError("IK goals must be finite")
+        m = g.shape[0]
+        d = (np.full((m, 3), np.nan) if directions is None
+             else np.asarray(directions, dtype=np.float64).reshape(m, 3))
+        rows, sizes = [], []
+        self.line = np.zeros(m, dtype=bool)
+        for k in range(m):
+            if np.all(np.isfinite(d[k])) and np.linalg.norm(d[k]) > 0:
+                a = d[k] / np.linalg.norm(d[k])
+                e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+                e1 /= np.linalg.norm(e1)
+                e2 = np.cross(a, e1)
+                blk = np.zeros((2, 3 * m))
+                blk[0, 3 * k:3 * k + 3] = e1
+                blk[1, 3 * k:3 * k + 3] = e2
+                self.line[k] = True
+                d[k] = a
+            else:
+                blk = np.zeros((3, 3 * m))
+                blk[:, 3 * k:3 * k + 3] = np.eye(3)
+            rows.append(blk)
+            sizes.append(blk.shape[0])
+        self.points = g
+        self.directions = d
+        self.select = np.vstack(rows) if rows else np.zeros((0, 3 * m))
+        self.starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.owner = np.repeat(np.arange(m), sizes)
+
+    def residual(self, p: Array) -> Array:
+        """Stacked residual (R,) for effector positions p (m, 3)."""
+        return self.select @ (self.points - p).reshape(-1)
+
+    def distances(self, p: Array) -> Array:
+        """Distance (m,) of each effector from its goal point or line."""
+        r = self.residual(p)
+        return np.sqrt(np.add.reduceat(r * r, self.starts)) if r.size else np.zeros(0)
+
+    def clamped(self, r: Array, clamp_len: float) -> Array:
+        """The residual with each effector's part clamped to length ``clamp_len``."""
+        n = np.sqrt(np.add.reduceat(r * r, self.starts))
+        scale = np.where(n > clamp_len, clamp_len / np.where(n > 0, n, 1.0), 1.0)
+        return r * scale[self.owner]
+
+    def hopeless(self, problem: IKProblem) -> bool:
+        """True when some goal is out of every pose's reach (see IKProblem.out_of_reach)."""
+        off = problem.anchor - self.points
+        dist = np.linalg.norm(off, axis=1)
+        along = np.einsum("ij,ij->i", off, np.nan_to_num(self.directions))
+        perp = np.sqrt(np.maximum(dist * dist - along * along, 0.0))
+        dist = np.where(self.line, perp, dist)
+        return bool(np.any(dist > problem.max_reach * (1 + 1e-9)))
 
 
 @dataclass
@@ -382,60 +442,57 @@ class _Run:
     f: float
     it: int
     status: str
-    extras: dict = field(default_factory=dict)
 
 
-def _errors(goals: Array, p: Array, clamp_len: float) -> tuple[Array, float]:
-    e = goals - p
-    f = float(np.sum(e * e))
-    n = np.linalg.norm(e, axis=1, keepdims=True)
-    scale = np.where(n > clamp_len, clamp_len / np.where(n > 0, n, 1.0), 1.0)
-    return (e * scale).reshape(-1), f
-
-
-def _lm(problem: IKProblem, goals: Array, u: Array, s: IKSettings, budget: int) -> _Run:
+def _lm(problem: IKProblem, goals: Goals, u: Array, s: IKSettings, budget: int) -> _Run:
     R = problem.reach
-    tol2 = (s.tolerance * R) ** 2
+    tol = s.tolerance * R
     clamp_len = s.clamp * R
     mu = s.initial_damping * R
     p, J = problem.positions_and_jacobian(u)
-    e, f = _errors(goals, p, clamp_len)
+    S = goals.select
+    r = goals.residual(p)
+    Jr = S @ J
+    f = float(r @ r)
     it = 0
     while True:
-        if np.max(np.sum((goals - p) ** 2, axis=1)) <= tol2:
+        if np.max(goals.distances(p), initial=0.0) <= tol:
             return _Run(u, f, it, "converged")
         if it >= budget:
             return _Run(u, f, it, "max_iterations")
-        g = J.T @ (goals - p).reshape(-1)
-        if np.linalg.norm(g) <= s.gtol * max(np.linalg.norm(J), 1e-300) * math.sqrt(f):
+        g = Jr.T @ r
+        if np.linalg.norm(g) <= s.gtol * max(np.linalg.norm(Jr), 1e-300) * math.sqrt(f):
             return _Run(u, f, it, "stationary")
+        e = goals.clamped(r, clamp_len)
         accepted = False
         while not accepted:
             it += 1
-            du = _dls_step(J, e, mu * mu, s.singular_epsilon * R, s.singular_damping * R)
+            du = _dls_step(Jr, e, mu * mu, s.singular_epsilon * R, s.singular_damping * R)
             # per-joint trust region on the rotation change
             dv = (problem.block @ du).reshape(-1, 3)
             big = float(np.max(np.linalg.norm(dv, axis=1))) if dv.size else 0.0
             if big > s.max_step:
                 du = du * (s.max_step / big)
             un = problem.enforce(u + du, u)
-            pn = problem.positions(un)
-            fn = float(np.sum((goals - pn) ** 2))
+            rn = goals.residual(problem.positions(un))
+            fn = float(rn @ rn)
             if np.isfinite(fn) and fn < f:
                 accepted = True
                 mu = max(mu / 3.0, 1e-12 * R)
                 rel = (f - fn) / max(f, 1e-300)
-                u, f = un, fn
+                u = un
                 p, J = problem.positions_and_jacobian(u)
-                e, f = _errors(goals, p, clamp_len)
+                r = goals.residual(p)
+                Jr = S @ J
+                f = float(r @ r)
                 if rel < s.ftol:
                     return _Run(u, f, it, "stationary")
             else:
                 mu *= 4.0
                 if mu > s.max_damping * R:
                     return _Run(u, f, it, "stationary")
-            if it >= budget and not accepted:
-                return _Run(u, f, it, "max_iterations")
+                if it >= budget:
+                    return _Run(u, f, it, "max_iterations")
 
 
 def _perturbation(problem: IKProblem, k: int, size: float) -> Array:
@@ -444,36 +501,37 @@ def _perturbation(problem: IKProblem, k: int, size: float) -> Array:
     return rng.uniform(-size, size, problem.n)
 
 
-def solve_ik(problem: IKProblem, goals: ArrayLike, settings: IKSettings | None = None,
+def solve_ik(problem: IKProblem, goals: ArrayLike | Goals, settings: IKSettings | None = None,
              u0: ArrayLike | None = None) -> IKResult:
-    """Solve ``problem`` for effector ``goals`` (m, 3) (skeleton space) by damped least squares
-    from ``u0`` (default: the problem's current pose), with the stopping rules and restarts of
-    the module docstring. Never returns NaN: a step whose pose is not finite is rejected."""
+    """Solve ``problem`` for effector ``goals`` — points (m, 3) in skeleton space, or a
+    :class:`Goals` with lines — by damped least squares from ``u0`` (default: the problem's
+    current pose), with the stopping rules and restarts of the module docstring. Never returns
+    NaN: a step whose pose is not finite is rejected."""
     s = settings or IKSettings()
-    goals = np.asarray(goals, dtype=np.float64).reshape(len(problem.effectors), 3)
-    if not np.all(np.isfinite(goals)):
-        raise VdError("IK goals must be finite")
+    G = goals if isinstance(goals, Goals) else Goals(goals)
+    if G.points.shape[0] != len(problem.effectors):
+        raise VdError(f"{G.points.shape[0]} goals for {len(problem.effectors)} effectors")
     u = problem.u0.copy() if u0 is None else np.asarray(u0, dtype=np.float64).copy()
     u = problem.enforce(u)
-    best = _lm(problem, goals, u, s, s.max_iterations)
+    best = _lm(problem, G, u, s, s.max_iterations)
     used = best.it
     tries = 0
-    hopeless = bool(np.any(problem.out_of_reach(goals)))
+    hopeless = G.hopeless(problem)
     while (best.status == "stationary" and not hopeless and tries < s.escapes
            and used < s.max_iterations):
         tries += 1
         start = problem.enforce(best.u + _perturbation(problem, tries, s.escape_size))
-        trial = _lm(problem, goals, start, s, min(s.escape_trial, s.max_iterations - used))
+        trial = _lm(problem, G, start, s, min(s.escape_trial, s.max_iterations - used))
         used += trial.it
         if trial.f < best.f * (1.0 - 1e-9):
             run = trial
             if trial.status == "max_iterations" and used < s.max_iterations:
-                run = _lm(problem, goals, trial.u, s, s.max_iterations - used)
+                run = _lm(problem, G, trial.u, s, s.max_iterations - used)
                 used += run.it
             if run.f < best.f:
                 best = run
     params = problem.params_from_u(best.u)
-    dist = np.linalg.norm(goals - problem.positions(best.u), axis=1)
+    dist = G.distances(problem.positions(best.u))
     return IKResult(params, dist, used, best.status)
 
 

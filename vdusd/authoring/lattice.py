@@ -54,7 +54,7 @@ float4[] (vertex), plus the relationship ``vd:lattice`` to the TetMesh.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.ndimage as ndi
@@ -137,6 +137,8 @@ class Lattice:
     vertex_weights: np.ndarray
     cell: np.ndarray
     bary: np.ndarray
+    _bary: np.ndarray = field(init=False, repr=False)
+    _weights: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float32).astype(np.float64)
@@ -177,6 +179,15 @@ class Lattice:
         object.__setattr__(self, "vertex_weights", w)
         object.__setattr__(self, "cell", cell)
         object.__setattr__(self, "bary", bary)
+        # float32-stored coordinates and weights renormalised in float64 for use, so that
+        # affine maps (translations) are reproduced to float64 precision
+        bsum = bary.sum(axis=1, keepdims=True)
+        object.__setattr__(self, "_bary", bary / np.where(bsum != 0, bsum, 1.0))
+        if w.shape[1]:
+            wsum = w.sum(axis=1, keepdims=True)
+            object.__setattr__(self, "_weights", w / np.where(wsum > 0, wsum, 1.0))
+        else:
+            object.__setattr__(self, "_weights", w)
 
     @property
     def num_vertices(self) -> int:
@@ -195,14 +206,15 @@ class Lattice:
 
     def barycentric_matrix(self, rows: np.ndarray | None = None) -> sp.csr_matrix:
         """The DFFD blending matrix B (eq. 3.9), sparse CSR (len(rows) × V): row i holds the
-        four barycentric coordinates of mesh point ``rows[i]`` (all points when omitted) in
-        the columns of its cell's vertices, so that ``q = B @ S``."""
+        four barycentric coordinates of mesh point ``rows[i]`` (all points when omitted),
+        renormalised to sum to 1 in float64, in the columns of its cell's vertices, so that
+        ``q = B @ S``."""
         idx = np.arange(self.num_points) if rows is None else np.asarray(rows, np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= self.num_points):
             raise VdError(f"mesh point index out of range 0..{self.num_points - 1}")
         cols = self.tets[self.cell[idx]]
         r = np.repeat(np.arange(idx.size), 4)
-        mat = sp.csr_matrix((self.bary[idx].reshape(-1), (r, cols.reshape(-1))),
+        mat = sp.csr_matrix((self._bary[idx].reshape(-1), (r, cols.reshape(-1))),
                             shape=(idx.size, self.num_vertices))
         mat.sum_duplicates()
         return mat
@@ -217,7 +229,7 @@ class Lattice:
                           f"({self.num_vertices}, 3)")
         idx = slice(None) if rows is None else np.asarray(rows, np.int64)
         corners = s[self.tets[self.cell[idx]]]  # (n, 4, 3)
-        return np.einsum("nk,nkd->nd", self.bary[idx], corners)
+        return np.einsum("nk,nkd->nd", self._bary[idx], corners)
 
     def skin(self, skin_transforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lattice skinning (§3.5.1): (posed lattice vertices (V, 3), posed mesh points (N, 3))
@@ -225,7 +237,7 @@ class Lattice:
         matrices) in the order of `joints`. Both float64, skeleton space."""
         if not self.joints:
             raise VdError("lattice has no bones (it was built without a skeleton)")
-        s = skin_lattice_vertices(self.points, self.vertex_weights, skin_transforms)
+        s = skin_lattice_vertices(self.points, self._weights, skin_transforms)
         return s, self.interpolate(s)
 
     def surface_faces(self) -> np.ndarray:

@@ -64,6 +64,9 @@ class MeshData:
     face_vertex_indices: np.ndarray
     normals: np.ndarray | None = None
     path: str = DEFAULT_MESH
+    write_normals: bool = True
+    """Author vertex normals (computed when `normals` is None). Meshes with normals get
+    recomputed normals in every pose variant and bake frame."""
 
 
 @dataclass
@@ -160,6 +163,8 @@ def write_mesh(stage: Usd.Stage, mesh: MeshData) -> str:
     m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     m.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0), pts.max(0)])))
     normals = mesh.normals
+    if not mesh.write_normals:
+        return str(path)
     if normals is None:
         normals = VertexNormals(mesh.face_vertex_counts, mesh.face_vertex_indices,
                                 len(pts)).compute(pts)

@@ -43,7 +43,6 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,13 +59,18 @@ from vdusd.errors import VdError
 
 __all__ = [
     "DeformResult",
+    "KeyPoseDeformation",
     "PointPairs",
+    "deform_key_pose",
+    "find_mesh",
     "key_camera_matrix",
     "merge_pairs",
+    "mesh_lattice",
     "read_points_file",
     "reprojection_rms",
-    "vertex_normals",
+    "rest_points",
     "view_dependent_deform",
+    "write_key_pose_deformation",
     "write_points_file",
 ]
 
@@ -131,7 +135,8 @@ class PointPairs:
 
 
 def _as_int(value, what: str, file: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not float(value).is_integer():
+    if (isinstance(value, bool) or not isinstance(value, int | float)
+            or not float(value).is_integer()):
         raise VdError(f"{what} is {value!r}, expected an integer", file=file)
     return int(value)
 
@@ -282,6 +287,7 @@ def view_dependent_deform(
     iterations: int = 1,
     tolerance_px: float = 1e-3,
     clamp_weight: float = 1.0,
+    damping: float = 0.0,
 ) -> DeformResult:
     """Algorithm 3.2 on the posed mesh `points` (N, 3) in P's frame.
 
@@ -291,7 +297,8 @@ def view_dependent_deform(
     eq. 3.11 (None: no decay; defaults to ``pairs.radius``). method: DFFD solver. iterations:
     how many times steps 1–3 are repeated at most (stops early below `tolerance_px` RMS).
     clamp_weight: least-squares weight of clamp rows relative to moves (> 1 makes clamps
-    stiffer when the constraints cannot all be met)."""
+    stiffer when the constraints cannot all be met). damping: λ of damped least squares in
+    the DFFD solve (:func:`vdusd.authoring.dffd.solve_dffd`; 0 = plain pseudoinverse)."""
     q0 = np.asarray(points, dtype=np.float64)
     if q0.ndim != 2 or q0.shape[1] != 3 or not np.all(np.isfinite(q0)):
         raise VdError(f"mesh points have shape {q0.shape}, expected finite (N, 3)")
@@ -325,7 +332,7 @@ def view_dependent_deform(
         dq[:m] = targets - current
         # clamps: target = original position (so earlier iterations' drift is undone too)
         dq[m:] = q0[pairs.clamp] - q[pairs.clamp]
-        solution = solve_dffd(B_in, dq, row_weights=row_w, method=method)  # step 3
+        solution = solve_dffd(B_in, dq, row_weights=row_w, method=method, damping=damping)  # step 3
         if r is not None:
             moved = np.linalg.norm(dq[:m], axis=1) > 0
             weights = radial_decay_weights(q, current[moved], r)
@@ -404,20 +411,309 @@ def key_camera_matrix(
     return key_camera_matrix(stage, targets[0], F, size)
 
 
-def vertex_normals(points: np.ndarray, face_vertex_counts: Sequence[int] | np.ndarray,
-                   face_vertex_indices: Sequence[int] | np.ndarray,
-                   orientation: str = "rightHanded") -> np.ndarray:
-    """Area-weighted unit vertex normals (N, 3) float32 of a polygon mesh (fan-triangulated),
-    counter-clockwise faces facing out for ``rightHanded`` (flipped for ``leftHanded``)."""
+# ----------------------------------------------------------------------------------------------
+# Deforming a key pose of a character stage
+# ----------------------------------------------------------------------------------------------
+
+#: Name of the pose variant set when the mesh has no VdViewDependentAPI.
+DEFAULT_VARIANT_SET = "vdPose"
+_NO_VARIANT = "__vdusd_no_variant__"
+
+
+def _stage_file(stage: Usd.Stage) -> str:
+    layer = stage.GetRootLayer()
+    return layer.realPath or layer.identifier
+
+
+def find_mesh(stage: Usd.Stage, mesh_path: str | None = None,
+              camera_path: str | None = None) -> Usd.Prim:
+    """The Mesh to deform: `mesh_path` when given; else the ``vd:target`` of the view space
+    owning the key view `camera_path`; else the only Mesh of the stage with a pose variant set,
+    else the only Mesh. Raises VdError when none or several qualify."""
+    file = _stage_file(stage)
+    if mesh_path is not None:
+        prim = stage.GetPrimAtPath(Sdf.Path(str(mesh_path))) if Sdf.Path.IsValidPathString(
+            str(mesh_path)) else Usd.Prim()
+        if not prim or not prim.IsA(UsdGeom.Mesh):
+            got = prim.GetTypeName() if prim else "no prim"
+            raise VdError(f"expected a Mesh, found {got or 'an untyped prim'}", file=file,
+                          prim=str(mesh_path))
+        return prim
+    if camera_path is not None:
+        kv = stage.GetPrimAtPath(Sdf.Path(str(camera_path)))
+        vs = kv.GetParent() if kv and kv.GetTypeName() == "VdKeyView" else None
+        rel = vs.GetRelationship("vd:target") if vs else None
+        targets = rel.GetTargets() if rel else []
+        if targets:
+            return find_mesh(stage, str(targets[0]))
+    meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    posed = [p for p in meshes if p.GetVariantSets().HasVariantSet(_variant_set_of(p))]
+    for group in (posed, meshes):
+        if len(group) == 1:
+            return group[0]
+        if len(group) > 1:
+            raise VdError(f"the stage has {len(group)} meshes "
+                          f"({', '.join(str(p.GetPath()) for p in group[:4])}...); "
+                          "name one with --mesh", file=file)
+    raise VdError("the stage has no Mesh to deform", file=file)
+
+
+def _variant_set_of(prim: Usd.Prim) -> str:
+    attr = prim.GetAttribute("vd:poseVariantSet")
+    value = attr.Get() if attr and attr.HasAuthoredValue() else None
+    return str(value) if value else DEFAULT_VARIANT_SET
+
+
+def _points_with_selection(prim: Usd.Prim, variant_set: str, selection: str | None
+                           ) -> np.ndarray | None:
+    """Composed points of `prim` with `variant_set` switched to `selection` in the session
+    layer (restored afterwards); None when there are no points."""
+    stage = prim.GetStage()
+    vsets = prim.GetVariantSets()
+    has = vsets.HasVariantSet(variant_set)
+    if has and selection is not None:
+        with Usd.EditContext(stage, stage.GetSessionLayer()):
+            vsets.GetVariantSet(variant_set).SetVariantSelection(selection)
+    try:
+        pts = UsdGeom.Mesh(prim).GetPointsAttr().Get()
+        return None if pts is None or len(pts) == 0 else np.array(pts, dtype=np.float64)
+    finally:
+        if has and selection is not None:
+            with Usd.EditContext(stage, stage.GetSessionLayer()):
+                vsets.GetVariantSet(variant_set).ClearVariantSelection()
+
+
+def rest_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
+    """The mesh's rest (bind) points (N, 3): its points outside every pose variant, else those
+    of its ``rest`` variant, else the composed points."""
+    from vdusd.authoring.poses import REST_VARIANT, pose_variant_names, read_pose_variants
+
+    pts = _points_with_selection(prim, variant_set, _NO_VARIANT)
+    if pts is None and REST_VARIANT in pose_variant_names(prim, variant_set):
+        pts = read_pose_variants(prim, [REST_VARIANT], variant_set)[1][0].astype(np.float64)
+    if pts is None:
+        pts = _points_with_selection(prim, variant_set, None)
+    if pts is None:
+        raise VdError("mesh has no points", file=_stage_file(prim.GetStage()),
+                      prim=str(prim.GetPath()))
+    return pts
+
+
+def mesh_lattice(prim: Usd.Prim, rest: np.ndarray, triangles: np.ndarray, *,
+                 target_cells: int = 3000) -> tuple[Lattice, bool]:
+    """(lattice, built): the mesh's stored lattice (:func:`read_lattice`), or one built from
+    its rest points and, when the mesh is UsdSkel-bound, its skeleton and skin weights."""
+    from pxr import UsdSkel
+
+    from vdusd.authoring.lattice import lattice_for_mesh, read_lattice
+    from vdusd.authoring.skeleton import read_skin_binding
+
+    stage = prim.GetStage()
+    lat = read_lattice(stage, prim.GetPath())
+    if lat is not None:
+        if lat.num_points != len(rest):
+            raise VdError(f"the stored lattice embeds {lat.num_points} points, the mesh has "
+                          f"{len(rest)}", file=_stage_file(stage), prim=str(prim.GetPath()))
+        return lat, False
+    skeleton = binding = None
+    if UsdSkel.BindingAPI(prim).GetInheritedSkeleton():
+        binding = read_skin_binding(stage, prim.GetPath())
+        from vdusd.authoring.skeleton import read_skeleton
+
+        skeleton = read_skeleton(stage, binding.skeleton_path)
+    return lattice_for_mesh(rest, triangles, skeleton, binding, target_cells=target_cells), True
+
+
+@dataclass
+class KeyPoseDeformation:
+    """What :func:`deform_key_pose` computed (all positions in the mesh's local frame).
+
+    points_before/points_after: (N, 3) key pose before and after. pairs: the input points of
+    the last round. silhouette_px: mean mesh silhouette ↔ sketch outline distance (pixels)
+    before and after, with a sketch. normals: recomputed normals when the mesh has normals."""
+
+    mesh_path: str
+    variant_set: str
+    variant: str
+    created_variant: bool
+    lattice: Lattice
+    lattice_built: bool
+    P: np.ndarray
+    image_size: tuple[int, int]
+    points_before: np.ndarray
+    points_after: np.ndarray
+    pairs: PointPairs
+    rms_before_px: float
+    rms_after_px: float
+    rounds: int
+    normals: np.ndarray | None = None
+    silhouette_px: tuple[float, float] | None = None
+
+    def moved_points(self, tol: float = 1e-7) -> int:
+        """Number of mesh points that moved by more than `tol` (mesh units)."""
+        d = np.linalg.norm(self.points_after - self.points_before, axis=1)
+        return int(np.count_nonzero(d > tol))
+
+
+def deform_key_pose(
+    stage: Usd.Stage,
+    camera_path: str,
+    variant: str,
+    *,
+    pairs: PointPairs | None = None,
+    mesh_path: str | None = None,
+    image_size: tuple[int, int] | None = None,
+    radius: float | None = None,
+    sketch: str | os.PathLike[str] | None = None,
+    iterations: int | None = None,
+    damping: float = 0.02,
+    method: str = "auto",
+    target_cells: int = 3000,
+    max_pairs: int = 200,
+    clamp_weight: float = 1.0,
+    pairs_file: str | None = None,
+) -> KeyPoseDeformation:
+    """Algorithm 3.2 on key pose `variant` of a character stage, seen through the key camera
+    `camera_path` (a Camera or VdKeyView): the pose's points (the rest points when the variant
+    does not exist yet), the mesh's lattice (stored or built), the input points `pairs`
+    and/or pairs proposed from the `sketch` image's outline (re-proposed from the new
+    silhouette in every round; manual pairs and clamps win). `iterations` rounds (default 1,
+    3 with a sketch). Nothing is written; see :func:`write_key_pose_deformation`."""
+    from vdusd.authoring.poses import pose_variant_names, read_pose_variants
     from vdusd.render.raster import triangulate
 
-    p = np.asarray(points, dtype=np.float64)
-    tri = triangulate(face_vertex_counts, face_vertex_indices)
-    fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
-    if orientation == "leftHanded":
-        fn = -fn
-    nrm = np.zeros_like(p)
-    for k in range(3):
-        np.add.at(nrm, tri[:, k], fn)
-    length = np.linalg.norm(nrm, axis=1, keepdims=True)
-    return (nrm / np.where(length > 0, length, 1.0)).astype(np.float32)
+    file = _stage_file(stage)
+    prim = find_mesh(stage, mesh_path, camera_path)
+    mp = str(prim.GetPath())
+    vset = _variant_set_of(prim)
+    if not Sdf.Path.IsValidIdentifier(variant):
+        raise VdError(f"pose variant name {variant!r} is not a valid identifier", file=file,
+                      prim=mp)
+    mesh = UsdGeom.Mesh(prim)
+    counts = mesh.GetFaceVertexCountsAttr().Get()
+    indices = mesh.GetFaceVertexIndicesAttr().Get()
+    if not counts or not indices:
+        raise VdError("mesh has no faces", file=file, prim=mp)
+    triangles = triangulate(np.array(counts), np.array(indices))
+    rest = rest_points(prim, vset)
+    if triangles.size and triangles.max() >= len(rest):
+        raise VdError(f"face vertex index {int(triangles.max())} is not one of the "
+                      f"{len(rest)} points", file=file, prim=mp)
+    created = variant not in pose_variant_names(prim, vset)
+    q0 = rest.copy() if created else read_pose_variants(prim, [variant], vset)[1][0].astype(
+        np.float64)
+
+    outline = None
+    if sketch is not None:
+        from vdusd.authoring.silhouette import sketch_outline
+
+        outline, sketch_size = sketch_outline(sketch)
+        if image_size is not None and tuple(image_size) != sketch_size:
+            raise VdError(f"the sketch is {sketch_size[0]}x{sketch_size[1]} pixels, the image "
+                          f"size is {image_size[0]}x{image_size[1]}", file=str(sketch))
+    size = image_size or (pairs.image_size if pairs is not None else None) or (
+        sketch_size if sketch is not None else None)
+    frame = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(
+        Usd.TimeCode.Default()), dtype=np.float64).reshape(4, 4)
+    P, size = key_camera_matrix(stage, camera_path, frame, size)
+    if sketch is not None and tuple(size) != sketch_size:
+        raise VdError(f"the sketch is {sketch_size[0]}x{sketch_size[1]} pixels, the key "
+                      f"camera's image is {size[0]}x{size[1]}", file=str(sketch))
+    if pairs is not None:
+        pairs.check(len(q0), file=pairs_file)
+    if pairs is None and sketch is None:
+        raise VdError("no input points (expected a points file or a sketch to propose them)")
+    lattice, built = mesh_lattice(prim, rest, triangles, target_cells=target_cells)
+    B_all = lattice.barycentric_matrix()
+    r = radius if radius is not None else (pairs.radius if pairs is not None else None)
+    rounds = iterations if iterations is not None else (3 if sketch is not None else 1)
+    if rounds < 1:
+        raise VdError(f"iterations is {rounds}, expected >= 1")
+    q = q0.copy()
+    sil_before = None
+    used = pairs
+    if outline is None:
+        res = view_dependent_deform(q, B_all, P, pairs, radius=r, method=method,
+                                    iterations=rounds, damping=damping,
+                                    clamp_weight=clamp_weight)
+        q = res.points
+    else:
+        from vdusd.authoring.silhouette import mesh_silhouette, outline_distance, propose_pairs
+
+        for _ in range(rounds):
+            ms = mesh_silhouette(q, triangles, P, size)
+            if sil_before is None:
+                sil_before = outline_distance(ms.outline, outline)
+            proposed = propose_pairs(ms, outline, max_pairs=max_pairs, image_size=size)
+            used = merge_pairs(pairs, proposed)
+            if len(used) == 0:
+                raise VdError("no silhouette point of the mesh could be paired with the sketch "
+                              "outline (is the sketch seen through this camera?)",
+                              file=str(sketch))
+            res = view_dependent_deform(q, B_all, P, used, radius=r, method=method,
+                                        damping=damping, clamp_weight=clamp_weight)
+            q = res.points
+    assert used is not None
+    rms_before = reprojection_rms(P, q0[used.indices], used.pixels)
+    rms_after = reprojection_rms(P, q[used.indices], used.pixels)
+    sil = None
+    if outline is not None:
+        from vdusd.authoring.silhouette import mesh_silhouette, outline_distance
+
+        sil = (float(sil_before), outline_distance(mesh_silhouette(q, triangles, P, size).outline,
+                                                   outline))
+    normals = None
+    if mesh.GetNormalsAttr().HasAuthoredValue():
+        from vdusd.eval.normals import VertexNormals
+
+        interp = mesh.GetNormalsInterpolation()
+        nrm = VertexNormals(np.array(counts), np.array(indices), len(q),
+                            "faceVarying" if interp == UsdGeom.Tokens.faceVarying else "vertex")
+        normals = nrm.compute(q)
+        if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
+            normals = -normals
+    if radius is None and pairs is not None and pairs.radius is not None:
+        r = pairs.radius
+    used = PointPairs(used.indices, used.pixels, used.clamp, tuple(size), r, used.source)
+    return KeyPoseDeformation(mp, vset, variant, created, lattice, built, P, tuple(size), q0, q,
+                              used, rms_before, rms_after, rounds, normals, sil)
+
+
+def write_key_pose_deformation(deformation: KeyPoseDeformation, stage_path: str | os.PathLike[str],
+                               out_path: str | os.PathLike[str], *, comment: str = "") -> Path:
+    """Write the deformed key pose as a layer `out_path` that sublayers the character stage
+    `stage_path` (relative path) and holds an ``over`` of the mesh with variant
+    ``deformation.variant`` (points, extent, normals) — stronger than the input's own variant
+    of that name — plus the lattice when it was built here. Written atomically."""
+    from vdusd.atomic import check_output_path, export_layer
+    from vdusd.authoring.lattice import write_lattice
+    from vdusd.authoring.poses import write_pose_variant
+
+    src = Path(stage_path).absolute()
+    out = check_output_path(out_path)
+    if out.resolve() == src.resolve():
+        raise VdError("output would overwrite the input stage (expected another file)",
+                      file=str(out))
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.subLayerPaths.append(str(src))
+    src_layer = Sdf.Layer.FindOrOpen(str(src))
+    if src_layer is not None and src_layer.defaultPrim:
+        layer.defaultPrim = src_layer.defaultPrim
+    stage = Usd.Stage.Open(layer)
+    if src_layer is not None:
+        for key in ("upAxis", "metersPerUnit"):
+            if src_layer.pseudoRoot.HasInfo(key):
+                layer.pseudoRoot.SetInfo(key, src_layer.pseudoRoot.GetInfo(key))
+    d = deformation
+    write_pose_variant(stage, d.mesh_path, d.variant, d.points_after.astype(np.float32),
+                       normals=d.normals, variant_set=d.variant_set)
+    if d.lattice_built:
+        write_lattice(stage, d.mesh_path, d.lattice)
+    layer.subLayerPaths[0] = Path(os.path.relpath(src, out.parent)).as_posix()
+    layer.customLayerData = {"vdusd": {
+        "command": "deform", "stage": src.name, "variant": d.variant,
+        "rmsPxBefore": float(d.rms_before_px), "rmsPxAfter": float(d.rms_after_px),
+        "inputPoints": len(d.pairs), "clampedPoints": int(d.pairs.clamp.size),
+        **({"radius": float(d.pairs.radius)} if d.pairs.radius is not None else {}),
+    }}
+    return export_layer(layer, out, comment=comment)

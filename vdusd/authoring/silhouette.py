@@ -48,9 +48,9 @@ __all__ = [
     "outline",
     "outline_distance",
     "propose_pairs",
+    "silhouette_edge_vertices",
     "sketch_mask",
     "sketch_outline",
-    "silhouette_edge_vertices",
 ]
 
 

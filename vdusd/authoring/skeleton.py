@@ -337,6 +337,19 @@ class Skeleton:
         return world_transforms(self.rest_local if local is None else local, self.parents,
                                 self._levels)
 
+    def local_transforms(self, world: np.ndarray) -> np.ndarray:
+        """Inverse FK: local transforms (..., J, 4, 4) from skeleton-space transforms,
+        ``local[j] = world[j] @ inverse(world[parent[j]])`` (roots: local = world)."""
+        world = np.asarray(world, dtype=np.float64)
+        if world.shape[-3:] != (self.num_joints, 4, 4):
+            raise VdError(f"world transforms have shape {world.shape}, "
+                          f"expected (..., {self.num_joints}, 4, 4)")
+        local = world.copy()
+        has = self.parents >= 0
+        local[..., has, :, :] = world[..., has, :, :] @ np.linalg.inv(
+            world[..., self.parents[has], :, :])
+        return local
+
     def rest_world(self) -> np.ndarray:
         """Skeleton-space transforms of the rest pose (J, 4, 4)."""
         return self.world_transforms(self.rest_local)
@@ -418,9 +431,10 @@ def _check_influences(
 class LbsDeformer:
     """Linear blend skinning for one binding, prepared once and applied to many poses.
 
-    The bind-space points ``p @ geomBind`` and an (N, J) sparse weight matrix are precomputed;
-    :meth:`deform` blends the 4×3 affine part of the J skinning matrices per point with one
-    sparse matmul and applies them, all vectorised (float32 by default)."""
+    The bind-space points ``p @ geomBind`` and the per-point joint weights (a dense (J, N)
+    matrix for up to 128 joints, else a sparse (N, J) one) are precomputed; :meth:`deform`
+    blends the 4×3 affine part of the J skinning matrices per point with one matrix product and
+    applies them component-wise, all vectorised (float32 by default)."""
 
     def __init__(
         self,
@@ -445,16 +459,32 @@ class LbsDeformer:
         self.num_joints = int(num_joints)
         self.dtype = np.dtype(dtype)
         self.bind_points = p.astype(self.dtype)
+        self._points_t = np.ascontiguousarray(self.bind_points.T)
         if idx.shape[0] == 1:
             idx = np.broadcast_to(idx, (n, idx.shape[1]))
             w = np.broadcast_to(w, (n, w.shape[1]))
-        rows = np.repeat(np.arange(n), idx.shape[1])
-        mat = sp.csr_matrix(
-            (w.reshape(-1).astype(self.dtype), (rows, idx.reshape(-1).astype(np.int64))),
-            shape=(n, self.num_joints),
-        )
-        mat.sum_duplicates()
-        self.weights = mat
+        flat_j = idx.reshape(-1).astype(np.int64)
+        flat_w = w.reshape(-1).astype(np.float64)
+        rows = np.repeat(np.arange(n, dtype=np.int64), idx.shape[1])
+        self._dense_t: np.ndarray | None = None
+        self._sparse: sp.csr_matrix | None = None
+        if self.num_joints <= 128:
+            # (J, N) weight matrix, duplicates summed: weight of joint j on point i at [j, i]
+            self._dense_t = np.bincount(flat_j * n + rows, weights=flat_w,
+                                        minlength=self.num_joints * n
+                                        ).astype(self.dtype).reshape(self.num_joints, n)
+        else:
+            mat = sp.csr_matrix((flat_w.astype(self.dtype), (rows, flat_j)),
+                                shape=(n, self.num_joints))
+            mat.sum_duplicates()
+            self._sparse = mat
+
+    def _blend(self, a: np.ndarray) -> np.ndarray:
+        """Per-point weighted sums of per-joint rows: (J, C) → (C, N)."""
+        a = np.asarray(a, dtype=self.dtype)
+        if self._dense_t is not None:
+            return np.ascontiguousarray(a.T) @ self._dense_t
+        return (self._sparse @ a).T
 
     def deform(self, skin_xforms: np.ndarray) -> np.ndarray:
         """Skinned points (N, 3) for skinning transforms (J, 4, 4) (see
@@ -463,22 +493,26 @@ class LbsDeformer:
         if m.shape != (self.num_joints, 4, 4):
             raise VdError(f"skinning transforms have shape {m.shape}, "
                           f"expected ({self.num_joints}, 4, 4)")
-        a = np.ascontiguousarray(m[:, :, :3], dtype=self.dtype).reshape(self.num_joints, 12)
-        b = (self.weights @ a).reshape(self.num_points, 4, 3)
-        p = self.bind_points
-        return p[:, 0:1] * b[:, 0] + p[:, 1:2] * b[:, 1] + p[:, 2:3] * b[:, 2] + b[:, 3]
+        b = self._blend(m[:, :, :3].reshape(self.num_joints, 12))  # rows r*3+c of the 4x3
+        p = self._points_t
+        out = np.empty((self.num_points, 3), dtype=self.dtype)
+        for c in range(3):
+            out[:, c] = p[0] * b[c] + p[1] * b[3 + c] + p[2] * b[6 + c] + b[9 + c]
+        return out
 
     def deform_normals(self, skin_xforms: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """Skinned unit normals (N, 3): the weighted blend of each joint's inverse-transpose
         3×3 applied to the normals, normalised (as UsdSkel.SkinNormalsLBS)."""
         m = np.asarray(skin_xforms, dtype=np.float64)
-        inv_t = np.swapaxes(np.linalg.inv(m[:, :3, :3]), -1, -2)
-        a = np.ascontiguousarray(inv_t, dtype=self.dtype).reshape(self.num_joints, 9)
-        b = (self.weights @ a).reshape(self.num_points, 3, 3)
         nrm = np.asarray(normals, dtype=self.dtype)
         if nrm.shape != (self.num_points, 3):
             raise VdError(f"normals have shape {nrm.shape}, expected ({self.num_points}, 3)")
-        out = nrm[:, 0:1] * b[:, 0] + nrm[:, 1:2] * b[:, 1] + nrm[:, 2:3] * b[:, 2]
+        inv_t = np.swapaxes(np.linalg.inv(m[:, :3, :3]), -1, -2)
+        b = self._blend(inv_t.reshape(self.num_joints, 9))
+        nt = nrm.T
+        out = np.empty((self.num_points, 3), dtype=self.dtype)
+        for c in range(3):
+            out[:, c] = nt[0] * b[c] + nt[1] * b[3 + c] + nt[2] * b[6 + c]
         length = np.linalg.norm(out, axis=1, keepdims=True)
         return out / np.maximum(length, np.finfo(self.dtype).tiny)
 
@@ -778,13 +812,11 @@ def define_skinned_mesh(
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
     constant = np.asarray(joint_indices).ndim == 1
-    interp = UsdGeom.Tokens.constant if constant else UsdGeom.Tokens.vertex
     k = idx.shape[1]
     binding.CreateJointIndicesPrimvar(constant, k).Set(
         Vt.IntArray.FromNumpy(np.ascontiguousarray(idx.reshape(-1), dtype=np.int32)))
     binding.CreateJointWeightsPrimvar(constant, k).Set(
         Vt.FloatArray.FromNumpy(np.ascontiguousarray(w.reshape(-1), dtype=np.float32)))
-    assert binding.GetJointIndicesPrimvar().GetInterpolation() == interp
     gb = np.eye(4) if geom_bind is None else np.asarray(geom_bind, dtype=np.float64)
     binding.CreateGeomBindTransformAttr().Set(Gf.Matrix4d(gb.tolist()))
     return mesh_path, skel.GetPath()
@@ -810,18 +842,20 @@ def write_skel_animation(
     j = skeleton.num_joints
     if local.shape == (j, 4, 4):
         poses = local[None]
-        times: list[Usd.TimeCode] = [
-            Usd.TimeCode.Default() if time is None else Usd.TimeCode(float(time))  # type: ignore[arg-type]
-        ]
-    elif local.ndim == 4 and local.shape[1:] == (j, 4, 4):
-        if time is None or np.ndim(time) != 1 or len(time) != local.shape[0]:  # type: ignore[arg-type]
+        if time is not None and np.ndim(time) != 0:
+            raise VdError("one pose needs one time code (or None for default values)",
+                          file=file, prim=str(anim_path))
+        times = [Usd.TimeCode.Default() if time is None else Usd.TimeCode(float(np.asarray(time)))]
+    else:
+        seq = None if time is None or np.ndim(time) != 1 else np.asarray(time, float).tolist()
+        if local.ndim != 4 or local.shape[1:] != (j, 4, 4):
+            raise VdError(f"local transforms have shape {local.shape}, expected ({j}, 4, 4) or "
+                          f"(T, {j}, 4, 4)", file=file, prim=str(anim_path))
+        if seq is None or len(seq) != local.shape[0]:
             raise VdError(f"{local.shape[0]} poses need a sequence of {local.shape[0]} times",
                           file=file, prim=str(anim_path))
         poses = local
-        times = [Usd.TimeCode(float(x)) for x in time]  # type: ignore[union-attr]
-    else:
-        raise VdError(f"local transforms have shape {local.shape}, expected ({j}, 4, 4) or "
-                      f"(T, {j}, 4, 4)", file=file, prim=str(anim_path))
+        times = [Usd.TimeCode(x) for x in seq]
     try:
         trans, quats, scales = decompose_transforms(poses)
     except VdError as exc:

@@ -103,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
         if target is None:
             meshes = [p for p in Usd.PrimRange(char.GetPseudoRoot()) if p.IsA(UsdGeom.Mesh)]
             target = str(meshes[0].GetPath()) if len(meshes) == 1 else None
-        UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(char))
+        if UsdGeom.StageHasAuthoredMetersPerUnit(char):
+            UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(char))
         UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(char))
     for anc in reversed(vs_path.GetParentPath().GetPrefixes()):
         if char is None:

@@ -24,6 +24,7 @@ from vdusd.atomic import atomic_output, check_output_path
 from vdusd.errors import VdError
 from vdusd.eval.blend import Evaluator
 from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_camera, sample_camera
+from vdusd.eval.extent import points_bounds
 from vdusd.eval.normals import VertexNormals
 from vdusd.eval.query import ViewSpaceQuery
 from vdusd.progress import Progress
@@ -40,6 +41,22 @@ class BakeResult:
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
     eval_seconds: float = 0.0
+
+
+BLEND_CHUNK = 32
+"""Frames blended per matrix product. (c, P) @ (P, 3N) in float32 reads every pose once per
+chunk instead of once per frame; weights of exactly 1 and 0 reproduce a key pose bit for bit."""
+
+
+def frame_weights(evaluator: Evaluator, centers: np.ndarray, directions: np.ndarray,
+                  focals: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((F, P) pose weights, (F, K) key view weights) of F camera states, rows summing to 1."""
+    c, v, fl, t, _ = evaluator._state(centers, directions, focals, times)
+    sel, _, _, used, dense = evaluator._weights(c, v, fl, t)
+    keys = np.zeros((c.shape[0], evaluator.data.num_key_views))
+    fi, ri = np.nonzero(used)
+    np.add.at(keys, (fi, sel.keys[fi, ri]), sel.weights[fi, ri])
+    return dense, keys
 
 
 def _time_label(tc: float | Usd.TimeCode) -> str:
@@ -116,12 +133,11 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
                       f"{_time_label(times[at[0]])} (distance 0): no view direction to the "
                       "character", file=stage.GetRootLayer().identifier, prim=cam.camera)
     t_eval = _time.perf_counter()
-    pose_w, key_w = evaluator.frame_weights(cam.centers, cam.directions, cam.focals,
-                                            cam.sampling_times)
+    pose_w, key_w = frame_weights(evaluator, cam.centers, cam.directions, cam.focals,
+                                  cam.sampling_times)
     eval_seconds = _time.perf_counter() - t_eval
 
     mesh = query.mesh
-    mesh_path = mesh.GetPath()
     normals_attr = mesh.GetNormalsAttr()
     normals = None
     if normals_attr.HasAuthoredValue():
@@ -129,7 +145,25 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
                                 np.asarray(mesh.GetFaceVertexIndicesAttr().Get()),
                                 data.num_points, mesh.GetNormalsInterpolation())
 
-    layer = Sdf.Layer.CreateAnonymous(out_path.suffix)
+    with atomic_output(out_path) as tmp:
+        tmp.unlink()  # Sdf creates the file itself; the name stays reserved in this folder
+        layer = Sdf.Layer.CreateNew(str(tmp))
+        if layer is None:
+            raise VdError("USD could not create the bake layer", file=str(out_path))
+        _fill_layer(layer, stage, query, cam, times, pose_w, key_w, normals, weights, quiet)
+        if not layer.Save():
+            raise VdError("USD could not write the bake layer", file=str(out_path))
+        del layer
+    return BakeResult(out_path, cam.times, pose_w, key_w, warnings,
+                      _time.perf_counter() - t0, eval_seconds)
+
+
+def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: CameraSamples,
+                times: list, pose_w: np.ndarray, key_w: np.ndarray,
+                normals: VertexNormals | None, weights: bool, quiet: bool) -> None:
+    """Author the bake's metadata, mesh over and per-frame samples into `layer`."""
+    data = query.data
+    mesh_path = query.mesh.GetPath()
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
     rate = stage.GetTimeCodesPerSecond()
@@ -162,16 +196,21 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
         pw_spec = Sdf.AttributeSpec(spec, "vd:poseWeights", Sdf.ValueTypeNames.FloatArray)
         kw_spec.custom = pw_spec.custom = True
 
-    buffer = np.empty((data.num_points, 3), dtype=np.float32)
+    flat = data.poses.reshape(data.poses.shape[0], -1)
+    w32 = pose_w.astype(np.float32)
+    block = np.empty((BLEND_CHUNK, flat.shape[1]), dtype=np.float32)
     with Progress(len(times), "bake", quiet=quiet) as progress:
         for i, tc in enumerate(times):
+            j = i % BLEND_CHUNK
+            if j == 0:  # blend a chunk of frames as one sgemm: (c, P) @ (P, 3N)
+                rows = w32[i:i + BLEND_CHUNK]
+                np.matmul(rows, flat, out=block[:len(rows)])
             w = pose_w[i]
-            pts = evaluator.blend(w, out=buffer)
+            pts = block[j].reshape(-1, 3)
             value_time = tc if isinstance(tc, Usd.TimeCode) and tc.IsDefault() else float(
                 tc.GetValue() if isinstance(tc, Usd.TimeCode) else tc)
-            lo, hi = pts.min(axis=0), pts.max(axis=0)
-            vals = [(pts_spec, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(pts))),
-                    (ext_spec, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi])))]
+            vals = [(pts_spec, Vt.Vec3fArray.FromNumpy(pts)),
+                    (ext_spec, Vt.Vec3fArray.FromNumpy(points_bounds(pts)))]
             if nrm_spec is not None:
                 vals.append((nrm_spec, Vt.Vec3fArray.FromNumpy(normals.compute(pts))))
             if weights:
@@ -183,9 +222,3 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
                 else:
                     layer.SetTimeSample(attr_spec.path, value_time, value)
             progress.update(i + 1)
-
-    with atomic_output(out_path) as tmp:
-        if not layer.Export(str(tmp), comment="vdusd bake"):
-            raise VdError("USD could not write the bake layer", file=str(out_path))
-    return BakeResult(out_path, cam.times, pose_w, key_w, warnings,
-                      _time.perf_counter() - t0, eval_seconds)

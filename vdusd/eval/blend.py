@@ -119,6 +119,17 @@ class Evaluation:
         return tuple(out)
 
 
+@dataclass(frozen=True)
+class ManyWeights:
+    """Weights of F camera states: pose_weights (F, P) (rows sum to 1), key_weights (F, K) the
+    weight of every key view per frame (rows sum to 1; 0 for unselected key views), fallback
+    (F,) whether a documented selection fallback was used."""
+
+    pose_weights: np.ndarray
+    key_weights: np.ndarray
+    fallback: np.ndarray
+
+
 def _as_rows(a: object, what: str, frames: int | None = None) -> np.ndarray:
     arr = np.asarray(a, dtype=np.float64)
     if arr.ndim == 1 and arr.shape == (3,):
@@ -295,7 +306,7 @@ class Evaluator:
         """Selection, projected distances (F, R), tuple blends of the used slots, the (F, R)
         mask of used slots and the dense (F, P) pose weights."""
         sel = self.selector.select(c, v)
-        f, r = sel.keys.shape
+        f = sel.keys.shape[0]
         used = sel.keys >= 0
         kk = np.where(used, sel.keys, 0)
         lk = self.key_look_ats[kk]  # (F, R, 3)
@@ -319,21 +330,27 @@ class Evaluator:
         nz = np.flatnonzero(w)
         if out is None:
             out = np.empty((self.num_points, 3), dtype=np.float32)
+        elif (out.shape != (self.num_points, 3) or out.dtype != np.float32
+              or not out.flags.c_contiguous):
+            raise VdError(f"blend output has shape {out.shape} {out.dtype}, expected a "
+                          f"C-contiguous ({self.num_points}, 3) float32 array")
         flat_out = out.reshape(-1)
         if nz.size == 0:
             flat_out[:] = 0.0
             return out
         np.multiply(self._flat[nz[0]], np.float32(w[nz[0]]), out=flat_out)
-        if _saxpy is not None and flat_out.flags.c_contiguous:
+        if _saxpy is not None:
             for i in nz[1:]:
-                _saxpy(self._flat[i], flat_out, a=float(w[i]))
+                res = _saxpy(self._flat[i], flat_out, a=float(w[i]))
+                if res is not flat_out:  # f2py copied instead of updating in place
+                    flat_out[:] = res
         elif nz.size > 1:
             flat_out += np.tensordot(w[nz[1:]].astype(np.float32), self._flat[nz[1:]], 1)
         return out
 
     def _evaluate(
         self, center: object, direction: object, focal_length: float, sampling_time: float,
-        with_points: bool,
+        with_points: bool, out: np.ndarray | None = None,
     ) -> Evaluation:
         c, v, fl, t, d = self._state(center, direction, focal_length, sampling_time)
         if c.shape[0] != 1:
@@ -352,7 +369,7 @@ class Evaluator:
             key_weights=sel.weights[0, slots],
             fallback=bool(sel.fallback[0]),
             pose_weights=pose_w,
-            points=self.blend(pose_w) if with_points else None,
+            points=self.blend(pose_w, out) if with_points else None,
             _metric_distances=sel.distances[0, slots],
             _projected=x[0, slots],
             _tuples=tb,
@@ -361,12 +378,13 @@ class Evaluator:
 
     def evaluate(
         self, center: object, direction: object, focal_length: float,
-        sampling_time: float = 0.0,
+        sampling_time: float = 0.0, *, out: np.ndarray | None = None,
     ) -> Evaluation:
         """Evaluate one camera state (view space frame): centre C (3,), view direction v (3,)
         (camera forward axis, any non-zero length), focal length f (> 0) and sampling time.
-        Returns the Evaluation including the blended points (N, 3) float32."""
-        return self._evaluate(center, direction, focal_length, sampling_time, True)
+        Returns the Evaluation including the blended points (N, 3) float32, written into
+        `out` when given (saves allocating 12 bytes per point per call)."""
+        return self._evaluate(center, direction, focal_length, sampling_time, True, out)
 
     def weights_only(
         self, center: object, direction: object, focal_length: float,
@@ -375,24 +393,26 @@ class Evaluator:
         """Like `evaluate` but without blending the points (Evaluation.points is None)."""
         return self._evaluate(center, direction, focal_length, sampling_time, False)
 
+    def weights_many(
+        self, centers: object, directions: object, focals: object, times: object = 0.0
+    ) -> ManyWeights:
+        """Pose and key view weights of F camera states at once: centres (F, 3), view
+        directions (F, 3), focal lengths (F,) or scalar, sampling times (F,) or scalar (view
+        space frame). A frame with the camera at the look-at point raises VdError naming the
+        frame index."""
+        c, v, fl, t, _ = self._state(centers, directions, focals, times)
+        sel, _, _, used, dense = self._weights(c, v, fl, t)
+        f = c.shape[0]
+        key_w = np.zeros((f, self.selector.key_directions.shape[0]))
+        fi, ri = np.nonzero(used)
+        np.add.at(key_w, (fi, sel.keys[fi, ri]), sel.weights[fi, ri])
+        return ManyWeights(pose_weights=dense, key_weights=key_w, fallback=sel.fallback)
+
     def evaluate_many(
         self, centers: object, directions: object, focals: object, times: object = 0.0
     ) -> np.ndarray:
-        """Pose weights of F camera states at once: centres (F, 3), view directions (F, 3),
-        focal lengths (F,) or scalar, sampling times (F,) or scalar. Returns the (F, P) float64
-        weight matrix (rows ≥ 0, summing to 1); `blend(W[i])` gives frame i's points. A frame
-        with the camera at the look-at point raises VdError naming the frame index."""
+        """Pose weights of F camera states at once (arguments as `weights_many`). Returns the
+        (F, P) float64 weight matrix (rows ≥ 0, summing to 1); `blend(W[i])` gives frame i's
+        points."""
         c, v, fl, t, _ = self._state(centers, directions, focals, times)
         return self._weights(c, v, fl, t)[4]
-
-    def frame_weights(
-        self, centers: object, directions: object, focals: object, times: object = 0.0
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Like `evaluate_many`, also returning the key view weights: ((F, P) pose weights,
-        (F, K) key view weights), both with rows summing to 1."""
-        c, v, fl, t, _ = self._state(centers, directions, focals, times)
-        sel, _, _, used, dense = self._weights(c, v, fl, t)
-        keys = np.zeros((c.shape[0], self.data.num_key_views))
-        fi, ri = np.nonzero(used)
-        np.add.at(keys, (fi, sel.keys[fi, ri]), sel.weights[fi, ri])
-        return dense, keys

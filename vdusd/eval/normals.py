@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 
 
 def fan_triangles(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray,
@@ -31,20 +32,25 @@ class VertexNormals:
         self.n = int(num_points)
         self.interpolation = interpolation
         self.fvi = np.asarray(face_vertex_indices, dtype=np.int64)
-        self._flat = self.tris.reshape(-1)
+        t = len(self.tris)
+        # (N, T) incidence: vertex normal = sum of its triangles' area-weighted normals
+        self._incidence = sparse.csr_matrix(
+            (np.ones(3 * t, dtype=np.float32), (self.tris.reshape(-1), np.repeat(np.arange(t), 3))),
+            shape=(self.n, t))
 
     def compute(self, points: np.ndarray) -> np.ndarray:
         """Unit normals (float32) for `points` (N,3); zero-area neighbourhoods give +Y."""
         p = np.asarray(points, dtype=np.float32)
-        a, b, c = p[self.tris[:, 0]], p[self.tris[:, 1]], p[self.tris[:, 2]]
-        fn = np.cross(b - a, c - a)
-        rep = np.repeat(fn, 3, axis=0)
-        out = np.empty((self.n, 3), dtype=np.float64)
-        for axis in range(3):
-            out[:, axis] = np.bincount(self._flat, weights=rep[:, axis], minlength=self.n)
-        norm = np.linalg.norm(out, axis=1, keepdims=True)
-        ok = norm[:, 0] > 1e-20
-        out[ok] /= norm[ok]
+        a = p[self.tris[:, 0]]
+        e1 = p[self.tris[:, 1]] - a
+        e2 = p[self.tris[:, 2]] - a
+        fn = np.empty_like(e1)  # cross product, written out: np.cross is slow on (T, 3)
+        fn[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+        fn[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+        fn[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        out = np.asarray(self._incidence @ fn, dtype=np.float32)
+        norm = np.sqrt(np.einsum("ij,ij->i", out, out))
+        ok = norm > 1e-30
+        out[ok] /= norm[ok, None]
         out[~ok] = (0.0, 1.0, 0.0)
-        out = out.astype(np.float32)
         return out[self.fvi] if self.interpolation == "faceVarying" else out

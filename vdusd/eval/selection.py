@@ -136,7 +136,9 @@ class SphericalTriangulation:
     `faces` (T, 3) holds key view indices of the spherical triangles (hull faces whose plane has
     the origin strictly inside), `valid` says whether a 3-D hull exists at all (False for fewer
     than 4 key views or coplanar directions) and `surrounds_origin` whether the triangles cover
-    the whole sphere.
+    the whole sphere. A key direction repeated by another key view (same direction, other
+    look-at) is a single hull vertex: only one of them appears in triangles; the other is still
+    reached by the epsilon rule and by the nearest fallback.
     """
 
     def __init__(self, key_directions: np.ndarray) -> None:
@@ -303,7 +305,7 @@ class KeySelector:
         self, directions: np.ndarray, dist: np.ndarray, alpha: float, eps: float
     ) -> Selection:
         assert self.triangulation is not None
-        f, k = dist.shape
+        f = dist.shape[0]
         width = self.width
         keys, w, dsel, _ = _nearest(dist, width, alpha, eps, None)  # fallback: 3 nearest
         tri_keys, tri_w, found = self.triangulation.locate(directions)

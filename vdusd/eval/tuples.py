@@ -92,8 +92,9 @@ class SortedSegments:
         frac = (x − v_lo)/(v_hi − v_lo) clamped to [0, 1] (eq. 2.2–2.3) and snapped to 0 or 1
         within 1e-12. A singleton segment gives lo = hi with weights (1, 0)."""
         if self._all_single:  # every segment holds one value: nothing to search
-            lo = self.start[segments]
-            return np.stack([lo, lo], axis=1), np.broadcast_to(_PAIR_BASE, (lo.size, 2))
+            w = np.zeros((segments.size, 2))
+            w[:, 0] = 1.0
+            return self.start[segments][:, None] + _PAIR * 0, w
         j = np.searchsorted(self._keys, segments + 1j * x, side="right")  # global: #keys <= q
         start = self.start[segments]
         lo = np.minimum(np.maximum(j - 1, start), self._lo_max[segments])

@@ -178,7 +178,7 @@ def choose_render_frames(stage: Usd.Stage, camera: Usd.Prim, frames: list[float]
         return [Usd.TimeCode(float(f)) for f in frames]
     if stage.HasAuthoredTimeCodeRange():
         lo, hi = stage.GetStartTimeCode(), stage.GetEndTimeCode()
-        n = int(math.floor(hi - lo + 1e-9)) + 1
+        n = math.floor(hi - lo + 1e-9) + 1
         return [Usd.TimeCode(lo + i) for i in range(n)]
     from vdusd.eval.camera_sampling import _xform_samples
 

@@ -1,0 +1,590 @@
+"""Tests of camera recovery from correspondences (vdusd.authoring.camera_recovery,
+vdusd.authoring.correspondences, `vdusd recover-camera`).
+
+Ground truth: known cameras built here project known 3D points; the estimators must recover
+them. USD outputs are reopened in fresh stages and checked through Gf."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio  # noqa: N813
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
+
+import vdusd
+from vdusd import cameras as C  # noqa: N812
+from vdusd.authoring import camera_recovery as cr
+from vdusd.authoring.correspondences import load_correspondences
+from vdusd.cli import main as cli_main
+
+W, H = 1920, 1080
+MODELS = list(cr.MODELS)
+
+# A mannequin-like skeleton in a non-planar pose: name -> (parent, offset from parent).
+JOINTS = {
+    "Hips": (None, (0.0, 1.0, 0.0)), "Spine": ("Hips", (0.0, 0.25, 0.02)),
+    "Chest": ("Spine", (0.0, 0.25, -0.02)), "Neck": ("Chest", (0.0, 0.2, 0.0)),
+    "Head": ("Neck", (0.0, 0.15, 0.05)), "LShoulder": ("Chest", (0.18, 0.12, 0.0)),
+    "LElbow": ("LShoulder", (0.1, -0.25, 0.12)), "LWrist": ("LElbow", (0.05, -0.05, 0.25)),
+    "RShoulder": ("Chest", (-0.18, 0.12, 0.0)), "RElbow": ("RShoulder", (-0.2, -0.2, -0.05)),
+    "RWrist": ("RElbow", (-0.1, -0.25, 0.05)), "LHip": ("Hips", (0.1, -0.05, 0.0)),
+    "LKnee": ("LHip", (0.0, -0.42, 0.15)), "LAnkle": ("LKnee", (0.0, -0.42, -0.05)),
+    "RHip": ("Hips", (-0.1, -0.05, 0.0)), "RKnee": ("RHip", (0.0, -0.45, -0.05)),
+    "RAnkle": ("RKnee", (0.0, -0.4, -0.12)),
+}
+
+
+def _joint_paths() -> list[str]:
+    paths = {}
+    for name, (parent, _) in JOINTS.items():
+        paths[name] = name if parent is None else f"{paths[parent]}/{name}"
+    return [paths[n] for n in JOINTS]
+
+
+def _skeleton_points() -> tuple[np.ndarray, np.ndarray]:
+    pos: dict[str, np.ndarray] = {}
+    for name, (parent, off) in JOINTS.items():
+        pos[name] = np.asarray(off, float) + (pos[parent] if parent else 0.0)
+    X = np.array([pos[n] for n in JOINTS])
+    bone = np.array([np.linalg.norm(off) for _, off in JOINTS.values()])
+    return X, bone
+
+
+def _camera(rng, model: str, X: np.ndarray) -> np.ndarray:
+    """A random camera of `model` framing the points X on the W x H image."""
+    d = rng.normal(size=3)
+    d[1] *= 0.4
+    d /= np.linalg.norm(d)
+    target = X.mean(axis=0)
+    dist = rng.uniform(2.5, 6.0)
+    center = target - d * dist
+    R = C.look_at_matrix(center, target, up=np.array([0.0, 1.0, 0.0]) + rng.normal(size=3) * .1)
+    f = dist * rng.uniform(350, 450)
+    if model == "projective":
+        K = np.array([[f, 1.5, W / 2 + rng.uniform(-60, 60)],
+                      [0.0, f * rng.uniform(0.95, 1.05), H / 2 + rng.uniform(-60, 60)],
+                      [0.0, 0.0, 1.0]])
+        return C.compose(K, R, -R @ center)
+    k = f / dist
+    ax, ay, s = {"affine": (k, k * 0.97, 2.0), "weak-perspective": (k, k * 1.04, 0.0)}.get(
+        model, (k, k, 0.0))
+    t2 = -(R[:2] @ target)
+    P = C.compose_affine(ax, ay, s, R, t2)
+    P[:2, 3] += [W / 2 + rng.uniform(-60, 60), H / 2 + rng.uniform(-60, 60)]
+    return P
+
+
+def _scale(P: np.ndarray, model: str) -> float | None:
+    return C.decompose(P).pixels_per_unit[0] if model == "orthographic" else None
+
+
+# ------------------------------------------------------------------------------ estimators
+
+def test_normalizing_similarity():
+    rng = np.random.default_rng(0)
+    for d in (2, 3):
+        pts = rng.normal(size=(20, d)) * 7 + 3
+        T = cr.normalizing_similarity(pts)
+        q = pts @ T[:d, :d].T + T[:d, d]
+        np.testing.assert_allclose(q.mean(axis=0), 0, atol=1e-12)
+        assert np.mean(np.linalg.norm(q, axis=1)) == pytest.approx(np.sqrt(d))
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("n", ["min", 4, 20])
+def test_noise_free_round_trip(model, n):
+    m = cr.get_model(model)
+    k = m.min_points if n == "min" else n
+    if k < m.min_points:
+        pytest.skip("fewer points than the model needs")
+    rng = np.random.default_rng(100 * MODELS.index(model) + k)
+    X_all, _ = _skeleton_points()
+    X = np.vstack([X_all, X_all[:3] + np.array([0.05, 0.02, 0.1])])
+    P = _camera(rng, model, X)
+    idx = rng.choice(len(X), k, replace=False)
+    x = C.project(P, X[idx])
+    est = cr.recover_camera(X[idx], x, model, image_size=(W, H), scale=_scale(P, model))
+    assert est.rms_px < 1e-6
+    assert est.model.token == C.model_token(model)
+    if k == 3:
+        # Three points always lie in a plane: two mirror cameras fit exactly (a Necker pair);
+        # the estimator warns and P is one of the refined flips.
+        assert any("coplanar" in w for w in est.warnings)
+        cands = [cr.refine(c, X[idx], x, m, _scale(P, model))
+                 for c in cr.linear_candidates(X[idx], x, m, _scale(P, model))]
+        assert min(C.relative_difference(P, c) for c in cands) < 1e-8
+    else:
+        assert C.relative_difference(P, est.P) < 1e-8
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31), n=st.integers(6, 30))
+def test_noise_free_projective_property(seed, n):
+    rng = np.random.default_rng(seed)
+    X = np.array([0.0, 1.0, 0.0]) + rng.normal(size=(n, 3)) * [0.3, 0.5, 0.2]
+    P = _camera(rng, "projective", X)
+    est = cr.recover_camera(X, C.project(P, X), "projective", image_size=(W, H))
+    assert C.relative_difference(P, est.P) < 1e-8
+    d, d0 = est.decomposition, C.decompose(P)
+    np.testing.assert_allclose(d.center, d0.center, atol=1e-7)
+    np.testing.assert_allclose(est.view_direction, d0.view_direction, atol=1e-9)
+
+
+@pytest.mark.parametrize("model", ["weak-perspective", "scaled-orthographic", "orthographic"])
+def test_constraints_are_enforced_with_noise(model):
+    rng = np.random.default_rng(7)
+    X, _ = _skeleton_points()
+    P = _camera(rng, model, X)
+    # Pixels from a perspective camera plus noise: no camera of the model fits exactly.
+    Pp = _camera(np.random.default_rng(8), "projective", X)
+    x = 0.5 * C.project(P, X) + 0.5 * C.project(Pp, X) + rng.normal(size=(len(X), 2))
+    scale = _scale(P, model)
+    est = cr.recover_camera(X, x, model, image_size=(W, H), scale=scale)
+    M = est.P[:2, :3] / est.P[2, 3]
+    assert abs(M[0] @ M[1]) < 1e-9 * (M[0] @ M[0])  # orthogonal rows
+    n1, n2 = np.linalg.norm(M, axis=1)
+    if model != "weak-perspective":
+        assert n1 == pytest.approx(n2, rel=1e-12)
+    if model == "orthographic":
+        assert n1 == pytest.approx(scale, rel=1e-12)
+    np.testing.assert_allclose(est.P[2], [0, 0, 0, 1], atol=1e-15)
+    # Refinement never loses against the linear solution.
+    lin = cr.rms_px(cr.reprojection_residuals(est.P_linear, X, x))
+    assert est.rms_px <= lin + 1e-12
+
+
+def test_refinement_reaches_the_ml_floor_on_average():
+    rng = np.random.default_rng(3)
+    ratios = []
+    for _ in range(30):
+        X = np.array([0.0, 1.0, 0.0]) + rng.normal(size=(20, 3)) * [0.3, 0.5, 0.2]
+        P = _camera(rng, "projective", X)
+        x = C.project(P, X) + rng.normal(size=(20, 2))
+        est = cr.recover_camera(X, x, "projective", image_size=(W, H))
+        ratios.append(est.rms_px / cr.ml_floor(1.0, "projective", 20))
+        lin = cr.rms_px(cr.reprojection_residuals(est.P_linear, X, x))
+        assert est.rms_px <= lin + 1e-12
+    # rms^2 * 2n / (2n - k) estimates sigma^2: the ratio is ~1 (sampling spread ~3% here).
+    assert 0.9 < np.sqrt(np.mean(np.square(ratios))) < 1.1
+    assert cr.rms_px(np.array([3.0, 4.0])) == pytest.approx(np.sqrt(25 / 4))
+
+
+@pytest.mark.parametrize("model", ["projective", "affine", "weak-perspective",
+                                   "scaled-orthographic"])
+def test_mannequin_sketches(model):
+    """3D points off by 4% of their bone length (a mannequin, not the character) still give a
+    camera in front of the points looking the right way."""
+    X, bone = _skeleton_points()
+    rng = np.random.default_rng(11)
+    axis_err, aim_err = [], []
+    for _ in range(8):
+        P = _camera(rng, "projective", X)
+        x = C.project(P, X)
+        assert np.all((x > 0) & (x < [W, H]))
+        dirs = rng.normal(size=X.shape)
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        Xm = X + dirs * (0.04 * np.maximum(bone, 0.15))[:, None]
+        est = cr.recover_camera(Xm, x, model, image_size=(W, H))
+        truth = C.decompose(P)
+        axis_err.append(np.degrees(np.arccos(np.clip(est.view_direction @ truth.view_direction,
+                                                     -1, 1))))
+        if model == "projective":
+            assert np.all(C.depths(est.P, X) > 0)  # in front
+            u = X.mean(axis=0) - est.center
+            u0 = X.mean(axis=0) - truth.center
+            aim_err.append(np.degrees(np.arccos(np.clip(
+                u @ u0 / np.linalg.norm(u) / np.linalg.norm(u0), -1, 1))))
+        assert est.rms_px < 20.0
+    if model == "projective":
+        # The direction from the centre to the character is accurate; the principal axis
+        # (eq. 3.12) trades off against the free principal point, so it is looser.
+        assert max(aim_err) < 5.0
+        assert np.median(axis_err) < 15.0
+    else:
+        assert max(axis_err) < 15.0
+
+
+def test_too_few_points_names_the_minimum():
+    X, _ = _skeleton_points()
+    P = _camera(np.random.default_rng(0), "projective", X)
+    x = C.project(P, X)
+    for model, minimum in [("projective", 6), ("affine", 4), ("weak-perspective", 4),
+                           ("scaled-orthographic", 3), ("orthographic", 3)]:
+        with pytest.raises(vdusd.VdError, match=f"at least {minimum} points, got {minimum - 1}"):
+            cr.recover_camera(X[:minimum - 1], x[:minimum - 1], model, scale=100.0)
+
+
+def test_bad_inputs_of_the_estimator():
+    X, _ = _skeleton_points()
+    P = _camera(np.random.default_rng(0), "projective", X)
+    x = C.project(P, X)
+    with pytest.raises(vdusd.VdError, match="needs its scale"):
+        cr.recover_camera(X, x, "orthographic")
+    with pytest.raises(vdusd.VdError, match="collinear"):
+        line = np.outer(np.linspace(0, 1, 8), [1.0, 2.0, 3.0])
+        cr.recover_camera(line, C.project(P, line), "scaled-orthographic")
+    plane = np.column_stack([np.random.default_rng(1).normal(size=(10, 2)), np.zeros(10)])
+    with pytest.raises(vdusd.VdError, match="coplanar"):
+        cr.recover_camera(plane, C.project(P, plane), "projective")
+    with pytest.raises(vdusd.VdError, match="unknown camera model"):
+        cr.recover_camera(X, x, "fisheye")
+    with pytest.raises(vdusd.VdError, match="finite"):
+        Xn = X.copy()
+        Xn[0, 0] = np.nan
+        cr.recover_camera(Xn, x, "affine")
+
+
+def test_coplanar_points_warn_and_both_flips_are_tried():
+    rng = np.random.default_rng(5)
+    plane = np.column_stack([rng.normal(size=(12, 2)) * 0.4, rng.normal(size=12) * 0.004])
+    P = _camera(rng, "scaled-orthographic", plane)
+    x = C.project(P, plane)
+    est = cr.recover_camera(plane, x, "scaled-orthographic", image_size=(W, H))
+    assert any("coplanar" in w for w in est.warnings)
+    assert est.rms_px < 1e-6
+    cands = cr.linear_candidates(plane, x, cr.get_model("scaled-orthographic"))
+    assert len(cands) >= 2
+    # The flips see the plane from mirrored directions.
+    vs = [C.decompose(c).view_direction for c in cands]
+    assert min(vs[0] @ v for v in vs[1:]) < 0.999
+
+
+def test_reflection_fixes_a_camera_behind_planar_points():
+    """§3.4: for (nearly) planar points the reflection P·S of a camera through their plane
+    projects them the same way, with the points on the other side of the camera."""
+    rng = np.random.default_rng(9)
+    plane = np.column_stack([rng.normal(size=(10, 2)) * 0.4, np.zeros(10)]) + np.array([0, 1, 0])
+    P = _camera(rng, "projective", plane)
+    S = cr.reflection_through_plane(plane)
+    Q = P @ S
+    np.testing.assert_allclose(C.project(Q, plane), C.project(P, plane), atol=1e-9)
+    assert np.all(C.depths(P, plane) > 0) and np.all(C.depths(Q, plane) < 0)
+
+
+def test_camera_behind_the_points_is_flipped(monkeypatch):
+    """A linear solution with the points behind the camera is replaced by its reflection
+    through the points' plane and refined: the result is in front and fits."""
+    rng = np.random.default_rng(4)
+    X = np.column_stack([rng.normal(size=(14, 2)) * 0.4, rng.normal(size=14) * 0.03])
+    X = X + np.array([0.0, 1.0, 0.0])
+    P = _camera(rng, "projective", X)
+    x = C.project(P, X)
+    mirrored = C.normalize_matrix(P @ cr.reflection_through_plane(X))
+    assert np.all(C.depths(mirrored, X) < 0)
+    monkeypatch.setattr(cr, "linear_candidates", lambda *a, **k: [mirrored])
+    est = cr.recover_camera(X, x, "projective", image_size=(W, H))
+    assert np.all(C.depths(est.P, X) > 0)
+    assert est.flipped
+    assert est.rms_px < 1e-6
+    assert C.relative_difference(P, est.P) < 1e-6
+    assert any("behind" in w for w in est.warnings)
+
+
+def test_ransac_rejects_misclicks():
+    X, _ = _skeleton_points()
+    rng = np.random.default_rng(2)
+    for model in ("projective", "scaled-orthographic"):
+        P = _camera(rng, model, X)
+        x = C.project(P, X) + rng.normal(size=(len(X), 2)) * 0.5
+        bad = [2, 9, 13]
+        x[bad] += [[80.0, -40.0], [-60.0, 90.0], [120.0, 10.0]]
+        est = cr.recover_camera(X, x, model, image_size=(W, H), ransac=True)
+        assert est.rejected == bad
+        assert est.rms_px < 1.0
+        plain = cr.recover_camera(X, x, model, image_size=(W, H))
+        assert plain.rms_px > 10.0
+    with pytest.raises(vdusd.VdError, match="RANSAC"):
+        cr.recover_camera(X[:7], x[:7], "projective", ransac=True)
+
+
+def test_ml_floor():
+    assert cr.ml_floor(1.0, "projective", 11) == pytest.approx(np.sqrt(0.5))
+    assert cr.ml_floor(2.0, "affine", 8) == pytest.approx(2 * np.sqrt(0.5))
+
+
+# -------------------------------------------------------------------- correspondence files
+
+def _character(tmp_path, with_mesh: bool = True) -> tuple[str, np.ndarray, np.ndarray]:
+    """A character stage: /Character (transformed Xform) / Skel (transformed Skeleton) with
+    the mannequin joints as rest transforms, and /Character/Body with the joints as points.
+    Returns (path, joint positions in the /Character frame, world transform of /Character)."""
+    X, _ = _skeleton_points()
+    path = str(tmp_path / "character.usda")
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    char = UsdGeom.Xform.Define(stage, "/Character")
+    char.AddTranslateOp().Set(Gf.Vec3d(2.0, 0.0, -3.0))
+    char.AddRotateYOp().Set(35.0)
+    skel = UsdSkel.Skeleton.Define(stage, "/Character/Skel")
+    skel.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.1, 0.0))
+    paths = _joint_paths()
+    skel.CreateJointsAttr(paths)
+    local = []
+    pos = {}
+    for name, (parent, off) in JOINTS.items():
+        pos[name] = np.asarray(off) + (pos[parent] if parent else 0.0)
+        local.append(Gf.Matrix4d().SetTranslate(Gf.Vec3d(*off)))
+    skel.CreateRestTransformsAttr(local)
+    skel.CreateBindTransformsAttr(local)
+    if with_mesh:
+        mesh = UsdGeom.Mesh.Define(stage, "/Character/Body")
+        mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in (X + np.array([0.0, 0.1, 0.0]))])
+    stage.GetRootLayer().Save()
+    frame = np.array(char.ComputeLocalToWorldTransform(0), dtype=float)
+    return path, X + np.array([0.0, 0.1, 0.0]), frame
+
+
+def _write_json(path, doc) -> str:
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(doc, f)
+    return str(path)
+
+
+def test_joints_and_vertices_resolve_in_the_view_space_frame(tmp_path):
+    char_path, Xc, _ = _character(tmp_path)
+    stage = Usd.Stage.Open(char_path)
+    pts = [{"joint": "Hips/Spine/Chest/Neck/Head", "pixel": [1, 1]},
+           {"joint": "LKnee", "pixel": [2, 2]},
+           {"vertex": 5, "pixel": [3, 3]},
+           {"world": [1, 2, 3], "pixel": [4, 4], "name": "prop"}]
+    f = _write_json(tmp_path / "c.json", {"image": {"width": W, "height": H}, "points": pts})
+    corr = load_correspondences(f, stage=stage)
+    names = list(JOINTS)
+    np.testing.assert_allclose(corr.points3d[0], Xc[names.index("Head")], atol=1e-12)
+    np.testing.assert_allclose(corr.points3d[1], Xc[names.index("LKnee")], atol=1e-12)
+    np.testing.assert_allclose(corr.points3d[2], Xc[5], atol=1e-6)  # float32 mesh points
+    np.testing.assert_allclose(corr.points3d[3], [1, 2, 3])
+    assert corr.names == ["Hips/Spine/Chest/Neck/Head", "LKnee", "vertex 5", "prop"]
+    assert corr.kinds == ["joint", "joint", "vertex", "world"]
+    assert corr.skeleton_path == "/Character/Skel" and corr.mesh_path == "/Character/Body"
+
+
+def _bad_docs(png: str):
+    good_pt = {"world": [0, 1, 0], "pixel": [10, 10]}
+    img = {"width": W, "height": H}
+    return [
+        ({"points": [good_pt]}, r"/image: got null"),
+        ({"image": {"width": 0, "height": H}, "points": [good_pt]}, r"/image/width: got 0"),
+        ({"image": {"width": W, "height": "x"}, "points": [good_pt]}, r"/image/height"),
+        ({"image": img, "points": []}, r"/points: got \[\]"),
+        ({"image": img, "points": [{"pixel": [1, 1]}]}, r"/points/0: has none"),
+        ({"image": img, "points": [{"world": [0, 0, 0], "joint": "Hips", "pixel": [1, 1]}]},
+         r"/points/0: has world, joint"),
+        ({"image": img, "points": [{"world": [0, 0], "pixel": [1, 1]}]},
+         r"/points/0/world: got \[0, 0\], expected a list of 3"),
+        ({"image": img, "points": [good_pt, {"world": [0, 0, 0], "pixel": [1, 5000]}]},
+         r"/points/1/pixel: \[1.0, 5000.0\] lies outside the 1920x1080 image"),
+        ({"image": img, "points": [{"world": [0, 0, "a"], "pixel": [1, 1]}]},
+         r"/points/0/world/2: got \"a\""),
+        ({"image": img, "points": [{"joint": "Hips", "pixel": [1, 1]}]},
+         r"/points/0/joint: a 'joint' point needs the character stage"),
+        ({"image": img, "points": [{"vertex": 3, "pixel": [1, 1]}]}, r"needs the character"),
+        ({"image": img, "points": [{"world": [0, 0, 0], "pixel": [1, 1], "color": 1}]},
+         r"/points/0/color: unknown key"),
+        ({"image": {**img, "path": png}, "points": [good_pt]},
+         r"/image: the image .* is 64x32 pixels but the file says 1920x1080"),
+        ({"image": {**img, "path": "missing.png"}, "points": [good_pt]},
+         r"/image/path: image .*missing.png does not exist"),
+        ({"image": {**img, "pixels_per_unit": -1}, "points": [good_pt]},
+         r"/image/pixels_per_unit: got -1.0"),
+    ]
+
+
+def _png(tmp_path, w=64, h=32) -> str:
+    path = str(tmp_path / "sketch.png")
+    buf = oiio.ImageBuf(oiio.ImageSpec(w, h, 3, oiio.UINT8))
+    assert buf.write(path)
+    return path
+
+
+def test_bad_correspondence_files(tmp_path):
+    png = _png(tmp_path)
+    for i, (doc, pattern) in enumerate(_bad_docs(os.path.basename(png))):
+        f = _write_json(tmp_path / f"bad{i}.json", doc)
+        with pytest.raises(vdusd.VdError, match=pattern) as info:
+            load_correspondences(f)
+        assert f in str(info.value)
+    (tmp_path / "broken.json").write_text('{"image": ')
+    with pytest.raises(vdusd.VdError, match="not valid JSON"):
+        load_correspondences(tmp_path / "broken.json")
+    with pytest.raises(vdusd.VdError, match="does not exist"):
+        load_correspondences(tmp_path / "nothing.json")
+
+
+def test_bad_stage_references(tmp_path):
+    char_path, _, _ = _character(tmp_path)
+    stage = Usd.Stage.Open(char_path)
+    img = {"width": W, "height": H}
+    cases = [
+        ([{"joint": "Tail", "pixel": [1, 1]}], r"/points/0/joint: no joint 'Tail'"),
+        ([{"vertex": 999, "pixel": [1, 1]}], r"/points/0/vertex: got 999, expected a vertex "
+                                             r"index in \[0, 17\)"),
+        ([{"vertex": -1, "pixel": [1, 1]}], r"got -1"),
+    ]
+    for i, (pts, pattern) in enumerate(cases):
+        f = _write_json(tmp_path / f"s{i}.json", {"image": img, "points": pts})
+        with pytest.raises(vdusd.VdError, match=pattern):
+            load_correspondences(f, stage=stage)
+    f = _write_json(tmp_path / "sk.json", {"image": img, "skeleton": "/Character/Body",
+                                           "points": [{"joint": "Hips", "pixel": [1, 1]}]})
+    with pytest.raises(vdusd.VdError, match="not a Skeleton"):
+        load_correspondences(f, stage=stage)
+
+
+# ------------------------------------------------------------------------------------- CLI
+
+def _sketch_case(tmp_path, noise: float = 0.0):
+    """A character stage, a camera in /Character's frame and a correspondence file mixing
+    joint, vertex and world points. Returns (json path, character path, P, frame)."""
+    char_path, Xc, frame = _character(tmp_path)
+    rng = np.random.default_rng(21)
+    P = _camera(rng, "projective", Xc)
+    x = C.project(P, Xc) + rng.normal(size=(len(Xc), 2)) * noise
+    png = _png(tmp_path, W, H)
+    paths = _joint_paths()
+    pts = []
+    for i in range(len(Xc)):
+        if i % 3 == 0:
+            pts.append({"joint": paths[i], "pixel": x[i].tolist()})
+        elif i % 3 == 1:
+            pts.append({"vertex": i, "pixel": x[i].tolist(), "name": list(JOINTS)[i]})
+        else:
+            pts.append({"world": Xc[i].tolist(), "pixel": x[i].tolist()})
+    doc = {"image": {"path": os.path.basename(png), "width": W, "height": H}, "points": pts}
+    return _write_json(tmp_path / "front.json", doc), char_path, P, frame, Xc
+
+
+def test_cli_end_to_end(tmp_path, capsys):
+    f, char_path, P, frame, Xc = _sketch_case(tmp_path)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    out = out_dir / "viewspace.usda"
+    rc = cli_main(["recover-camera", f, "--model", "projective", "--stage", char_path,
+                   "--name", "Front", "-o", str(out), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    for key in ("model", "rms_px", "center", "view_direction", "focal_px", "camera_matrix",
+                "camera_prim"):
+        assert key in summary
+    assert summary["model"] == "projective"
+    assert summary["rms_px"] < 1e-4  # float32 mesh points
+    assert summary["camera_prim"] == "/Character/ViewSpace/KeyCameras/Front"
+    truth = C.decompose(P)
+    np.testing.assert_allclose(summary["center"], truth.center, atol=1e-4)
+    np.testing.assert_allclose(summary["view_direction"], truth.view_direction, atol=1e-5)
+    assert C.relative_difference(np.array(summary["camera_matrix"]), P) < 1e-5
+
+    # Reopen the layer alone, then composed over the character.
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    assert list(layer.subLayerPaths) == []
+    alone = Usd.Stage.Open(str(out))
+    kv = alone.GetPrimAtPath("/Character/ViewSpace/Front")
+    assert kv.GetTypeName() == "VdKeyView"
+    assert alone.GetPrimAtPath("/Character/ViewSpace").GetTypeName() == "VdViewSpace"
+    assert alone.GetPrimAtPath("/Character/ViewSpace/KeyCameras").GetTypeName() == "Scope"
+    np.testing.assert_allclose(np.array(kv.GetAttribute("vd:cameraMatrix").Get()).reshape(3, 4),
+                               np.array(summary["camera_matrix"]))
+    assert tuple(kv.GetAttribute("vd:imageSize").Get()) == (W, H)
+    assert kv.GetAttribute("vd:projection").Get() == "perspective"
+    assert kv.GetAttribute("vd:sketch").Get().path == "../sketch.png"
+    np.testing.assert_allclose(kv.GetAttribute("vd:direction").Get(), truth.view_direction,
+                               atol=1e-5)
+    look = np.array(kv.GetAttribute("vd:lookAt").Get())
+    assert np.linalg.norm(np.cross(look - truth.center, truth.view_direction)) < 1e-4
+    assert kv.GetRelationship("vd:camera").GetTargets() == [
+        Sdf.Path("/Character/ViewSpace/KeyCameras/Front")]
+    info = kv.GetCustomDataByKey("vdusd:cameraRecovery")
+    assert info["model"] == "projective"
+    assert info["distance"] == pytest.approx(np.linalg.norm(look - truth.center), rel=1e-6)
+
+    shot = Usd.Stage.CreateInMemory()
+    shot.GetRootLayer().subLayerPaths = [str(out), char_path]
+    cam = UsdGeom.Camera(shot.GetPrimAtPath("/Character/ViewSpace/KeyCameras/Front"))
+    assert shot.GetPrimAtPath("/Character").GetTypeName() == "Xform"
+    X_world = Xc @ frame[:3, :3] + frame[3, :3]
+    pix = C.project_with_usd_camera(cam, X_world, (W, H))
+    # The ground-truth camera has a skew of 1.5 px, which a USD camera cannot hold: the
+    # pixels agree to the reported skew error (plus float32 mesh points).
+    assert 0.05 < summary["skew_error_px"] < 2.0
+    assert np.abs(pix - C.project(P, Xc)).max() <= summary["skew_error_px"] + 1e-3
+    assert np.abs(pix[:, 1] - C.project(P, Xc)[:, 1]).max() < 1e-3
+
+
+def test_cli_human_output_and_warnings(tmp_path, capsys):
+    f, char_path, _, _, _ = _sketch_case(tmp_path, noise=0.7)
+    out = tmp_path / "affine.usda"
+    rc = cli_main(["recover-camera", f, "--model", "scaled-orthographic", "--stage", char_path,
+                   "-o", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "reprojection RMS" in text and "view direction" in text and "px per unit" in text
+    fresh = Usd.Stage.Open(str(out))
+    cam = UsdGeom.Camera(fresh.GetPrimAtPath("/Character/ViewSpace/KeyCameras/front"))
+    assert cam.GetProjectionAttr().Get() == "orthographic"
+
+
+def test_cli_ransac_reports_rejected_points(tmp_path, capsys):
+    f, char_path, _, _, _ = _sketch_case(tmp_path, noise=0.3)
+    doc = json.loads(Path(f).read_text())
+    doc["points"][4]["pixel"][0] += 90.0
+    f2 = _write_json(tmp_path / "misclick.json", doc)
+    out = tmp_path / "r.usda"
+    rc = cli_main(["recover-camera", f2, "--stage", char_path, "--ransac", "-o", str(out),
+                   "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert [r["index"] for r in summary["rejected"]] == [4]
+    assert summary["rejected"][0]["name"] == list(JOINTS)[4]
+
+
+def _listing(folder):
+    return sorted(os.listdir(folder))
+
+
+@pytest.mark.parametrize("case", ["too_few", "bad_json", "no_stage", "missing_stage",
+                                  "bad_name", "ortho_no_scale", "bad_viewspace"])
+def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, case):
+    f, char_path, _, _, _ = _sketch_case(tmp_path)
+    out = tmp_path / "out.usda"
+    out.write_text("#usda 1.0\n")  # an old output must stay intact
+    before = _listing(tmp_path)
+    args = ["recover-camera", f, "--stage", char_path, "-o", str(out)]
+    if case == "too_few":
+        doc = json.loads(Path(f).read_text())
+        doc["points"] = doc["points"][:5]
+        args[1] = _write_json(tmp_path / "few.json", doc)
+        before = _listing(tmp_path)
+        expect = "at least 6 points, got 5"
+    elif case == "bad_json":
+        (tmp_path / "b.json").write_text("[1, 2")
+        args[1] = str(tmp_path / "b.json")
+        before = _listing(tmp_path)
+        expect = "not valid JSON"
+    elif case == "no_stage":
+        args = ["recover-camera", f, "-o", str(out)]
+        expect = "needs the character stage"
+    elif case == "missing_stage":
+        args[3] = str(tmp_path / "nope.usda")
+        expect = "no such file"
+    elif case == "bad_name":
+        args += ["--name", "1 bad"]
+        expect = "not a valid prim name"
+    elif case == "ortho_no_scale":
+        args += ["--model", "orthographic"]
+        expect = "needs its scale"
+    else:
+        args += ["--viewspace", "relative/path"]
+        expect = "not an absolute prim path"
+    rc = cli_main(args)
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert expect in err
+    assert len(err.strip().splitlines()) == 1
+    assert _listing(tmp_path) == before
+    assert out.read_text() == "#usda 1.0\n"

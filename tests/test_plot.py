@@ -1,0 +1,108 @@
+"""The view space picture (matplotlib): geometry helpers, the selection it shows, the PNG."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom
+
+import vdusd  # noqa: F401
+from vdusd.render.images import read_image
+from vdusd.viz.viewspace_plot import _circle_on_sphere, az_el, frame_index, plot_view_space
+
+
+@pytest.fixture(scope="module")
+def shot_with_test_camera(tmp_path_factory):
+    """The small shot plus /TestCam: frame 1 at the Front key camera, 2 half way to Left,
+    3 at Left's key camera."""
+    from see_shots import DIRECTIONS, LOOK_AT, make_shot
+
+    folder = tmp_path_factory.mktemp("pshot")
+    shot = make_shot(folder, frames=(1, 4))
+    la = np.asarray(LOOK_AT)
+
+    def centre(name):
+        d = np.asarray(DIRECTIONS[name], float)
+        return la - 4.0 * d / np.linalg.norm(d)
+
+    mid = la + 4.0 * ((centre("Front") - la) + (centre("Left") - la)) / np.sqrt(2) / 4.0
+    path = folder / "cams.usda"
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.subLayerPaths = [str(shot)]
+    stage = Usd.Stage.Open(layer)
+    cam = UsdGeom.Camera.Define(stage, "/TestCam")
+    op = cam.MakeMatrixXform()
+    for f, c in ((1, centre("Front")), (2, mid), (3, centre("Left"))):
+        m = Gf.Matrix4d().SetLookAt(Gf.Vec3d(*c), Gf.Vec3d(*la), Gf.Vec3d(0, 1, 0))
+        op.Set(m.GetInverse(), Usd.TimeCode(f))
+    layer.Save()
+    return path
+
+
+def test_az_el_of_known_directions():
+    az, el = az_el(np.array([[0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, -1, 0], [0, 0, 1]], float))
+    wrapped = (az[[0, 1, 2, 4]] - [0, -90, 90, 180] + 180.0) % 360.0 - 180.0  # ±180 alike
+    assert np.allclose(wrapped, 0)
+    assert np.allclose(el, [0, 0, 0, 90, 0])
+
+
+def test_threshold_circle_is_at_the_angle():
+    u = np.array([0.3, 0.5, -0.8])
+    u /= np.linalg.norm(u)
+    ring = _circle_on_sphere(u, 0.7)
+    assert np.allclose(np.linalg.norm(ring, axis=1), 1)
+    assert np.allclose(np.arccos(np.clip(ring @ u, -1, 1)), 0.7)
+
+
+def test_frame_index():
+    t = np.array([1.0, 2.0, 3.0, 4.0])
+    assert frame_index(t, 2.2) == 1 and frame_index(t, None) == 2
+    assert frame_index(np.zeros(0), 3) is None
+
+
+def test_plot_shows_selection_at_frame(shot_with_test_camera, tmp_path):
+    from vdusd.guides import build_scene
+
+    stage = Usd.Stage.Open(str(shot_with_test_camera))
+    scene = build_scene(stage, "/Character/ViewSpace", camera="/TestCam")
+    out = tmp_path / "vs.png"
+    summary = plot_view_space(scene, out, frame=2, size=(10, 5), dpi=80)
+    assert summary["frame"] == 2.0 and summary["camera"] == "/TestCam"
+    sel = {s["keyView"]: s["weight"] for s in summary["selected"]}
+    assert sel.keys() == {"Front", "Left"}
+    assert np.allclose(list(sel.values()), [0.5, 0.5])
+    img = read_image(out)
+    assert img.shape == (400, 800, 4) or img.shape == (400, 800, 3)
+    rgb = img[:, :, :3].astype(int)
+
+    def count(hexcol):
+        c = np.array([int(hexcol[i:i + 2], 16) for i in (1, 3, 5)])
+        return int((np.abs(rgb - c).sum(axis=2) < 30).sum())
+
+    assert count("#14b314") > 50   # current viewpoint, path
+    assert count("#1f5bd6") > 50   # selected key views
+    assert count("#d62728") > 20   # unselected key views
+    one = plot_view_space(scene, tmp_path / "f1.png", frame=1)
+    assert [s["keyView"] for s in one["selected"]] == ["Front"]
+
+
+def test_plot_without_camera_and_cli(shot_with_test_camera, tmp_path):
+    from vdusd.cli import main
+    from vdusd.errors import VdError
+    from vdusd.guides import build_scene
+
+    stage = Usd.Stage.Open(str(shot_with_test_camera))
+    scene = build_scene(stage, "/Character/ViewSpace", auto_camera=False)
+    summary = plot_view_space(scene, tmp_path / "static.png")
+    assert summary["camera"] is None and summary["selected"] == []
+    assert read_image(tmp_path / "static.png").shape[:2] == (600, 1300)
+    with pytest.raises(VdError):
+        plot_view_space(scene, tmp_path / "x.jpg")
+    out = tmp_path / "cli.png"
+    assert main(["plot", str(shot_with_test_camera), "--camera", "/TestCam", "--frame", "3",
+                 "-o", str(out), "--quiet"]) == 0
+    assert out.is_file()
+    assert main(["plot", str(shot_with_test_camera), "-o", str(tmp_path / "y.png"),
+                 "--viewspace", "/Nowhere"]) == 2
+    assert main(["plot", str(shot_with_test_camera), "-o", str(tmp_path / "y.png"),
+                 "--size", "huge"]) == 2

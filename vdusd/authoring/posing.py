@@ -1,0 +1,474 @@
+"""View-dependent posing (book §3.5.2, Algorithm 3.1): pose a skeleton so that, seen through a
+camera P, its joints land on 2D targets — automatically, with interactive refinement.
+
+Algorithm 3.1, made automatic (as §3.5.2 suggests):
+
+1. *Chain selection, root-outwards.* Every targeted joint ``t`` gets as chain base the nearest
+   targeted proper ancestor, or the root of its tree when none is targeted. Chains sharing a base
+   form a *group* and are solved together (multi-end-effector IK); groups are solved in order of
+   their base's depth (ties by joint order), so a chain is posed only after the joints above it.
+   A chain never spans a branch: it is the path from its base down to its end-effector. A
+   group's degrees of freedom are the union of its chains' joints (base included, end-effectors
+   excluded).
+2. *Back-projection.* Each end-effector's 2D target is back-projected to the point of its ray
+   nearest the joint's current 3D position (eq. 3.8 in closed form,
+   :func:`vdusd.authoring.backproject.nearest_point_on_ray`).
+3. *IK* (:mod:`vdusd.authoring.ik`) moves the group's chains toward those goals with the joint
+   limits enforced.
+
+Two ways to run steps 2–3 (``PosingSettings.mode``):
+
+``"ray"`` (default)
+    The back-projection is redone at *every* IK iteration: each effector's residual is the
+    offset to the nearest point of its ray (:class:`vdusd.authoring.ik.Goals` with lines).
+    This is the limit of Algorithm 3.1's repeat loop and matters whenever the nearest ray point
+    to the *starting* position is not reachable — always the case for one-bone chains, whose
+    end can only move on a sphere: the effector then slides to where the ray meets its
+    reachable set, with the least joint motion (damped least squares takes minimum-norm steps).
+``"point"``
+    The book's literal loop: back-project once, IK to that fixed point, and repeat from the new
+    pose (up to ``rounds`` times, until the worst error of the group improves by less than
+    ``px_tolerance``) — alternating projections between the ray and the reachable set, which
+    converge slowly for short chains. Kept for comparison (benchmarks/posing.py).
+
+Joints with no target keep their local pose unless they lie inside a chain. Targets on a root
+joint cannot be met by rotations (the base is fixed); they are reported but not solved for.
+
+All positions are in the skeleton's space (UsdSkel "skeleton space"); ``P`` maps that space to
+pixels (origin top-left, y down). Use
+``vdusd.cameras.camera_matrix_from_usd(camera, time, size, frame_xform=<Skeleton local-to-world>)``
+for a USD camera.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pxr import Sdf, Usd, UsdGeom, UsdSkel
+
+from vdusd.authoring.backproject import nearest_point_on_ray, pixel_rays
+from vdusd.authoring.ik import (
+    Goals,
+    IKProblem,
+    IKResult,
+    IKSettings,
+    chain_dofs,
+    limits_by_index,
+    local_from_params,
+    params_from_local,
+    solve_ik,
+)
+from vdusd.authoring.poses import DEFAULT_VARIANT_SET, write_pose_variant
+from vdusd.authoring.reach_cone import JointLimit
+from vdusd.authoring.skeleton import (
+    LbsDeformer,
+    Skeleton,
+    read_skeleton,
+    read_skin_binding,
+    write_skel_animation,
+)
+from vdusd.errors import VdError
+
+__all__ = [
+    "ChainGroup",
+    "PoseResult",
+    "PosingSettings",
+    "ViewDependentPoser",
+    "bound_meshes",
+    "plan_chains",
+    "pose_from_targets",
+    "write_pose",
+]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ChainGroup:
+    """Chains from one base solved together: ``base`` joint index, ``effectors`` (targeted
+    joints whose chain starts at ``base``) and ``dofs`` (the union of their chains' joints)."""
+
+    base: int
+    effectors: tuple[int, ...]
+    dofs: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class PosingSettings:
+    """Settings of Algorithm 3.1. ``mode``: ``"ray"`` or ``"point"`` (module docstring);
+    ``rounds``: back-projection/IK rounds per group; ``px_tolerance``: stop the rounds when every
+    effector of the group is within this many pixels of its target, or the worst error improved
+    by less than that in a round; ``polish``: after the root-outwards pass, if some target is
+    still off by more than ``px_tolerance``, solve all chains together (one multi-end-effector
+    problem over every group's joints, ray goals) from the current pose."""
+
+    mode: str = "ray"
+    rounds: int = 6
+    polish: bool = True
+    px_tolerance: float = 1e-3
+    ik: IKSettings = field(default_factory=IKSettings)
+
+
+@dataclass
+class PoseResult:
+    """A solved pose: local transforms (J, 4, 4) (USD row-vector), exponential-map parameters
+    (J, 3), per-target reprojection errors in pixels (joint path → px) and the projected
+    pixels, the total number of IK iterations, and the chain groups solved in order."""
+
+    local: Array
+    params: Array
+    errors_px: dict[str, float]
+    projected_px: dict[str, tuple[float, float]]
+    iterations: int
+    groups: list[ChainGroup]
+    statuses: list[str]
+
+    @property
+    def rms_px(self) -> float:
+        """Root-mean-square reprojection error over the targets, pixels."""
+        e = np.array(list(self.errors_px.values()))
+        return float(np.sqrt(np.mean(e * e))) if e.size else 0.0
+
+    @property
+    def max_px(self) -> float:
+        """Largest reprojection error over the targets, pixels."""
+        return float(max(self.errors_px.values(), default=0.0))
+
+
+def plan_chains(skeleton: Skeleton, targeted: Sequence[int]) -> list[ChainGroup]:
+    """The automatic chain selection of §3.5.2 (module docstring): groups of chains from a base
+    to the targeted joints whose nearest targeted ancestor (or root) it is, root-outwards."""
+    tset = {int(t) for t in targeted}
+    parents = skeleton.parents
+    depth = skeleton.depths()
+    by_base: dict[int, list[int]] = {}
+    for t in sorted(tset):
+        if parents[t] < 0:
+            continue  # a root: nothing above it to rotate
+        j = int(parents[t])
+        while j not in tset and parents[j] >= 0:
+            j = int(parents[j])
+        by_base.setdefault(j, []).append(t)
+    groups = []
+    for base in sorted(by_base, key=lambda b: (int(depth[b]), b)):
+        effs = tuple(by_base[base])
+        dofs: list[int] = []
+        for e in effs:
+            for k in chain_dofs(skeleton, base, e):
+                if k not in dofs:
+                    dofs.append(k)
+        groups.append(ChainGroup(base, effs, tuple(sorted(dofs))))
+    return groups
+
+
+def _project(P: Array, X: Array) -> Array:
+    h = X @ P[:, :3].T + P[:, 3]
+    return h[:, :2] / h[:, 2:3]
+
+
+class ViewDependentPoser:
+    """Algorithm 3.1 with interactive refinement.
+
+    ``skeleton`` and camera ``P`` (3×4, skeleton space → pixels); ``limits`` (joint → JointLimit,
+    see :mod:`vdusd.authoring.reach_cone`; ``use_limits=False`` ignores them); ``pose`` the
+    starting local transforms (J, 4, 4) (default: the rest pose). Set targets with
+    :meth:`set_targets`, run :meth:`solve`; then :meth:`move_target` re-solves only what a moved
+    target affects, starting from the current pose, and :meth:`pose_chain` drags any chain to a
+    3D goal (for parts the sketch does not show)."""
+
+    def __init__(self, skeleton: Skeleton, P: ArrayLike, *,
+                 limits: Mapping[str | int, JointLimit] | None = None, use_limits: bool = True,
+                 pose: ArrayLike | None = None, settings: PosingSettings | None = None) -> None:
+        self.skeleton = skeleton
+        P = np.asarray(P, dtype=np.float64)
+        if P.shape != (3, 4) or not np.all(np.isfinite(P)):
+            raise VdError(f"camera matrix has shape {P.shape}, expected a finite 3x4 matrix")
+        self.P = P
+        self.limits = limits_by_index(skeleton, limits) if use_limits else {}
+        self.settings = settings or PosingSettings()
+        if self.settings.mode not in ("ray", "point"):
+            raise VdError(f"posing mode {self.settings.mode!r}, expected 'ray' or 'point'")
+        if pose is None:
+            self.params = np.zeros((skeleton.num_joints, 3))
+            self.translations = skeleton.rest_local[:, 3, :3].copy()
+        else:
+            self.params, self.translations = params_from_local(skeleton, pose)
+        self.targets: dict[int, Array] = {}
+        self.iterations = 0
+        self.statuses: list[str] = []
+        self._groups: list[ChainGroup] = []
+
+    # -- targets ---------------------------------------------------------------------------
+    def set_targets(self, targets: Mapping[str | int, ArrayLike], *, replace: bool = True) -> None:
+        """Set 2D targets (joint path, unique name or index → pixel (u, v))."""
+        new: dict[int, Array] = {} if replace else dict(self.targets)
+        for joint, px in targets.items():
+            j = self.skeleton.index(joint)
+            p = np.asarray(px, dtype=np.float64).reshape(-1)
+            if p.shape != (2,) or not np.all(np.isfinite(p)):
+                raise VdError(f"target of joint {self.skeleton.joints[j]!r} is {px!r}, expected "
+                              "a finite pixel [u, v]")
+            new[j] = p
+        self.targets = new
+        self._groups = plan_chains(self.skeleton, sorted(self.targets))
+
+    @property
+    def groups(self) -> list[ChainGroup]:
+        """The chain groups of the current targets, in solving order."""
+        return list(self._groups)
+
+    # -- state -----------------------------------------------------------------------------
+    @property
+    def local(self) -> Array:
+        """Current local transforms (J, 4, 4), USD row-vector."""
+        return local_from_params(self.skeleton, self.params, self.translations)
+
+    def joint_positions(self) -> Array:
+        """Current skeleton-space joint positions (J, 3)."""
+        return self.skeleton.joint_positions(self.local)
+
+    def result(self) -> PoseResult:
+        """The current pose and its reprojection errors at the targets."""
+        pos = self.joint_positions()
+        idx = sorted(self.targets)
+        errors: dict[str, float] = {}
+        proj: dict[str, tuple[float, float]] = {}
+        if idx:
+            px = _project(self.P, pos[idx])
+            for j, p in zip(idx, px, strict=True):
+                name = self.skeleton.joints[j]
+                errors[name] = float(np.linalg.norm(p - self.targets[j]))
+                proj[name] = (float(p[0]), float(p[1]))
+        return PoseResult(self.local, self.params.copy(), errors, proj, self.iterations,
+                          self.groups, list(self.statuses))
+
+    # -- solving ---------------------------------------------------------------------------
+    def _solve_group(self, group: ChainGroup) -> None:
+        s = self.settings
+        effs = list(group.effectors)
+        pix = np.array([self.targets[e] for e in effs])
+        prev_worst = np.inf
+        status = "converged"
+        for _ in range(max(1, s.rounds)):
+            prob = IKProblem(self.skeleton, self.params, group.dofs, effs,
+                             translations=self.translations, limits=self.limits,
+                             use_limits=bool(self.limits))
+            current = prob.positions(prob.u0)
+            goals: Goals | Array = nearest_point_on_ray(self.P, pix, current)
+            if s.mode == "ray":
+                _, directions = pixel_rays(self.P, pix)
+                goals = Goals(goals, directions)
+            res: IKResult = solve_ik(prob, goals, s.ik)
+            self.iterations += res.iterations
+            status = res.status
+            self.params = res.params
+            after = prob.positions(prob.u_from_params(res.params))
+            worst = float(np.max(np.linalg.norm(_project(self.P, after) - pix, axis=1)))
+            if worst <= s.px_tolerance or prev_worst - worst < s.px_tolerance:
+                break
+            prev_worst = worst
+        self.statuses.append(status)
+
+    def solve(self) -> PoseResult:
+        """Run Algorithm 3.1 over every chain group, root-outwards, from the current pose, then
+        the joint polish when enabled and needed (see :class:`PosingSettings`)."""
+        self.statuses = []
+        for g in self._groups:
+            self._solve_group(g)
+        self._polish(self._groups)
+        return self.result()
+
+    def _polish(self, groups: Sequence[ChainGroup]) -> None:
+        if not self.settings.polish or len(groups) < 2:
+            return
+        if self.result().max_px <= self.settings.px_tolerance:
+            return
+        effs = sorted({e for g in groups for e in g.effectors})
+        dofs = sorted({k for g in groups for k in g.dofs})
+        before = self.params.copy()
+        worst_before = self.result().max_px
+        self._solve_group(ChainGroup(-1, tuple(effs), tuple(dofs)))
+        if self.result().max_px > worst_before:  # never make it worse
+            self.params = before
+        self.statuses[-1] = "polish:" + self.statuses[-1]
+
+    def move_target(self, joint: str | int, pixel: ArrayLike) -> PoseResult:
+        """Interactive refinement: set (or add) one joint's target and re-solve, from the
+        current pose, the group that joint ends and every group below it; the rest of the
+        skeleton keeps its pose."""
+        j = self.skeleton.index(joint)
+        self.set_targets({j: pixel}, replace=False)
+        self.statuses = []
+        group = next((g for g in self._groups if j in g.effectors), None)
+        if group is None:  # a root target: nothing to solve
+            return self.result()
+        start = self._groups.index(group)
+        below = set(self._subtree(group.base))
+        redo = [g for g in self._groups[start:] if g is group or g.base in below]
+        for g in redo:
+            self._solve_group(g)
+        self._polish(redo)
+        return self.result()
+
+    def remove_target(self, joint: str | int) -> None:
+        """Drop one joint's target (the pose is kept; call :meth:`solve` to re-pose)."""
+        j = self.skeleton.index(joint)
+        self.targets.pop(j, None)
+        self._groups = plan_chains(self.skeleton, sorted(self.targets))
+
+    def pose_chain(self, base: str | int, end: str | int, goal: ArrayLike) -> IKResult:
+        """Interactive IK (§3.5.1): move chain ``base`` → ``end`` so that ``end`` reaches the
+        skeleton-space point ``goal`` (3,), limits enforced; updates the current pose."""
+        b, e = self.skeleton.index(base), self.skeleton.index(end)
+        prob = IKProblem(self.skeleton, self.params, chain_dofs(self.skeleton, b, e), [e],
+                         translations=self.translations, limits=self.limits,
+                         use_limits=bool(self.limits))
+        res = solve_ik(prob, np.asarray(goal, dtype=np.float64).reshape(1, 3), self.settings.ik)
+        self.params = res.params
+        self.iterations += res.iterations
+        return res
+
+    def _subtree(self, root: int) -> list[int]:
+        parents = self.skeleton.parents
+        inside = np.zeros(self.skeleton.num_joints, dtype=bool)
+        inside[root] = True
+        for j in range(root + 1, self.skeleton.num_joints):
+            if parents[j] >= 0 and inside[parents[j]]:
+                inside[j] = True
+        return [int(j) for j in np.flatnonzero(inside)]
+
+
+def pose_from_targets(skeleton: Skeleton, P: ArrayLike, targets: Mapping[str | int, ArrayLike],
+                      *, limits: Mapping[str | int, JointLimit] | None = None,
+                      use_limits: bool = True, pose: ArrayLike | None = None,
+                      settings: PosingSettings | None = None) -> PoseResult:
+    """One-call Algorithm 3.1: pose ``skeleton`` from ``pose`` (default rest) so that camera
+    ``P`` sees the targeted joints at their pixels (see :class:`ViewDependentPoser`)."""
+    poser = ViewDependentPoser(skeleton, P, limits=limits, use_limits=use_limits, pose=pose,
+                               settings=settings)
+    poser.set_targets(targets)
+    return poser.solve()
+
+
+# --------------------------------------------------------------------------------------------
+# Writing the key pose
+# --------------------------------------------------------------------------------------------
+
+def bound_meshes(stage: Usd.Stage, skeleton_path: str | Sdf.Path) -> list[str]:
+    """Paths of the Mesh prims whose (inherited) ``skel:skeleton`` is ``skeleton_path`` and that
+    carry skin primvars."""
+    target = Sdf.Path(str(skeleton_path))
+    out = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        api = UsdSkel.BindingAPI(prim)
+        skel = api.GetInheritedSkeleton()
+        if skel and skel.GetPath() == target and api.GetJointIndicesPrimvar().HasAuthoredValue():
+            out.append(str(prim.GetPath()))
+    return out
+
+
+def _base_points(prim: Usd.Prim, variant_set: str) -> Array:
+    """The mesh's own points, ignoring opinions inside the pose variant set."""
+    for spec in prim.GetPrimStack():
+        path = spec.path
+        if path.ContainsPrimVariantSelection():
+            vs = path.GetVariantSelection()
+            if vs and vs[0] == variant_set:
+                continue
+        attr = spec.attributes.get(UsdGeom.Tokens.points)
+        if attr is not None and attr.default is not None:
+            return np.asarray(attr.default, dtype=np.float64)
+    value = UsdGeom.Mesh(prim).GetPointsAttr().Get()
+    if value is None:
+        raise VdError("mesh has no points", file=prim.GetStage().GetRootLayer().identifier,
+                      prim=str(prim.GetPath()))
+    return np.asarray(value, dtype=np.float64)
+
+
+def _base_normals(prim: Usd.Prim, variant_set: str) -> Array | None:
+    for spec in prim.GetPrimStack():
+        path = spec.path
+        if path.ContainsPrimVariantSelection():
+            vs = path.GetVariantSelection()
+            if vs and vs[0] == variant_set:
+                continue
+        attr = spec.attributes.get(UsdGeom.Tokens.normals)
+        if attr is not None and attr.default is not None:
+            return np.asarray(attr.default, dtype=np.float64)
+    return None
+
+
+def _gf(m) -> Array:
+    return np.array(m, dtype=np.float64).reshape(4, 4)
+
+
+def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, local: ArrayLike,
+               *, mesh_paths: Sequence[str] | None = None, anim_path: str | Sdf.Path | None = None,
+               variant_set: str = DEFAULT_VARIANT_SET) -> dict[str, object]:
+    """Write a key pose into the stage's current edit target:
+
+    * a UsdSkel SkelAnimation at ``anim_path`` (default ``<Skeleton's parent>/VdPoses/<variant>``,
+      under a Scope) holding the local transforms (J, 4, 4) — not bound, so the meshes are not
+      skinned twice; bind it (``skel:animationSource``) to see the pose through UsdSkel;
+    * on every mesh bound to the skeleton (or ``mesh_paths``): pose variant ``variant`` with the
+      linear-blend-skinned points (and normals when the mesh has vertex normals), in the mesh's
+      local space — what UsdSkel computes for that animation.
+
+    Returns {"animation": path, "meshes": [paths]}. Raises VdError on bad names or bindings."""
+    file = stage.GetRootLayer().identifier
+    spath = Sdf.Path(str(skeleton_path))
+    if not Sdf.Path.IsValidIdentifier(variant):
+        raise VdError(f"pose variant name {variant!r} is not a valid identifier", file=file,
+                      prim=str(spath))
+    skeleton = read_skeleton(stage, spath)
+    L = np.asarray(local, dtype=np.float64)
+    if L.shape != (skeleton.num_joints, 4, 4):
+        raise VdError(f"pose has shape {L.shape}, expected ({skeleton.num_joints}, 4, 4)",
+                      file=file, prim=str(spath))
+    meshes = list(mesh_paths) if mesh_paths is not None else bound_meshes(stage, spath)
+    if not meshes:
+        raise VdError("no mesh is bound to this skeleton (expected skel:skeleton and skin "
+                      "primvars on a Mesh)", file=file, prim=str(spath))
+    skin = skeleton.skinning_transforms(L)
+    cache = UsdGeom.XformCache()
+    skel_world = _gf(cache.GetLocalToWorldTransform(stage.GetPrimAtPath(spath)))
+    computed = []
+    for mp in meshes:
+        prim = stage.GetPrimAtPath(Sdf.Path(mp))
+        binding = read_skin_binding(stage, mp)
+        if binding.skeleton_path != str(spath):
+            raise VdError(f"mesh is bound to {binding.skeleton_path}, not {spath}", file=file,
+                          prim=mp)
+        pts = _base_points(prim, variant_set)
+        idx, w = binding.expanded(len(pts))
+        dfm = LbsDeformer(pts, idx, w, skeleton.num_joints, binding.geom_bind,
+                          dtype=np.float64)
+        posed = dfm.deform(skin)
+        # skeleton space -> mesh local space
+        to_mesh = skel_world @ np.linalg.inv(_gf(cache.GetLocalToWorldTransform(prim)))
+        posed_local = posed @ to_mesh[:3, :3] + to_mesh[3, :3]
+        normals = None
+        base_n = _base_normals(prim, variant_set)
+        if base_n is not None and len(base_n) == len(pts):
+            g = np.linalg.inv(binding.geom_bind[:3, :3]).T
+            nrm = dfm.deform_normals(skin, base_n @ g)
+            nrm = nrm @ np.linalg.inv(to_mesh[:3, :3]).T
+            normals = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+        computed.append((mp, posed_local, normals))
+    if anim_path is None:
+        scope = spath.GetParentPath().AppendChild("VdPoses")
+        UsdGeom.Scope.Define(stage, scope)
+        anim_path = scope.AppendChild(variant)
+    write_skel_animation(stage, anim_path, skeleton, L)
+    anim = stage.GetPrimAtPath(Sdf.Path(str(anim_path)))
+    anim.SetCustomDataByKey("vd:poseVariant", variant)
+    anim.SetCustomDataByKey("vd:skeleton", str(spath))
+    for mp, pts, nrm in computed:
+        write_pose_variant(stage, mp, variant, pts.astype(np.float32), normals=nrm,
+                           variant_set=variant_set)
+    return {"animation": str(anim_path), "meshes": meshes}

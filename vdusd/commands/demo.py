@@ -1,0 +1,42 @@
+"""`vdusd demo`: build the demo shot from nothing, bake it and say how to look at it."""
+
+from __future__ import annotations
+
+import argparse
+
+import vdusd
+from vdusd.cli import add_common, emit
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="build, bake and write the demo shot from embedded data")
+    p.add_argument("--out", default="vdusd-demo", help="output folder (default: vdusd-demo)")
+    p.add_argument("--points", default="default",
+                   help="figure resolution: default (~25k points), small (~2k) or a count")
+    p.add_argument("--frames", type=int, default=120, help="shot length in frames")
+    add_common(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vdusd.demo import build_demo
+
+    res = int(args.points) if str(args.points).isdigit() else args.points
+    demo = build_demo(args.out, resolution=res, frames=(1, max(int(args.frames), 2)),
+                      quiet=args.quiet or args.json)
+    f, b = demo.files, demo.bake
+    written = {"shot": f.shot, "character": f.character, "viewspace": f.viewspace,
+               "camera": f.camera, "bake": b.path, **demo.extras}
+    summary = {"out": str(f.folder), "points": demo.points, "frames": len(b.frames),
+               "seconds": round(b.seconds, 3),
+               "written": {k: str(v) for k, v in written.items()}}
+    lines = [f"vdusd demo: {demo.points} points, {len(b.frames)} frames baked in "
+             f"{b.seconds:.2f} s"]
+    lines += [f"  {k:10s} {v}" for k, v in written.items()]
+    lines += ["Look at it:",
+              f"  PXR_PLUGINPATH_NAME={vdusd.plugin_path()} usdview {f.shot}",
+              f"  vdusd inspect {f.shot}",
+              "  (in usdview: play the timeline; switch /Character/Body's vdPose variant to see "
+              "each key pose)"]
+    emit(args, summary, lines)
+    return 0

@@ -1,0 +1,60 @@
+"""`vdusd plot`: a PNG picture of a view space (key viewpoints, envelope, camera path, the
+r-closest selection at a frame)."""
+
+from __future__ import annotations
+
+import argparse
+
+from vdusd.cli import add_common, emit
+from vdusd.errors import VdError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plot", help="draw a view space and a camera path on it as PNG",
+        description="Draw the view space (key viewpoints, view directions, envelope), the shot "
+        "camera's path on it and the key views selected at one frame (book Fig. 2.9, 3.13).")
+    p.add_argument("stage", help="the shot stage")
+    p.add_argument("--viewspace", help="VdViewSpace prim path (default: the only one)")
+    p.add_argument("--camera", help="shot Camera or VdCameraPath (default: found on the stage)")
+    p.add_argument("--frames", help="A:B[:STEP] to sample the camera at (default: its samples)")
+    p.add_argument("--frame", type=float, help="frame whose selection is shown (default: middle)")
+    p.add_argument("--size", default="13x6", help="figure size in inches WxH (default 13x6)")
+    p.add_argument("--dpi", type=int, default=100)
+    p.add_argument("-o", "--output", required=True, help="OUT.png")
+    add_common(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vdusd.eval.camera_sampling import parse_frames
+    from vdusd.eval.query import find_view_spaces
+    from vdusd.guides import build_scene
+    from vdusd.validation import open_stage
+    from vdusd.viz.viewspace_plot import plot_view_space
+
+    try:
+        w, h = (float(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise VdError(f"--size {args.size!r} is not WxH inches (for example 13x6)") from None
+    if not (0 < w <= 100 and 0 < h <= 100) or not (10 <= args.dpi <= 1000):
+        raise VdError("--size must be 0..100 inches each way and --dpi 10..1000")
+    stage = open_stage(args.stage)
+    vs = args.viewspace
+    if vs is None:
+        found = find_view_spaces(stage)
+        if len(found) != 1:
+            raise VdError(f"found {len(found)} VdViewSpace prims; name one with --viewspace",
+                          file=args.stage)
+        vs = str(found[0].GetPath())
+    elif not stage.GetPrimAtPath(vs):
+        raise VdError("no prim at the view space path", file=args.stage, prim=vs)
+    frames = parse_frames(args.frames) if args.frames else None
+    scene = build_scene(stage, vs, camera=args.camera, frames=frames)
+    summary = plot_view_space(scene, args.output, frame=args.frame, size=(w, h), dpi=args.dpi)
+    sel = ", ".join(f"{s['keyView']} {s['weight']:.2f}" for s in summary["selected"])
+    lines = [f"wrote {summary['path']}"]
+    if summary["camera"]:
+        lines.append(f"frame {summary['frame']}: selected {sel or 'none'}")
+    emit(args, summary, lines)
+    return 0

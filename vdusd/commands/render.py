@@ -1,0 +1,64 @@
+"""`vdusd render`: preview frames of the composed (baked) animation and a contact sheet."""
+
+from __future__ import annotations
+
+import argparse
+
+from vdusd.cli import add_common, emit
+from vdusd.errors import VdError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "render", help="preview-render the composed animation through a camera",
+        description="Rasterise every visible Mesh of the composed stage (a bake layer's "
+        "time-sampled points included) through a USD camera, one image per frame, and write "
+        "contact_sheet.png. With --key-views, also render each key pose through its key camera "
+        "beside its sketch (key_views.png).")
+    p.add_argument("stage", help="the shot stage")
+    p.add_argument("--camera", help="Camera prim path (required unless only --key-views)")
+    p.add_argument("--frames", help="A:B[:STEP] (default: the stage's start..end, else the "
+                   "camera's time samples)")
+    p.add_argument("-o", "--output", required=True, help="output folder (created if missing)")
+    p.add_argument("--size", help="WxH in pixels (default 640 wide at the camera's aspect)")
+    p.add_argument("--format", choices=("png", "exr"), default="png", help="frame file format")
+    p.add_argument("--mesh", action="append", help="render only this Mesh (repeatable)")
+    p.add_argument("--columns", type=int, help="contact sheet columns (default ~sqrt(frames))")
+    p.add_argument("--key-views", action="store_true",
+                   help="render every key pose through its key camera beside its sketch")
+    add_common(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vdusd.eval.camera_sampling import parse_frames
+    from vdusd.render.render_stage import parse_size, render_frames, render_key_views
+    from vdusd.validation import open_stage
+
+    if not args.camera and not args.key_views:
+        raise VdError("give --camera (and/or --key-views)")
+    size = parse_size(args.size) if args.size else None
+    frames = parse_frames(args.frames) if args.frames else None
+    if args.columns is not None and args.columns <= 0:
+        raise VdError(f"--columns {args.columns} must be positive")
+    stage = open_stage(args.stage)
+    quiet = args.quiet or args.json
+    summary: dict = {}
+    lines: list[str] = []
+    if args.camera:
+        r = render_frames(stage, args.camera, args.output, frames=frames, size=size,
+                          ext=f".{args.format}", meshes=args.mesh, columns=args.columns,
+                          quiet=quiet)
+        summary.update(r.as_dict())
+        lines.append(f"rendered {len(r.files)} frame(s) of {r.camera} at {r.size[0]}x{r.size[1]} "
+                     f"into {r.folder} ({r.per_frame_seconds * 1e3:.0f} ms/frame raster)")
+        lines.append(f"contact sheet: {r.contact_sheet}")
+    if args.key_views:
+        k = render_key_views(stage, args.output, size=size, ext=f".{args.format}", quiet=quiet)
+        summary["keyViews"] = k
+        lines.append(f"rendered {len(k['keyViews'])} key pose(s) through their key cameras: "
+                     f"{k['sheet']}")
+        if k["skipped"]:
+            lines.append(f"skipped (no key camera): {', '.join(k['skipped'])}")
+    emit(args, summary, lines)
+    return 0

@@ -1,0 +1,93 @@
+"""The demo: a view space built from nothing, baked along an orbiting, dollying camera.
+
+A procedurally built, UsdSkel-skinned humanoid (vdusd.authoring.figure) gets six key views —
+front, back, left, right, top and bottom, each with a clearly different key pose — plus two more
+samples along the front direction at other distances (the book's High Jump augmentation, §2.3).
+A shot camera orbits the character once while dollying in from 6 to 2.5 units; the bake turns it
+into time-sampled points, and shot.usda composes every layer.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pxr import Usd
+
+from vdusd.authoring.figure import build_figure, demo_key_poses, write_figure
+from vdusd.authoring.layers import (
+    DEFAULT_VIEW_SPACE,
+    KeySample,
+    ShotFiles,
+    orbit_camera,
+    write_shot_layer,
+    write_view_space,
+)
+from vdusd.authoring.skeleton import pose_points
+from vdusd.errors import VdError
+from vdusd.eval.bake import BakeResult, bake
+from vdusd.eval.data import BlendSettings
+
+KEY_VIEWS = {  # key view name -> (view direction, pose name, distance)
+    "Front": ((0.0, 0.0, -1.0), "front", 4.0),
+    "Back": ((0.0, 0.0, 1.0), "back", 4.0),
+    "Left": ((-1.0, 0.0, 0.0), "left", 4.0),
+    "Right": ((1.0, 0.0, 0.0), "right", 4.0),
+    "Top": ((0.0, -1.0, 0.0), "top", 4.0),
+    "Bottom": ((0.0, 1.0, 0.0), "bottom", 4.0),
+}
+AUGMENT = (("front_near", 2.5), ("front_far", 6.0))
+LOOK_AT = (0.0, 0.95, 0.0)
+FOCAL = 35.0
+
+
+@dataclass
+class DemoResult:
+    """What the demo wrote."""
+
+    files: ShotFiles
+    bake: BakeResult
+    points: int
+    extras: dict[str, Path] = field(default_factory=dict)
+
+
+def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default",
+               frames: tuple[int, int] = (1, 120), quiet: bool = True) -> DemoResult:
+    """Write the demo shot into folder `out` (created if missing) and bake it."""
+    folder = Path(out).absolute()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise VdError(f"cannot create the output folder: {exc.strerror}", file=str(folder)) \
+            from None
+    fig = build_figure(resolution)
+    poses = demo_key_poses(fig.skeleton)
+    names = [p for _, p, _ in KEY_VIEWS.values()] + [n for n, _ in AUGMENT]
+    skinned = pose_points(fig.skeleton, fig.points, fig.joint_indices, fig.joint_weights,
+                          np.stack([poses[n] for n in names]))
+    pts = dict(zip(names, skinned, strict=True))
+    samples = [KeySample(pose_name=pose, points=pts[pose], direction=d, distance=dist,
+                         focal_length=FOCAL, look_at=LOOK_AT, key_view=key)
+               for key, (d, pose, dist) in KEY_VIEWS.items()]
+    front = KEY_VIEWS["Front"][0]
+    samples += [KeySample(pose_name=n, points=pts[n], direction=front, distance=dist,
+                          focal_length=FOCAL, look_at=LOOK_AT) for n, dist in AUGMENT]
+    settings = BlendSettings(selection="radial", metric="geodesic", threshold=np.pi / 2,
+                             max_key_views=3, alpha=2.0)
+
+    def character(stage: Usd.Stage) -> str:
+        mesh_path, _ = write_figure(stage, fig)
+        return str(mesh_path)
+
+    files = write_view_space(
+        folder, samples, write_character=character, settings=settings, look_at=LOOK_AT,
+        write_camera=lambda st: orbit_camera(st, "/ShotCamera", frames=frames, look_at=LOOK_AT,
+                                             radius=(6.0, 2.5), height=(1.6, 1.2),
+                                             focal_length=FOCAL))
+    stage = Usd.Stage.Open(str(files.shot))
+    result = bake(stage, DEFAULT_VIEW_SPACE, "/ShotCamera", folder / "bake.usdc", weights=True,
+                  quiet=quiet)
+    write_shot_layer(files, ["./bake.usdc"])
+    return DemoResult(files, result, len(fig.points))
