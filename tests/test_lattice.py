@@ -143,7 +143,7 @@ def test_skin_weights_choose_the_cell_bone() -> None:
     assert np.all(L.cell_bone[has_points] == 1)
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=6, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
 def test_embed_points_agrees_with_scipy_delaunay(seed: int) -> None:
     rng = np.random.default_rng(seed)

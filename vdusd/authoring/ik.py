@@ -348,8 +348,9 @@ class IKProblem:
         diff = p[:, None, :] - wo[ds][None, :, :]           # (m, k, 3)
         d = np.einsum("mkj,kjl->mkl", diff, inv_w)          # effector in joint frames
         dE = expmap.dmatrix_dexpmap(V)                      # (k, 3, 3, 3): [i, j, n]
-        cols = np.einsum("kil,kijn,mkj->mlkn", pre, dE, d)  # (m, 3, k, 3)
-        cols *= self.ancestor[:, None, :, None]
+        T = np.einsum("kil,kijn->kljn", pre, dE)            # (k, 3, 3, 3)
+        d *= self.ancestor[:, :, None]
+        cols = np.einsum("kljn,mkj->mlkn", T, d)            # (m, 3, k, 3)
         m = len(self.effectors)
         Jfull = cols.reshape(3 * m, 3 * len(self.dof))
         return p, Jfull @ self.block

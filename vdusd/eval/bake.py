@@ -87,7 +87,7 @@ def choose_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim,
 
 
 def _provenance(query: ViewSpaceQuery, cam: CameraSamples, stage: Usd.Stage,
-                frames: np.ndarray) -> dict:
+                frames: np.ndarray, out_path: Path) -> dict:
     s = query.settings
     return {"vdusd": {
         "version": vdusd.__version__,
@@ -97,8 +97,9 @@ def _provenance(query: ViewSpaceQuery, cam: CameraSamples, stage: Usd.Stage,
         "settings": {"selection": s.selection, "metric": s.metric, "threshold": s.threshold,
                      "maxKeyViews": s.max_key_views, "alpha": s.alpha, "epsilon": s.epsilon,
                      "useSamplingOrder": s.use_sampling_order},
-        "sourceLayers": Vt.StringArray([layer.identifier for layer in stage.GetLayerStack()
-                                        if not layer.anonymous]),
+        "sourceLayers": Vt.StringArray([
+            layer.identifier for layer in stage.GetLayerStack()
+            if not layer.anonymous and Path(layer.realPath or "").absolute() != out_path]),
         "frames": Vt.DoubleArray([float(np.nanmin(frames)), float(np.nanmax(frames))]
                                  if np.isfinite(frames).any() else []),
         "frameCount": len(frames),
@@ -150,7 +151,8 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
         layer = Sdf.Layer.CreateNew(str(tmp))
         if layer is None:
             raise VdError("USD could not create the bake layer", file=str(out_path))
-        _fill_layer(layer, stage, query, cam, times, pose_w, key_w, normals, weights, quiet)
+        _fill_layer(layer, stage, query, cam, times, pose_w, key_w, normals, weights, quiet,
+                    out_path)
         if not layer.Save():
             raise VdError("USD could not write the bake layer", file=str(out_path))
         del layer
@@ -160,7 +162,8 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
 
 def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: CameraSamples,
                 times: list, pose_w: np.ndarray, key_w: np.ndarray,
-                normals: VertexNormals | None, weights: bool, quiet: bool) -> None:
+                normals: VertexNormals | None, weights: bool, quiet: bool,
+                out_path: Path) -> None:
     """Author the bake's metadata, mesh over and per-frame samples into `layer`."""
     data = query.data
     mesh_path = query.mesh.GetPath()
@@ -172,7 +175,7 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
     finite = cam.times[np.isfinite(cam.times)]
     if finite.size:
         layer.startTimeCode, layer.endTimeCode = float(finite.min()), float(finite.max())
-    layer.customLayerData = _provenance(query, cam, stage, cam.times)
+    layer.customLayerData = _provenance(query, cam, stage, cam.times, out_path)
     default_prim = stage.GetDefaultPrim()
     if default_prim and mesh_path.HasPrefix(default_prim.GetPath()):
         layer.defaultPrim = default_prim.GetName()
