@@ -32,6 +32,7 @@ import numpy as np
 
 from vdusd import cameras as C  # noqa: N812
 from vdusd.authoring import camera_recovery as cr
+from vdusd.errors import VdError
 
 W, H = 1920, 1080
 NS = (6, 12, 20, 40)
@@ -150,11 +151,12 @@ def run(trials: int, models: list[str], seed: int) -> None:
                     t0 = time.perf_counter()
                     try:
                         est = cr.recover_camera(X, x, m, image_size=(W, H), scale=scale)
-                    except vdusd_error:
+                    except VdError:
                         failed += 1
                         continue
-                    times["ours"] += time.perf_counter() - t0
-                    times["runs"] += model == "projective"
+                    if model == "projective":
+                        times["ours"] += time.perf_counter() - t0
+                        times["runs"] += 1
                     rows["ours"].append(errors(est.P, P_true, X, x))
                     P_ml = cr.refine(P_true, X, x, m, scale)
                     rows["ml"].append(errors(P_ml, P_true, X, x))
@@ -189,15 +191,12 @@ def run(trials: int, models: list[str], seed: int) -> None:
                     line += f"  ({failed} trials raised)"
                 print(line, flush=True)
     if times["runs"]:
-        print(f"\nprojective timing per trial: ours {1e3 * times['ours'] / max(1, times['runs']):.2f}"
-              f" ms (all models: linear + refinement), cv2.calibrateCamera "
-              f"{1e3 * times['calib'] / times['runs']:.2f} ms")
+        ours, calib = times["ours"] / times["runs"], times["calib"] / times["runs"]
+        print(f"\nprojective timing per trial: ours {1e3 * ours:.2f} ms (DLT + refinement), "
+              f"cv2.calibrateCamera {1e3 * calib:.2f} ms, ratio ours/OpenCV {ours / calib:.2f}")
     print(f"total {time.perf_counter() - t_start:.1f} s")
     print("cv rms÷fl uses OpenCV's own floor (k = 10: zero skew, no distortion); 'pnp' is "
           "solvePnP given the true K (6 DOF), an upper bound no uncalibrated method can reach.")
-
-
-from vdusd.errors import VdError as vdusd_error  # noqa: E402
 
 
 def main() -> None:

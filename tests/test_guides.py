@@ -80,6 +80,10 @@ def test_guides_compose_over_the_shot_with_purpose_guide(shot, tmp_path):
     layer.Traverse("/", lambda path: defs.append(path) if path.IsPrimPath() and
                    layer.GetPrimAtPath(path).specifier == Sdf.SpecifierDef else None)
     assert defs and all(p.HasPrefix(G) for p in defs)
+    # and the composed result passes the vdusd and stock validators (shader types included)
+    from vdusd.validation import validate_stage
+
+    assert validate_stage(stage) == []
 
 
 def test_guides_only_layer_composes_as_a_sublayer(shot, tmp_path):

@@ -359,7 +359,7 @@ def _sketch_card(stage: Usd.Stage, root: Sdf.Path, scene: ViewSpaceScene, k: int
     tex.CreateIdAttr("UsdUVTexture")
     reader = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("StReader"))
     reader.CreateIdAttr("UsdPrimvarReader_float2")
-    reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
     tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(
         Sdf.AssetPath(_relative_asset(sketch, out_dir)))
     tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")

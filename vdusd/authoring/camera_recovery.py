@@ -274,9 +274,15 @@ def _rotation_from(M2: np.ndarray) -> np.ndarray:
     return np.vstack([R2, np.cross(R2[0], R2[1])])
 
 
+def _rotations(w: np.ndarray, R0: np.ndarray) -> np.ndarray:
+    """Rotation matrices exp([w]×) R0 for a stack of rotation vectors w (m, 3) -> (m, 3, 3)."""
+    return Rotation.from_rotvec(w).as_matrix() @ R0
+
+
 def _pack(P: np.ndarray, model: CameraModel, scale: float | None
           ) -> tuple[np.ndarray, object]:
-    """Parameter vector of P for ``model`` and a function params -> P (constraints exact)."""
+    """Parameter vector of P for ``model`` and a vectorised builder params (m, p) -> P
+    (m, 3, 4) whose output satisfies the model's constraints exactly."""
     if model.name == "projective":
         d = cameras.decompose(P)
         R0 = d.R
@@ -284,32 +290,45 @@ def _pack(P: np.ndarray, model: CameraModel, scale: float | None
         theta = np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2], 0, 0, 0, *d.t])
 
         def build(th):
-            K = np.array([[th[0], th[2], th[3]], [0.0, th[1], th[4]], [0.0, 0.0, 1.0]])
-            R = Rotation.from_rotvec(th[5:8]).as_matrix() @ R0
-            return cameras.compose(K, R, th[8:11])
+            m = len(th)
+            Km = np.zeros((m, 3, 3))
+            Km[:, 0, 0], Km[:, 1, 1], Km[:, 0, 1] = th[:, 0], th[:, 1], th[:, 2]
+            Km[:, 0, 2], Km[:, 1, 2], Km[:, 2, 2] = th[:, 3], th[:, 4], 1.0
+            Rt = np.concatenate([_rotations(th[:, 5:8], R0), th[:, 8:11, None]], axis=2)
+            return Km @ Rt
         return theta, build
     A = P / P[2, 3]
     if model.name == "affine":
         def build(th):
-            return np.vstack([th.reshape(2, 4), [0.0, 0.0, 0.0, 1.0]])
+            out = np.zeros((len(th), 3, 4))
+            out[:, :2] = th.reshape(-1, 2, 4)
+            out[:, 2, 3] = 1.0
+            return out
         return A[:2].reshape(-1).copy(), build
     R0 = _rotation_from(A[:2, :3])
     k = np.einsum("ij,ij->i", A[:2, :3], R0[:2])
     t = A[:2, 3]
 
     def assemble(kx, ky, w, tx, ty):
-        R = Rotation.from_rotvec(w).as_matrix() @ R0
-        return np.array([[*(kx * R[0]), tx], [*(ky * R[1]), ty], [0.0, 0.0, 0.0, 1.0]])
+        R = _rotations(w, R0)
+        out = np.zeros((len(w), 3, 4))
+        out[:, 0, :3] = kx[:, None] * R[:, 0]
+        out[:, 1, :3] = ky[:, None] * R[:, 1]
+        out[:, 0, 3], out[:, 1, 3], out[:, 2, 3] = tx, ty, 1.0
+        return out
 
     if model.name == "weak-perspective":
         return (np.array([k[0], k[1], 0, 0, 0, t[0], t[1]]),
-                lambda th: assemble(th[0], th[1], th[2:5], th[5], th[6]))
+                lambda th: assemble(th[:, 0], th[:, 1], th[:, 2:5], th[:, 5], th[:, 6]))
     if model.name == "scaled-orthographic":
         return (np.array([k.mean(), 0, 0, 0, t[0], t[1]]),
-                lambda th: assemble(th[0], th[0], th[1:4], th[4], th[5]))
+                lambda th: assemble(th[:, 0], th[:, 0], th[:, 1:4], th[:, 4], th[:, 5]))
     s = float(scale)
-    return (np.array([0, 0, 0, t[0], t[1]], dtype=float),
-            lambda th: assemble(s, s, th[0:3], th[3], th[4]))
+
+    def build_ortho(th):
+        full = np.full(len(th), s)
+        return assemble(full, full, th[:, 0:3], th[:, 3], th[:, 4])
+    return np.array([0, 0, 0, t[0], t[1]], dtype=float), build_ortho
 
 
 def reprojection_residuals(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -332,25 +351,41 @@ def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | st
     model = get_model(model) if isinstance(model, str) else model
     X = np.asarray(X, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
-    theta0, build = _pack(np.asarray(P0, dtype=np.float64), model, scale)
+    theta0, build_many = _pack(np.asarray(P0, dtype=np.float64), model, scale)
+    Xh = np.hstack([X, np.ones((len(X), 1))])
 
-    def fun(th):
-        P = build(th)
-        h = X @ P[:, :3].T + P[:, 3]
-        w = h[:, 2:3]
+    def residuals_many(th: np.ndarray) -> np.ndarray:
+        h = np.einsum("mij,nj->mni", build_many(th), Xh)  # (m, n, 3)
+        w = h[..., 2:3]
         w = np.where(np.abs(w) < 1e-300, 1e-300, w)
-        return (h[:, :2] / w - x).ravel()
+        return (h[..., :2] / w - x).reshape(len(th), -1)
+
+    def fun(th: np.ndarray) -> np.ndarray:
+        return residuals_many(th[None])[0]
+
+    def jac(th: np.ndarray) -> np.ndarray:
+        # Central differences, all 2p perturbed cameras evaluated in one batch.
+        p = len(th)
+        step = _FD_STEP * np.maximum(1.0, np.abs(th))
+        pert = np.repeat(th[None], 2 * p, axis=0)
+        idx = np.arange(p)
+        pert[idx, idx] += step
+        pert[p + idx, idx] -= step
+        r = residuals_many(pert)
+        return ((r[:p] - r[p:]) / (2.0 * step[:, None])).T
 
     method = "lm" if 2 * len(X) >= len(theta0) else "trf"
     r0 = fun(theta0)
     if not np.all(np.isfinite(r0)):
-        return build(theta0)
-    res = least_squares(fun, theta0, method=method, x_scale="jac", xtol=1e-14, ftol=1e-14,
-                        gtol=1e-14, max_nfev=max_nfev)
-    P = build(res.x)
-    if float(np.sum(res.fun ** 2)) > float(np.sum(r0 ** 2)):
-        P = build(theta0)
-    return P
+        return build_many(theta0[None])[0]
+    res = least_squares(fun, theta0, jac=jac, method=method, x_scale="jac", xtol=1e-12,
+                        ftol=1e-12, gtol=1e-12, max_nfev=max_nfev)
+    if not np.all(np.isfinite(res.x)) or float(np.sum(res.fun ** 2)) > float(np.sum(r0 ** 2)):
+        return build_many(theta0[None])[0]
+    return build_many(res.x[None])[0]
+
+
+_FD_STEP = float(np.finfo(float).eps ** (1.0 / 3.0))
 
 
 # --------------------------------------------------------------------------------------------

@@ -50,6 +50,12 @@ from numpy.typing import ArrayLike, NDArray
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from vdusd.authoring.backproject import nearest_point_on_ray, pixel_rays
+from vdusd.authoring.expmap import (
+    expmap_to_matrix,
+    from_swing_twist,
+    matrix_to_expmap,
+    quat_to_matrix,
+)
 from vdusd.authoring.ik import (
     Goals,
     IKProblem,
@@ -101,14 +107,16 @@ class PosingSettings:
     """Settings of Algorithm 3.1. ``mode``: ``"ray"`` or ``"point"`` (module docstring);
     ``rounds``: back-projection/IK rounds per group; ``px_tolerance``: stop the rounds when every
     effector of the group is within this many pixels of its target, or the worst error improved
-    by less than that in a round; ``polish``: after the root-outwards pass, if some target is
-    still off by more than ``px_tolerance``, solve all chains together (one multi-end-effector
-    problem over every group's joints, ray goals) from the current pose."""
+    by less than that in a round (``"point"`` mode only); ``flip``: when a group stays more than
+    ``flip_px`` pixels off, retry with the bone of its parent group (if that is a one-bone
+    chain) turned to the other point where its ray meets the bone's sphere — the front/back
+    ambiguity of a single view — and keep the better of the two."""
 
     mode: str = "ray"
     rounds: int = 6
-    polish: bool = True
     px_tolerance: float = 1e-3
+    flip: bool = True
+    flip_px: float = 0.25
     ik: IKSettings = field(default_factory=IKSettings)
 
 
@@ -246,12 +254,23 @@ class ViewDependentPoser:
                           self.groups, list(self.statuses))
 
     # -- solving ---------------------------------------------------------------------------
-    def _solve_group(self, group: ChainGroup) -> None:
+    def _group_error(self, groups: Sequence[ChainGroup]) -> float:
+        """Sum of squared reprojection errors (px²) of the groups' effectors."""
+        effs = sorted({e for g in groups for e in g.effectors})
+        if not effs:
+            return 0.0
+        pos = self.joint_positions()[effs]
+        pix = np.array([self.targets[e] for e in effs])
+        return float(np.sum((_project(self.P, pos) - pix) ** 2))
+
+    def _solve_group(self, group: ChainGroup) -> float:
+        """Steps 2–3 of Algorithm 3.1 for one group; returns its worst error in pixels."""
         s = self.settings
         effs = list(group.effectors)
         pix = np.array([self.targets[e] for e in effs])
         prev_worst = np.inf
         status = "converged"
+        worst = np.inf
         for _ in range(max(1, s.rounds)):
             prob = IKProblem(self.skeleton, self.params, group.dofs, effs,
                              translations=self.translations, limits=self.limits,
@@ -267,33 +286,83 @@ class ViewDependentPoser:
             self.params = res.params
             after = prob.positions(prob.u_from_params(res.params))
             worst = float(np.max(np.linalg.norm(_project(self.P, after) - pix, axis=1)))
-            if worst <= s.px_tolerance or prev_worst - worst < s.px_tolerance:
+            if s.mode == "ray" or worst <= s.px_tolerance or prev_worst - worst < s.px_tolerance:
                 break
             prev_worst = worst
         self.statuses.append(status)
+        return worst
+
+    def _parent_group(self, group: ChainGroup, groups: Sequence[ChainGroup]
+                      ) -> ChainGroup | None:
+        return next((g for g in groups if group.base in g.effectors), None)
+
+    def _flip_start(self, group: ChainGroup) -> Array | None:
+        """Parameters with a one-bone, one-effector group's bone turned onto the *other* point
+        where its effector's ray meets the sphere the bone sweeps (None when not applicable)."""
+        if len(group.effectors) != 1 or len(group.dofs) != 1:
+            return None
+        a, b = group.dofs[0], group.effectors[0]
+        if int(self.skeleton.parents[b]) != a:
+            return None
+        local = self.local
+        world = self.skeleton.world_transforms(local)
+        oa, xb = world[a, 3, :3], world[b, 3, :3]
+        origin, d = pixel_rays(self.P, self.targets[b][None])
+        o, d = origin[0], d[0]
+        r = np.linalg.norm(xb - oa)
+        w = o - oa
+        half_b = float(d @ w)
+        disc = half_b * half_b - (float(w @ w) - r * r)
+        if disc <= 0.0 or r <= 0.0:
+            return None
+        roots = [-half_b - np.sqrt(disc), -half_b + np.sqrt(disc)]
+        pts = [o + t * d for t in roots]
+        other = max(pts, key=lambda x: float(np.linalg.norm(x - xb)))
+        if np.linalg.norm(other - xb) < 1e-6 * r:
+            return None
+        # world rotation turning the bone onto `other`, moved into joint a's exp map
+        u1, u2 = (xb - oa) / r, (other - oa) / np.linalg.norm(other - oa)
+        qw = from_swing_twist(u2, 0.0, u1)
+        Rw = quat_to_matrix(qw)  # column form, world
+        parent = int(self.skeleton.parents[a])
+        pw = world[parent, :3, :3] if parent >= 0 else np.eye(3)
+        pre_col = (self.skeleton.rest_local[a, :3, :3] @ pw).T
+        E = expmap_to_matrix(self.params[a])
+        M = np.linalg.solve(pre_col, Rw @ pre_col @ E)
+        out = self.params.copy()
+        out[a] = matrix_to_expmap(M)
+        return out
+
+    def _solve_groups(self, groups: Sequence[ChainGroup]) -> None:
+        """Solve groups in order; when one stays off by more than ``flip_px``, retry with its
+        parent group's bone flipped to the other ray–sphere intersection (depth ambiguity of a
+        single view) and keep whichever of the two poses reprojects better."""
+        s = self.settings
+        done: list[ChainGroup] = []
+        for g in groups:
+            worst = self._solve_group(g)
+            done.append(g)
+            if not s.flip or worst <= s.flip_px:
+                continue
+            parent = self._parent_group(g, done)
+            flipped = self._flip_start(parent) if parent is not None else None
+            if flipped is None:
+                continue
+            keep_params, keep_status = self.params.copy(), list(self.statuses)
+            before = self._group_error([parent, g])
+            self.params = flipped
+            self._solve_group(parent)
+            self._solve_group(g)
+            if self._group_error([parent, g]) >= before:
+                self.params, self.statuses = keep_params, keep_status
+            else:
+                self.statuses = [*keep_status[:-1], "flipped:" + self.statuses[-1]]
 
     def solve(self) -> PoseResult:
-        """Run Algorithm 3.1 over every chain group, root-outwards, from the current pose, then
-        the joint polish when enabled and needed (see :class:`PosingSettings`)."""
+        """Run Algorithm 3.1 over every chain group, root-outwards, from the current pose."""
         self.statuses = []
-        for g in self._groups:
-            self._solve_group(g)
-        self._polish(self._groups)
+        self._solve_groups(self._groups)
         return self.result()
-
-    def _polish(self, groups: Sequence[ChainGroup]) -> None:
-        if not self.settings.polish or len(groups) < 2:
-            return
-        if self.result().max_px <= self.settings.px_tolerance:
-            return
-        effs = sorted({e for g in groups for e in g.effectors})
-        dofs = sorted({k for g in groups for k in g.dofs})
-        before = self.params.copy()
-        worst_before = self.result().max_px
-        self._solve_group(ChainGroup(-1, tuple(effs), tuple(dofs)))
-        if self.result().max_px > worst_before:  # never make it worse
-            self.params = before
-        self.statuses[-1] = "polish:" + self.statuses[-1]
 
     def move_target(self, joint: str | int, pixel: ArrayLike) -> PoseResult:
         """Interactive refinement: set (or add) one joint's target and re-solve, from the
@@ -307,10 +376,7 @@ class ViewDependentPoser:
             return self.result()
         start = self._groups.index(group)
         below = set(self._subtree(group.base))
-        redo = [g for g in self._groups[start:] if g is group or g.base in below]
-        for g in redo:
-            self._solve_group(g)
-        self._polish(redo)
+        self._solve_groups([g for g in self._groups[start:] if g is group or g.base in below])
         return self.result()
 
     def remove_target(self, joint: str | int) -> None:
