@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -86,4 +87,13 @@ def run_fresh(code: str, *, env_extra: dict[str, str] | None = None, with_repo: 
                           timeout=120, check=False, cwd=tempfile.gettempdir())
 
 
-__all__ = ["AXES", "REPO", "axis_samples", "box_mesh", "run_fresh", "vdusd"]
+
+def assert_validator_clean(out: str) -> None:
+    """omni_asset_validate's summary says 0 failures and 0 errors (warnings are allowed)."""
+    assert "Summary per Severity" in out, out[-3000:]
+    assert re.search(r"Failures: 0\b", out) and re.search(r"Errors: 0\b", out), out[-3000:]
+    bad = [ln for ln in out.splitlines() if ln.startswith(("ERROR", "CRITICAL"))]
+    assert not bad, bad
+
+
+__all__ = ["AXES", "REPO", "assert_validator_clean", "axis_samples", "box_mesh", "run_fresh", "vdusd"]

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, axis_samples, box_mesh, run_fresh
+from conftest import REPO, assert_validator_clean, axis_samples, box_mesh, run_fresh
 from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.authoring.layers import (
@@ -286,14 +285,6 @@ def test_shot_validates_with_omni_asset_validator(shot_dir: Path) -> None:
     proc = subprocess.run([exe, str(shot_dir / "shot.usda")], capture_output=True, text=True,
                           env=env, timeout=300, check=False)
     assert_validator_clean(proc.stdout + proc.stderr)
-
-
-def assert_validator_clean(out: str) -> None:
-    """omni_asset_validate's summary says 0 failures and 0 errors (warnings are allowed)."""
-    assert "Summary per Severity" in out, out[-3000:]
-    assert re.search(r"Failures: 0\b", out) and re.search(r"Errors: 0\b", out), out[-3000:]
-    bad = [ln for ln in out.splitlines() if ln.startswith(("ERROR", "CRITICAL"))]
-    assert not bad, bad
 
 
 def test_orbit_camera_layer_time_range(tmp_path: Path) -> None:

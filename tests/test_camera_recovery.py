@@ -588,3 +588,17 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, case):
     assert len(err.strip().splitlines()) == 1
     assert _listing(tmp_path) == before
     assert out.read_text() == "#usda 1.0\n"
+
+
+def test_perspective_from_affine_start_is_in_front():
+    X, _ = _skeleton_points()
+    rng = np.random.default_rng(13)
+    P = _camera(rng, "projective", X)
+    x = C.project(P, X)
+    Q = cr.perspective_from_affine(X, x)
+    assert np.all(C.depths(Q, X) > 0)
+    np.testing.assert_allclose(C.project(Q, X.mean(axis=0)[None]),
+                               C.project(cr.linear_candidates(X, x, cr.MODELS[
+                                   "scaled-orthographic"])[0], X.mean(axis=0)[None]), atol=1e-6)
+    refined = cr.refine(Q, X, x, "projective")
+    assert C.relative_difference(P, refined) < 1e-6

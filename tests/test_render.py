@@ -218,9 +218,9 @@ def test_contact_sheet_grid():
     sheet = contact_sheet(imgs, [str(i + 1) for i in range(n)], columns=3, label_height=16,
                           margin=4, background=(0, 0, 0))
     assert (sheet.rows, sheet.columns) == (3, 3)
-    H, W = sheet.image.shape[:2]
-    assert W == 4 + 3 * (w + 4)
-    assert H == 4 + 3 * (h + 16 + 4)
+    height, width = sheet.image.shape[:2]
+    assert width == 4 + 3 * (w + 4)
+    assert height == 4 + 3 * (h + 16 + 4)
     for i in range(n):
         r, c = divmod(i, 3)
         x = 4 + c * (w + 4)

@@ -80,6 +80,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except VdError as exc:
         print(f"vdusd {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `vdusd inspect shot.usda | head`
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

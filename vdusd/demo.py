@@ -16,7 +16,12 @@ from pathlib import Path
 import numpy as np
 from pxr import Usd
 
-from vdusd.authoring.figure import build_figure, demo_key_poses, write_figure
+from vdusd.authoring.figure import (
+    KEY_VIEW_DIRECTIONS,
+    build_figure,
+    demo_key_poses,
+    write_figure,
+)
 from vdusd.authoring.layers import (
     DEFAULT_VIEW_SPACE,
     KeySample,
@@ -31,12 +36,8 @@ from vdusd.eval.bake import BakeResult, bake
 from vdusd.eval.data import BlendSettings
 
 KEY_VIEWS = {  # key view name -> (view direction, pose name, distance)
-    "Front": ((0.0, 0.0, -1.0), "front", 4.0),
-    "Back": ((0.0, 0.0, 1.0), "back", 4.0),
-    "Left": ((-1.0, 0.0, 0.0), "left", 4.0),
-    "Right": ((1.0, 0.0, 0.0), "right", 4.0),
-    "Top": ((0.0, -1.0, 0.0), "top", 4.0),
-    "Bottom": ((0.0, 1.0, 0.0), "bottom", 4.0),
+    pose.capitalize(): (KEY_VIEW_DIRECTIONS[pose], pose, 4.0)
+    for pose in ("front", "back", "left", "right", "top", "bottom")
 }
 AUGMENT = (("front_near", 2.5), ("front_far", 6.0))
 LOOK_AT = (0.0, 0.95, 0.0)
@@ -71,8 +72,8 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
     samples = [KeySample(pose_name=pose, points=pts[pose], direction=d, distance=dist,
                          focal_length=FOCAL, look_at=LOOK_AT, key_view=key)
                for key, (d, pose, dist) in KEY_VIEWS.items()]
-    front = KEY_VIEWS["Front"][0]
-    samples += [KeySample(pose_name=n, points=pts[n], direction=front, distance=dist,
+    samples += [KeySample(pose_name=n, points=pts[n], direction=KEY_VIEW_DIRECTIONS[n],
+                          distance=dist,
                           focal_length=FOCAL, look_at=LOOK_AT) for n, dist in AUGMENT]
     settings = BlendSettings(selection="radial", metric="geodesic", threshold=np.pi / 2,
                              max_key_views=3, alpha=2.0)

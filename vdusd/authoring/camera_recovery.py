@@ -227,6 +227,27 @@ def reflection_through_plane(X: np.ndarray) -> np.ndarray:
     return S
 
 
+def perspective_from_affine(X: np.ndarray, x: np.ndarray, distance_factor: float = 10.0
+                            ) -> np.ndarray:
+    """A finite camera that nearly reproduces the scaled-orthographic fit of (X, x): same
+    rotation, zero skew, principal point at the image of the centroid, centre at
+    ``distance_factor`` × the points' radius before their centroid and focal length = scale ×
+    distance. Every point is in front of it; a start for the projective refinement when the
+    DLT's solutions have points behind the camera."""
+    m = MODELS["scaled-orthographic"]
+    cands = linear_candidates(X, x, m)
+    A = min(cands, key=lambda c: rms_px(reprojection_residuals(c, X, x)))
+    d = cameras.decompose(A)
+    k = float(np.mean(d.pixels_per_unit))
+    c = X.mean(axis=0)
+    radius = float(np.max(np.linalg.norm(X - c, axis=1)))
+    D = distance_factor * max(radius, 1e-9)
+    center = c - D * d.view_direction
+    pp = cameras.project(A, c[None])[0]
+    K = np.array([[k * D, 0.0, pp[0]], [0.0, k * D, pp[1]], [0.0, 0.0, 1.0]])
+    return cameras.compose(K, d.R, -d.R @ center)
+
+
 def linear_candidates(X: np.ndarray, x: np.ndarray, model: CameraModel,
                       scale: float | None = None, *, planar: bool | None = None
                       ) -> list[np.ndarray]:
@@ -473,6 +494,18 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
     if not results:
         raise VdError(f"no {model.name} camera could be fitted to the points", file=where)
     results.sort(key=lambda r: (r[0], r[1]))
+    if results[0][0] and model.name == "projective":
+        # Every refined DLT-based camera has points behind it: start once more from a distant
+        # perspective camera built on the scaled-orthographic fit, which has all points in
+        # front, and keep it if its refinement stays in front.
+        try:
+            P_lin = perspective_from_affine(X, x)
+            P = refine(P_lin, X, x, model, scale)
+            if np.all(np.isfinite(P)) and np.all(cameras.depths(P, X) > 0):
+                results.insert(0, (False, rms_px(reprojection_residuals(P, X, x)), False, P,
+                                   P_lin))
+        except (ValueError, np.linalg.LinAlgError, DegenerateError):
+            pass
     behind, rms, flip, P, P_lin = results[0]
     if behind:
         raise VdError(f"every {model.name} camera fitting the points has some of them behind "
