@@ -96,4 +96,5 @@ def assert_validator_clean(out: str) -> None:
     assert not bad, bad
 
 
-__all__ = ["AXES", "REPO", "assert_validator_clean", "axis_samples", "box_mesh", "run_fresh", "vdusd"]
+__all__ = ["AXES", "REPO", "assert_validator_clean", "axis_samples", "box_mesh", "run_fresh",
+           "vdusd"]

@@ -96,7 +96,13 @@ def test_clamped_points_do_not_move(figure, lattice) -> None:
     clamp = np.unique(np.concatenate([near, far]))
     pairs = md.PointPairs(idx, project(P, q_true[idx]), clamp=clamp)
     res = md.view_dependent_deform(q, lattice, P, pairs)
-    np.testing.assert_allclose(res.points[clamp], q[clamp], atol=1e-9)
+    # several clamps share cells with moved points: not every move can be met, clamps win
+    np.testing.assert_allclose(res.points[clamp], q[clamp], atol=1e-7)
+    assert np.linalg.norm(res.points - q, axis=1).max() > 0.01
+    # the far clamps alone are compatible with the moves: all input points reach the sketch
+    pairs = md.PointPairs(idx, project(P, q_true[idx]), clamp=far)
+    res = md.view_dependent_deform(q, lattice, P, pairs)
+    np.testing.assert_allclose(res.points[far], q[far], atol=1e-9)
     assert np.linalg.norm(project(P, res.points[idx]) - pairs.pixels, axis=1).max() < 0.5
 
 
@@ -199,7 +205,7 @@ def _character(tmp_path: Path, figure, *, posed: bool = True) -> tuple[Path, np.
     cam.CreateHorizontalApertureAttr(36.0)
     cam.CreateVerticalApertureAttr(27.0)
     cam.AddTranslateOp().Set(Gf.Vec3d(0.5, 1.0, 3.5))
-    posed_pts = figure.points.astype(np.float64) + [0.0, 0.02, 0.0]
+    posed_pts = figure.points.astype(np.float64) + np.array([0.0, 0.02, 0.0])
     if posed:
         from vdusd.authoring.poses import write_pose_variant
 

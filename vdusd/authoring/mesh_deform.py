@@ -286,7 +286,7 @@ def view_dependent_deform(
     method: str = "auto",
     iterations: int = 1,
     tolerance_px: float = 1e-3,
-    clamp_weight: float = 1.0,
+    clamp_weight: float = 1e6,
     damping: float = 0.0,
 ) -> DeformResult:
     """Algorithm 3.2 on the posed mesh `points` (N, 3) in P's frame.
@@ -296,8 +296,10 @@ def view_dependent_deform(
     (3×4). pairs: input points (mesh indices ↔ sketch pixels) and clamps. radius: r_max of
     eq. 3.11 (None: no decay; defaults to ``pairs.radius``). method: DFFD solver. iterations:
     how many times steps 1–3 are repeated at most (stops early below `tolerance_px` RMS).
-    clamp_weight: least-squares weight of clamp rows relative to moves (> 1 makes clamps
-    stiffer when the constraints cannot all be met). damping: λ of damped least squares in
+    clamp_weight: least-squares weight of clamp rows relative to moves. When all constraints
+    can be met it does not matter; when they cannot (more input points in a cell than its four
+    vertices can satisfy), the default 1e6 makes clamps practically hard constraints (they
+    move by about 1e-6 of the conflict) and the moves give way; 1 treats both alike. damping: λ of damped least squares in
     the DFFD solve (:func:`vdusd.authoring.dffd.solve_dffd`; 0 = plain pseudoinverse)."""
     q0 = np.asarray(points, dtype=np.float64)
     if q0.ndim != 2 or q0.shape[1] != 3 or not np.all(np.isfinite(q0)):
@@ -570,7 +572,7 @@ def deform_key_pose(
     method: str = "auto",
     target_cells: int = 3000,
     max_pairs: int = 200,
-    clamp_weight: float = 1.0,
+    clamp_weight: float = 1e6,
     pairs_file: str | None = None,
 ) -> KeyPoseDeformation:
     """Algorithm 3.2 on key pose `variant` of a character stage, seen through the key camera

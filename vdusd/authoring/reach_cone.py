@@ -42,7 +42,7 @@ attribute                         type        one entry per …
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +58,7 @@ __all__ = [
     "ReachCone",
     "automatic_visible_point",
     "cyclic_order",
+    "humanoid_limits",
     "read_joint_limits",
     "segment_axes",
     "write_joint_limits",
@@ -622,3 +623,72 @@ def limits_summary(limits: Mapping[str, JointLimit]) -> list[str]:
         lines.append(f"{name}: {lim.kind} ({'on' if lim.enabled else 'off'}), {extra}")
     return lines
 
+
+
+# ------------------------------------------------------------------------ default humanoid limits
+
+def humanoid_limits(parents: ArrayLike, rest_local: ArrayLike, joints: Sequence[str],
+                    forward: ArrayLike = (0.0, 0.0, 1.0)) -> dict[str, JointLimit]:
+    """Plausible human joint limits for a skeleton whose joint names follow the usual
+    conventions (case-insensitive substrings of the last path component), in each joint's rest
+    frame, for a character facing ``forward`` (skeleton space) with identity-like rest frames:
+
+    * ``LowerArm``/``ForeArm``/``Elbow``: hinge 0..150° bending the forearm forward;
+    * ``LowerLeg``/``Shin``/``Knee``/``Calf``: hinge 0..150° bending the shin backward;
+    * ``Hand``/``Wrist``: universal, elliptical cone 70° × 35°;
+    * ``Foot``/``Ankle``: universal, elliptical cone 45° × 25°;
+    * ``Toe``: hinge −40..60° about the lateral axis;
+    * ``UpperArm``/``Shoulder``: ball, 85° cone about the rest arm, twist ±90°;
+    * ``UpperLeg``/``Thigh``/``UpLeg``: ball, 80° cone about the rest leg, twist ±45°;
+    * ``Clavicle``/``Collar``: ball, 20° cone, twist ±10°;
+    * ``Spine``/``Chest``: ball, 30° cone, twist ±30°; ``Neck``: 40°, ±45°; ``Head``: 55°, ±60°.
+
+    Roots and unrecognised joints get no limit. The rest pose is always inside every limit."""
+    parents = np.asarray(parents, dtype=np.int64)
+    M = np.asarray(rest_local, dtype=np.float64)
+    axes = segment_axes(parents, M)
+    fwd_world = _unit(forward)
+    # skeleton-space linear part of every joint's rest frame (row-vector products)
+    world = M[:, :3, :3].copy()
+    for j in range(len(parents)):
+        if parents[j] >= 0:
+            world[j] = M[j, :3, :3] @ world[parents[j]]
+    out: dict[str, JointLimit] = {}
+    deg = math.radians
+    for j, path in enumerate(joints):
+        if parents[j] < 0:
+            continue
+        name = str(path).rsplit("/", 1)[-1].lower()
+        a = axes[j]
+        fwd = _unit(fwd_world @ np.linalg.inv(world[j]))  # forward in the joint's frame
+
+        def has(*keys: str, _n: str = name) -> bool:
+            return any(k in _n for k in keys)
+
+        if has("lowerarm", "forearm", "elbow"):
+            h = _unit(np.cross(a, fwd))
+            out[path] = JointLimit.hinge(h, 0.0, deg(150))
+        elif has("lowerleg", "shin", "knee", "calf"):
+            h = _unit(np.cross(a, -fwd))
+            out[path] = JointLimit.hinge(h, 0.0, deg(150))
+        elif has("toe"):
+            lateral = _unit(np.cross(fwd, [0.0, 1.0, 0.0]) if abs(fwd[1]) < 0.9
+                            else np.cross(fwd, a))
+            out[path] = JointLimit.hinge(lateral, -deg(40), deg(60))
+        elif has("hand", "wrist"):
+            out[path] = JointLimit.universal(a, ReachCone.elliptical(
+                a, deg(70), deg(35), 12, up=fwd, twist=(0.0, 0.0)))
+        elif has("foot", "ankle"):
+            out[path] = JointLimit.universal(a, ReachCone.elliptical(
+                a, deg(45), deg(25), 12, up=fwd, twist=(0.0, 0.0)))
+        else:
+            table = [(("upperarm", "shoulder"), 85, 90), (("upperleg", "thigh", "upleg"), 80, 45),
+                     (("clavicle", "collar"), 20, 10), (("neck",), 40, 45), (("head",), 55, 60),
+                     (("spine", "chest"), 30, 30)]
+            for keys, cone_deg, twist_deg in table:
+                if has(*keys):
+                    cone = ReachCone.circular(a, deg(cone_deg), 12,
+                                              twist=(-deg(twist_deg), deg(twist_deg)))
+                    out[path] = JointLimit.ball(a, cone)
+                    break
+    return out
