@@ -17,9 +17,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 import vdusd  # noqa: F401  (registers the schema before any USD work)
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from vdusd.authoring.figure import build_figure, random_pose
 from vdusd.authoring.layers import KeySample, MeshData, orbit_camera, write_view_space
 from vdusd.authoring.skeleton import pose_points, write_skel_animation

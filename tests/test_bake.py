@@ -13,9 +13,10 @@ import pytest
 from conftest import AXES, REPO, axis_samples, box_mesh, run_fresh
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from vdusd.authoring.layers import KeySample, write_shot_layer, write_view_space
+from vdusd.authoring.layers import KeySample, ShotFiles, write_shot_layer, write_view_space
 from vdusd.authoring.viewspace import look_at_matrix
 from vdusd.errors import VdError
+from vdusd.eval.data import BlendSettings
 from vdusd.eval.bake import bake
 
 VS = "/Character/ViewSpace"
@@ -77,8 +78,7 @@ def test_bake_layer_composes_and_changes_nothing_else(shot_dir: Path, tmp_path: 
     props = {p.name for p in specs if p.IsPropertyPath()}
     assert props == {"points", "extent", "normals"}
     # as the strongest sublayer it drives the mesh; without it the rest pose shows
-    write_shot_layer(__import__("vdusd.authoring.layers", fromlist=["ShotFiles"]).ShotFiles
-                     .in_folder(shot_dir), ["./bake.usdc"])
+    write_shot_layer(ShotFiles.in_folder(shot_dir), ["./bake.usdc"])
     code = f"""
 import numpy as np
 from pxr import Usd, UsdGeom
@@ -117,8 +117,8 @@ def test_distance_samples_reproduced_and_linear_between(tmp_path: Path) -> None:
     samples = [KeySample("near", near, (0, 0, -1), 2.0, key_view="Front"),
                KeySample("far", far, (0, 0, -1), 6.0),
                KeySample("side", mesh.points, (1, 0, 0), 4.0, key_view="Side")]
-    files = write_view_space(tmp_path / "s", samples, mesh=mesh) if (tmp_path / "s").mkdir() \
-        is None else None
+    (tmp_path / "s").mkdir()
+    files = write_view_space(tmp_path / "s", samples, mesh=mesh)
     stage = Usd.Stage.Open(str(files.shot))
     dists = [1.0, 2.0, 3.0, 4.0, 6.0, 8.0]
     centers = np.array([[0, 0, d] for d in dists], dtype=float)
@@ -237,3 +237,35 @@ def test_cli_bad_input_exit_2_and_no_output(shot_dir: Path, tmp_path: Path, case
     assert not out.exists()
     leftovers = [p for p in out.parent.glob(".out*")] if out.parent.exists() else []
     assert leftovers == []
+
+
+def test_sampling_order_follows_the_camera_path_time(tmp_path: Path) -> None:
+    """Book 2.4: a camera moving forward then back along one direction. With sampling order the
+    camera's vd:samplingTime picks the forward or the backward poses; without it the distance
+    alone decides and the two movements interleave."""
+    mesh = box_mesh(2)
+    pts = mesh.points
+    fwd = [KeySample(f"out{i}", pts * (1 + i), (0, 0, -1), 2.0 + i, sampling_time=float(i),
+                     key_view="Front" if i == 0 else None) for i in range(3)]
+    back = [KeySample(f"in{i}", pts * (10 + i), (0, 0, -1), 4.0 - i, sampling_time=3.0 + i)
+            for i in range(1, 3)]
+    side = [KeySample("side", pts, (1, 0, 0), 3.0, sampling_time=0.0, key_view="Side")]
+    for order in (True, False):
+        folder = tmp_path / f"order{order}"
+        folder.mkdir()
+        files = write_view_space(folder, fwd + back + side, mesh=mesh,
+                                 settings=BlendSettings(use_sampling_order=order))
+        stage = Usd.Stage.Open(str(files.shot))
+        cam = _camera(stage, "/Cam", np.array([[0, 0, 3.0], [0, 0, 3.0]]), np.zeros((2, 3)),
+                      [1.0, 2.0])
+        st = cam.GetPrim().CreateAttribute("vd:samplingTime", Sdf.ValueTypeNames.Double)
+        st.Set(1.0, Usd.TimeCode(1))  # on the way out, at d = 3: pose out1
+        st.Set(4.0, Usd.TimeCode(2))  # on the way back, at d = 3: pose in1
+        out = folder / "bake.usda"
+        bake(stage, VS, "/Cam", out)
+        a, b = _baked_points(out, 1.0), _baked_points(out, 2.0)
+        if order:
+            np.testing.assert_allclose(a, fwd[1].points, atol=1e-6)
+            np.testing.assert_allclose(b, back[0].points, atol=1e-6)
+        else:  # both frames are the same distance-only blend
+            np.testing.assert_allclose(a, b, atol=1e-6)

@@ -18,6 +18,7 @@ from vdusd.authoring import mesh_deform as md
 from vdusd.authoring.backproject import pixel_rays
 from vdusd.authoring.figure import build_figure, write_figure
 from vdusd.authoring.lattice import lattice_for_mesh, read_lattice
+from vdusd.authoring.poses import make_rest_variant, write_pose_variant
 from vdusd.cameras import camera_matrix_from_usd, compose, look_at_matrix, project
 from vdusd.cli import main
 from vdusd.errors import VdError
@@ -206,9 +207,9 @@ def _character(tmp_path: Path, figure, *, posed: bool = True) -> tuple[Path, np.
     cam.CreateVerticalApertureAttr(27.0)
     cam.AddTranslateOp().Set(Gf.Vec3d(0.5, 1.0, 3.5))
     posed_pts = figure.points.astype(np.float64) + np.array([0.0, 0.02, 0.0])
+    # base points in a selected 'rest' variant, so that pose variants are not hidden by them
+    make_rest_variant(stage.GetRootLayer(), mesh_path)
     if posed:
-        from vdusd.authoring.poses import write_pose_variant
-
         write_pose_variant(stage, mesh_path, "key", posed_pts)
     stage.GetRootLayer().Save()
     return path, posed_pts
@@ -337,7 +338,8 @@ def test_cli_end_to_end(tmp_path, figure, capsys) -> None:
 
 @pytest.mark.parametrize("change, message", [
     ({"camera": "/Nope"}, "no camera prim"),
-    ({"points_content": '{"pairs": [{"point": 999999, "pixel": [1, 2]}]}'}, "not a mesh point"),
+    ({"points_content": '{"image_size": [640, 480], "pairs": [{"point": 999999, '
+                        '"pixel": [1, 2]}]}'}, "not a mesh point"),
     ({"points_content": "{oops"}, "not valid JSON"),
     ({"extra": ["--radius", "-1"]}, "radius"),
     ({"extra": ["--image-size", "640by480"]}, "image-size"),

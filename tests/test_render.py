@@ -341,3 +341,16 @@ def test_render_cli(baked_shot, tmp_path, capsys):
                  str(tmp_path / "z")]) == 2
     err = capsys.readouterr().err
     assert "expected a Camera" in err
+
+
+def test_key_views_without_sketches_in_a_grid(tmp_path):
+    from see_shots import make_shot
+
+    from vdusd.render.render_stage import render_key_views
+
+    shot = make_shot(tmp_path / "s", frames=(1, 2), sketches=False)
+    result = render_key_views(Usd.Stage.Open(str(shot)), tmp_path / "k", size=(100, 80))
+    assert all(e["sketch"] is None for e in result["keyViews"])
+    sheet = read_image(tmp_path / "k" / "key_views.png")
+    # 5 renders of 100x80 in a 3 x 2 grid (margin 6, label band 22)
+    assert sheet.shape[:2] == (6 + 2 * (80 + 22 + 6), 6 + 3 * (100 + 6))

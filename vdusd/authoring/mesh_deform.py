@@ -299,8 +299,9 @@ def view_dependent_deform(
     clamp_weight: least-squares weight of clamp rows relative to moves. When all constraints
     can be met it does not matter; when they cannot (more input points in a cell than its four
     vertices can satisfy), the default 1e6 makes clamps practically hard constraints (they
-    move by about 1e-6 of the conflict) and the moves give way; 1 treats both alike. damping: λ of damped least squares in
-    the DFFD solve (:func:`vdusd.authoring.dffd.solve_dffd`; 0 = plain pseudoinverse)."""
+    move by about 1e-6 of the conflict) and the moves give way; 1 treats both alike.
+    damping: λ of damped least squares in the DFFD solve
+    (:func:`vdusd.authoring.dffd.solve_dffd`; 0 = plain pseudoinverse)."""
     q0 = np.asarray(points, dtype=np.float64)
     if q0.ndim != 2 or q0.shape[1] != 3 or not np.all(np.isfinite(q0)):
         raise VdError(f"mesh points have shape {q0.shape}, expected finite (N, 3)")
@@ -550,6 +551,7 @@ class KeyPoseDeformation:
     rounds: int
     normals: np.ndarray | None = None
     silhouette_px: tuple[float, float] | None = None
+    warnings: list[str] = field(default_factory=list)
 
     def moved_points(self, tol: float = 1e-7) -> int:
         """Number of mesh points that moved by more than `tol` (mesh units)."""
@@ -602,6 +604,12 @@ def deform_key_pose(
         raise VdError(f"face vertex index {int(triangles.max())} is not one of the "
                       f"{len(rest)} points", file=file, prim=mp)
     created = variant not in pose_variant_names(prim, vset)
+    warnings = []
+    if _points_with_selection(prim, vset, _NO_VARIANT) is not None:
+        warnings.append(f"{mp} has points outside its {vset!r} variants: that opinion is "
+                        "stronger than every variant (LIVRPS) and hides the pose variants; "
+                        "move the base points into a 'rest' variant "
+                        "(vdusd.authoring.poses.make_rest_variant)")
     q0 = rest.copy() if created else read_pose_variants(prim, [variant], vset)[1][0].astype(
         np.float64)
 
@@ -678,7 +686,7 @@ def deform_key_pose(
         r = pairs.radius
     used = PointPairs(used.indices, used.pixels, used.clamp, tuple(size), r, used.source)
     return KeyPoseDeformation(mp, vset, variant, created, lattice, built, P, tuple(size), q0, q,
-                              used, rms_before, rms_after, rounds, normals, sil)
+                              used, rms_before, rms_after, rounds, normals, sil, warnings)
 
 
 def write_key_pose_deformation(deformation: KeyPoseDeformation, stage_path: str | os.PathLike[str],
@@ -711,6 +719,7 @@ def write_key_pose_deformation(deformation: KeyPoseDeformation, stage_path: str 
                        normals=d.normals, variant_set=d.variant_set)
     if d.lattice_built:
         write_lattice(stage, d.mesh_path, d.lattice)
+    del stage  # no recomposition when the sublayer path becomes relative
     layer.subLayerPaths[0] = Path(os.path.relpath(src, out.parent)).as_posix()
     layer.customLayerData = {"vdusd": {
         "command": "deform", "stage": src.name, "variant": d.variant,

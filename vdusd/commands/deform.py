@@ -21,7 +21,7 @@ import os
 import re
 from pathlib import Path
 
-from vdusd.cli import add_common, emit
+from vdusd.cli import add_common, emit, warn
 from vdusd.errors import VdError
 
 
@@ -148,6 +148,9 @@ def run(args: argparse.Namespace) -> int:
         iterations=1 if args.propose_only else args.iterations, damping=args.damping,
         method=args.method, target_cells=args.cells, max_pairs=args.max_pairs,
         pairs_file=args.points)
+    if not args.quiet:
+        for w in d.warnings:
+            warn(w)
     wrote = []
     if not args.propose_only:
         write_key_pose_deformation(d, stage_path, out,
@@ -175,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
                           {"before": d.silhouette_px[0], "after": d.silhouette_px[1]}),
         "output": None if args.propose_only else str(out),
         "points_file": None if write_pairs_to is None else str(write_pairs_to),
+        "warnings": d.warnings,
     }
     lines = [
         f"{d.mesh_path} pose {d.variant!r}: {len(d.pairs)} input points"

@@ -180,10 +180,14 @@ def choose_render_frames(stage: Usd.Stage, camera: Usd.Prim, frames: list[float]
         lo, hi = stage.GetStartTimeCode(), stage.GetEndTimeCode()
         n = math.floor(hi - lo + 1e-9) + 1
         return [Usd.TimeCode(lo + i) for i in range(n)]
-    from vdusd.eval.camera_sampling import _xform_samples
-
-    times = sorted(_xform_samples(camera) | set(
-        UsdGeom.Camera(camera).GetFocalLengthAttr().GetTimeSamples()))
+    samples: set[float] = set(UsdGeom.Camera(camera).GetFocalLengthAttr().GetTimeSamples())
+    p = camera
+    while p and not p.IsPseudoRoot():
+        x = UsdGeom.Xformable(p)
+        if x:
+            samples.update(x.GetTimeSamples())
+        p = p.GetParent()
+    times = sorted(samples)
     if times:
         return [Usd.TimeCode(t) for t in times]
     return [Usd.TimeCode.Default()]
@@ -278,7 +282,7 @@ def render_key_views(stage: Usd.Stage, out_dir: str | os.PathLike[str], *,
     """Render every key pose of every view space through its key camera (the sample's own
     vd:camera, else its key view's) into `out_dir`: ``key.<keyView>.<sample>.png`` and
     ``key_views.png``, the renders under their sketches (vd:sketch, where authored) — the layout
-    of the book's Fig. 3.12. Image size: the key view's vd:imageSize when authored, else `size`,
+    of the book's Fig. 3.12 (without any sketch, the renders alone in a grid). Image size: the key view's vd:imageSize when authored, else `size`,
     else 640 wide at the camera's aperture aspect. Key poses are read straight from the variant
     specs (no selection is switched). Samples without a camera are skipped and reported."""
     from vdusd.authoring.poses import read_pose_variants
@@ -364,8 +368,11 @@ def render_key_views(stage: Usd.Stage, out_dir: str | os.PathLike[str], *,
     thumbs = [_thumb(r, 320) for r in renders]
     tw = max(t.shape[1] for t in thumbs)
     th = max(t.shape[0] for t in thumbs)
-    sheet = paired_sheet([None if s is None else _thumb(s, 320) for s in sketches], thumbs,
-                         labels, cell_size=(tw, th))
+    if any(s is not None for s in sketches):
+        sheet = paired_sheet([None if s is None else _thumb(s, 320) for s in sketches], thumbs,
+                             labels, cell_size=(tw, th))
+    else:  # no sketch anywhere: the renders alone, in a grid
+        sheet = contact_sheet(thumbs, labels, cell_size=(tw, th))
     sheet_path = write_image(folder / "key_views.png", sheet.image)
     return {"folder": str(folder), "keyViews": entries, "sheet": str(sheet_path),
             "skipped": skipped}
