@@ -16,8 +16,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 from vdusd.authoring.layers import KeySample, ShotFiles, write_shot_layer, write_view_space
 from vdusd.authoring.viewspace import look_at_matrix
 from vdusd.errors import VdError
-from vdusd.eval.data import BlendSettings
 from vdusd.eval.bake import bake
+from vdusd.eval.data import BlendSettings
 
 VS = "/Character/ViewSpace"
 MESH = "/Character/Body"

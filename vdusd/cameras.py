@@ -17,9 +17,9 @@ Conventions (shared by all of vdusd):
 
 UsdGeomCamera stores focal length, apertures and offsets as 32-bit floats. A naive conversion
 loses up to ~1e-4 px on a 1920-pixel image; for perspective cameras
-:func:`usd_camera_params` therefore searches among float32 horizontal apertures near the requested
-one for the value whose rounded companions (focal length, vertical aperture, offsets) reproduce
-``K`` best, which brings the error to about 1e-7–1e-6 px. An orthographic camera has a single
+:func:`usd_camera_params` therefore searches among the float32 horizontal apertures nearest the
+requested one (within ±2 mm of 36 mm) for the value whose rounded companions (focal length,
+vertical aperture, offsets) reproduce ``K`` best, which brings the error below 1e-6 px. An orthographic camera has a single
 float per axis (the aperture *is* the scale), so its error is that float's rounding
 (≲ 3e-8 relative, ≲ 3e-5 px at W = 1920). The residual is returned as
 ``UsdCameraParams.quantization_error_px``. Skew (K[0, 1]) cannot be represented by a USD camera;
@@ -430,8 +430,9 @@ def _quantized_perspective(fx: float, fy: float, cx: float, cy: float, W: float,
                            candidates: int = 1 << 20
                            ) -> tuple[tuple[float, float, float, float, float], float]:
     """Float32 (focalLength, hAperture, vAperture, hOffset, vOffset) reproducing the pixel
-    intrinsics best, searching ``candidates`` consecutive float32 horizontal apertures from
-    ``nominal_aperture`` upward; also returns the pixel error bound over the image and over
+    intrinsics best, searching up to ``candidates`` float32 horizontal apertures nearest
+    ``nominal_aperture`` (±2^19 ulps, ±2 mm at 36 mm; stopping at the first chunk whose best
+    error is below 1e-7 px); also returns the pixel error bound over the image and over
     the normalised image coordinates up to ``extent`` = (max |x/z|, max |y/z|)."""
     a = fx / W  # focalLength / hAperture
     b = fy / H  # focalLength / vAperture
@@ -440,11 +441,14 @@ def _quantized_perspective(fx: float, fy: float, cx: float, cy: float, W: float,
     # Largest |normalised image coordinate| in the image (or among the points).
     xn = max(abs(cx) / fx, abs(W - cx) / fx, extent[0])
     yn = max(abs(cy) / fy, abs(H - cy) / fy, extent[1])
-    bits0 = np.float32(nominal_aperture).view(np.int32)
+    bits0 = int(np.float32(nominal_aperture).view(np.int32))
+    # Candidates ordered by distance from the nominal aperture: 0, +1, -1, +2, ... ulps.
+    k = np.arange(candidates, dtype=np.int64)
+    offsets = np.where(k % 2 == 1, (k + 1) // 2, -(k // 2))
     best = None
-    chunk = 1 << 18
+    chunk = 1 << 17
     for start in range(0, candidates, chunk):
-        bits = (bits0 + np.arange(start, min(start + chunk, candidates), dtype=np.int32))
+        bits = (bits0 + offsets[start:start + chunk]).astype(np.int32)
         hA = bits.view(np.float32).astype(np.float64)
         fl = _f32(a * hA)
         vA = _f32(fl / b)
@@ -460,7 +464,7 @@ def _quantized_perspective(fx: float, fy: float, cx: float, cy: float, W: float,
         if best is None or err[i] < best[1]:
             best = ((float(fl[i]), float(hA[i]), float(vA[i]), float(hO[i]), float(vO[i])),
                     float(err[i]))
-        if best[1] < 1e-9:
+        if best[1] < 1e-7:
             break
     assert best is not None
     return best
@@ -488,7 +492,7 @@ def usd_camera_params(
 
     Perspective: focal length and apertures from K (``horizontal_aperture`` sets the film back,
     tenths of a scene unit, default 36 = a 35 mm full-frame back; the float32 search may move
-    it by < 1e-1), principal point via the aperture offsets. Affine family (model token in
+    it by up to ±2 mm), principal point via the aperture offsets. Affine family (model token in
     AFFINE_TOKENS, or an affine P): orthographic USD camera; the apertures encode pixels per
     unit (aperture = 10·W/ax), offsets are zero and the translation goes into the camera
     position, placed along the central ray at ``ortho_distance`` before the look-at point

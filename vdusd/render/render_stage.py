@@ -282,8 +282,9 @@ def render_key_views(stage: Usd.Stage, out_dir: str | os.PathLike[str], *,
     """Render every key pose of every view space through its key camera (the sample's own
     vd:camera, else its key view's) into `out_dir`: ``key.<keyView>.<sample>.png`` and
     ``key_views.png``, the renders under their sketches (vd:sketch, where authored) — the layout
-    of the book's Fig. 3.12 (without any sketch, the renders alone in a grid). Image size: the key view's vd:imageSize when authored, else `size`,
-    else 640 wide at the camera's aperture aspect. Key poses are read straight from the variant
+    of the book's Fig. 3.12 (without any sketch, the renders alone in a grid). Image size: the
+    key view's vd:imageSize when authored, else `size`, else 640 wide at the camera's aperture
+    aspect. Key poses are read straight from the variant
     specs (no selection is switched). Samples without a camera are skipped and reported."""
     from vdusd.authoring.poses import read_pose_variants
     from vdusd.cameras import camera_matrix_from_usd
