@@ -71,8 +71,12 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def errors(P: np.ndarray, P_true: np.ndarray, X: np.ndarray, x: np.ndarray):
-    """(direction error deg, centre error % of distance or nan, per-coordinate RMS px)."""
-    d, t = C.decompose(P), C.decompose(P_true)
+    """(direction error deg, centre error % of distance or nan, per-coordinate RMS px); all
+    nan when P is not a camera (OpenCV occasionally returns a degenerate K)."""
+    try:
+        d, t = C.decompose(P), C.decompose(P_true)
+    except ValueError:
+        return (math.nan,) * 3
     ang = angle_deg(d.view_direction, t.view_direction)
     if t.center is not None and d.center is not None:
         dist = np.linalg.norm(t.center - X.mean(axis=0))

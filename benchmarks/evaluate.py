@@ -15,6 +15,7 @@ Usage: python benchmarks/evaluate.py [--frames 240] [--points 100000] [--repeat 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -110,6 +111,9 @@ def main() -> None:
     w = ev.evaluate_many(centers, dirs, focals)
     nz = (w > 0).sum(axis=1)
     keys = ev.weights_many(centers, dirs, focals).key_weights
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"cpus {os.cpu_count()}, load average {load:.2f}, "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}")
     print(f"view space: {data.num_key_views} key views x 2 samples, {args.points} points, "
           f"{n} frames; per frame: {np.mean((keys > 0).sum(axis=1)):.2f} key views, "
           f"{nz.mean():.2f} poses blended (max {nz.max()})")

@@ -1,6 +1,6 @@
 """Preview render cost: a 20k-point mesh at 640×480.
 
-Prints, per frame (median of several runs):
+Prints, per frame (median of several runs), for a medium shot and a close-up:
   * vdusd.render.raster.rasterize (exact z-buffer + flat Lambert shading),
   * a baseline measured in the same run: OpenCV painter's algorithm (triangles sorted far to
     near, cv2.fillConvexPoly with 4 bits of sub-pixel shift, no z-buffer, same shading
@@ -144,6 +144,16 @@ def main() -> None:
           f"ratio vdusd/projectPoints = {t_vd / t_proj:7.1f}")
     print(f"{'vdusd render_frames end to end (USD+PNG)':44s} {t_stage * 1e3:8.1f} ms/frame  "
           f"({n} frames; ratio to rasterize = {t_stage / t_vd:4.2f})")
+    Pc, _, _ = look_P(np.array([0.5, 1.2, 1.2]), (0.0, 0.9, 0.0), f=500.0)
+    Pc = normalize_camera_matrix(Pc)
+    cols_c = shade_triangles(pts, tris, Pc)
+    cover = int(rasterize(pts, tris, Pc, W, H).mask.sum())
+    t_vd_c = timeit(lambda: rasterize(pts, tris, Pc, W, H), args.repeat)
+    t_paint_c = timeit(lambda: painter(pts, tris, Pc, cols_c, W, H), args.repeat)
+    print(f"{'close-up: vdusd rasterize':44s} {t_vd_c * 1e3:8.1f} ms/frame  "
+          f"({cover / (W * H) * 100:.0f} % of the image covered)")
+    print(f"{'close-up: cv2.fillConvexPoly painter':44s} {t_paint_c * 1e3:8.1f} ms/frame  "
+          f"ratio vdusd/painter = {t_vd_c / t_paint_c:5.2f}")
     print(f"coverage agreement with the painter's image: {agree * 100:.2f} % of pixels; "
           f"mean colour difference where both cover: "
           f"{np.abs(ours.astype(int) - ref.astype(int))[cover_ref & res.mask].mean():.2f}/255")

@@ -37,10 +37,22 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
     try:
         yield tmp_path
         os.replace(tmp_path, out)
+        _reload_open_layer(out)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
         raise
+
+
+def _reload_open_layer(path: Path) -> None:
+    """If USD has a layer of `path` open in this process, reload it from the new file."""
+    if path.suffix.lower() not in (".usd", ".usda", ".usdc"):
+        return
+    from pxr import Sdf
+
+    layer = Sdf.Layer.Find(str(path))
+    if layer is not None:
+        layer.Reload(force=True)
 
 
 def export_layer(layer, path: str | os.PathLike[str], *, comment: str = "") -> Path:

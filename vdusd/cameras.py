@@ -19,9 +19,9 @@ UsdGeomCamera stores focal length, apertures and offsets as 32-bit floats. A nai
 loses up to ~1e-4 px on a 1920-pixel image; for perspective cameras
 :func:`usd_camera_params` therefore searches among the float32 horizontal apertures nearest the
 requested one (within ±2 mm of 36 mm) for the value whose rounded companions (focal length,
-vertical aperture, offsets) reproduce ``K`` best, which brings the error below 1e-6 px. An orthographic camera has a single
-float per axis (the aperture *is* the scale), so its error is that float's rounding
-(≲ 3e-8 relative, ≲ 3e-5 px at W = 1920). The residual is returned as
+vertical aperture, offsets) reproduce ``K`` best, which brings the error below 1e-6 px. An
+orthographic camera has a single float per axis (the aperture *is* the scale), so its error is
+that float's rounding (≲ 3e-8 relative, ≲ 3e-5 px at W = 1920). The residual is returned as
 ``UsdCameraParams.quantization_error_px``. Skew (K[0, 1]) cannot be represented by a USD camera;
 it is dropped and the largest pixel displacement this causes is ``skew_error_px``.
 """

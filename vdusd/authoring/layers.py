@@ -238,13 +238,15 @@ class ShotAuthoring:
         return Usd.EditContext(self.stage, Usd.EditTarget(self.layers[key]))
 
     def save(self, keys: Sequence[str] = ("character", "viewspace", "camera"),
-             extra_sublayers: Sequence[str] = ()) -> ShotFiles:
-        """Write the layers named by `keys` (and shot.usda) atomically into the folder."""
+             extra_sublayers: Sequence[str] = (), *, new_shot: bool = False) -> ShotFiles:
+        """Write the layers named by `keys` atomically into the folder, and shot.usda when it is
+        missing, `new_shot` is set or `extra_sublayers` are given. Layers of these files that are
+        already open in this process are reloaded so stages see what was written."""
         targets = {"character": self.files.character, "viewspace": self.files.viewspace,
                    "camera": self.files.camera}
         for key in keys:
             export_layer(self.layers[key], targets[key], comment="written by vdusd")
-        if not self.files.shot.exists() or extra_sublayers:
+        if new_shot or not self.files.shot.exists() or extra_sublayers:
             write_shot_layer(self.files, extra_sublayers, stage=self.stage)
         return self.files
 
@@ -404,7 +406,7 @@ def write_view_space(
     cam = shot.layers["camera"]
     if not cam.HasStartTimeCode() and shot.stage.GetRootLayer().HasStartTimeCode():
         cam.startTimeCode = shot.stage.GetRootLayer().startTimeCode
-    return shot.save()
+    return shot.save(new_shot=True)
 
 
 def orbit_camera(stage: Usd.Stage, path: str = "/ShotCamera", *, frames: tuple[int, int] =

@@ -110,13 +110,15 @@ class PosingSettings:
     by less than that in a round (``"point"`` mode only); ``flip``: when a group stays more than
     ``flip_px`` pixels off, retry with the bone of its parent group (if that is a one-bone
     chain) turned to the other point where its ray meets the bone's sphere — the front/back
-    ambiguity of a single view — and keep the better of the two."""
+    ambiguity of a single view — and keep the better of the two; ``merge``: merge groups with
+    fewer DOF than constraints into their parent group (:func:`plan_chains`)."""
 
     mode: str = "ray"
     rounds: int = 6
     px_tolerance: float = 1e-3
     flip: bool = True
     flip_px: float = 0.25
+    merge: bool = True
     ik: IKSettings = field(default_factory=IKSettings)
 
 
@@ -146,12 +148,22 @@ class PoseResult:
         return float(max(self.errors_px.values(), default=0.0))
 
 
-def plan_chains(skeleton: Skeleton, targeted: Sequence[int]) -> list[ChainGroup]:
+def plan_chains(skeleton: Skeleton, targeted: Sequence[int],
+                limits: Mapping[int, JointLimit] | None = None, *,
+                merge: bool = True) -> list[ChainGroup]:
     """The automatic chain selection of §3.5.2 (module docstring): groups of chains from a base
-    to the targeted joints whose nearest targeted ancestor (or root) it is, root-outwards."""
+    to the targeted joints whose nearest targeted ancestor (or root) it is, root-outwards.
+
+    With ``merge``, a group with fewer degrees of freedom than constraints (2 per target; a
+    joint has 3 DOF, 2 if limited as universal, 1 as hinge — ``limits`` by joint index) is
+    merged into the group that poses its base, repeatedly: e.g. a knee hinge (1 DOF) cannot put
+    the ankle on its ray alone, so the thigh (whose twist orients the knee's plane) and the knee
+    are solved together for the knee and ankle targets — the "short chains up to 3 segments" of
+    §3.5.2."""
     tset = {int(t) for t in targeted}
     parents = skeleton.parents
     depth = skeleton.depths()
+    limits = limits or {}
     by_base: dict[int, list[int]] = {}
     for t in sorted(tset):
         if parents[t] < 0:
@@ -160,16 +172,33 @@ def plan_chains(skeleton: Skeleton, targeted: Sequence[int]) -> list[ChainGroup]
         while j not in tset and parents[j] >= 0:
             j = int(parents[j])
         by_base.setdefault(j, []).append(t)
-    groups = []
-    for base in sorted(by_base, key=lambda b: (int(depth[b]), b)):
-        effs = tuple(by_base[base])
-        dofs: list[int] = []
+    groups: dict[int, tuple[set[int], set[int]]] = {}
+    for base, effs in by_base.items():
+        dofs: set[int] = set()
         for e in effs:
-            for k in chain_dofs(skeleton, base, e):
-                if k not in dofs:
-                    dofs.append(k)
-        groups.append(ChainGroup(base, effs, tuple(sorted(dofs))))
-    return groups
+            dofs.update(chain_dofs(skeleton, base, e))
+        groups[base] = (set(effs), dofs)
+
+    def ndof(dofs: set[int]) -> int:
+        return sum(limits[k].dof_basis.shape[1] if k in limits else 3 for k in dofs)
+
+    changed = merge
+    while changed:
+        changed = False
+        for base in sorted(groups, key=lambda b: (-int(depth[b]), b)):  # deepest first
+            effs, dofs = groups[base]
+            if ndof(dofs) >= 2 * len(effs):
+                continue
+            owner = next((b for b, (e, _) in groups.items() if base in e), None)
+            if owner is None:
+                continue
+            oe, od = groups[owner]
+            groups[owner] = (oe | effs, od | dofs)
+            del groups[base]
+            changed = True
+            break
+    return [ChainGroup(b, tuple(sorted(groups[b][0])), tuple(sorted(groups[b][1])))
+            for b in sorted(groups, key=lambda b: (int(depth[b]), b))]
 
 
 def _project(P: Array, X: Array) -> Array:
@@ -221,7 +250,8 @@ class ViewDependentPoser:
                               "a finite pixel [u, v]")
             new[j] = p
         self.targets = new
-        self._groups = plan_chains(self.skeleton, sorted(self.targets))
+        self._groups = plan_chains(self.skeleton, sorted(self.targets), self.limits,
+                                   merge=self.settings.merge)
 
     @property
     def groups(self) -> list[ChainGroup]:
@@ -383,7 +413,8 @@ class ViewDependentPoser:
         """Drop one joint's target (the pose is kept; call :meth:`solve` to re-pose)."""
         j = self.skeleton.index(joint)
         self.targets.pop(j, None)
-        self._groups = plan_chains(self.skeleton, sorted(self.targets))
+        self._groups = plan_chains(self.skeleton, sorted(self.targets), self.limits,
+                                   merge=self.settings.merge)
 
     def pose_chain(self, base: str | int, end: str | int, goal: ArrayLike) -> IKResult:
         """Interactive IK (§3.5.1): move chain ``base`` → ``end`` so that ``end`` reaches the

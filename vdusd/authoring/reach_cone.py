@@ -285,10 +285,15 @@ class ReachCone:
         out = self._inset(cands[np.arange(u.shape[0]), best])
         return out[0] if one else out
 
-    def clamp(self, L: ArrayLike, L0: ArrayLike | None = None) -> Array:
+    def clamp(self, L: ArrayLike, L0: ArrayLike | None = None, *,
+              slide: float = 1e-6) -> Array:
         """Directions ``L`` (m, 3) moved into the cone: unchanged (normalised) when inside, else
-        the C.3 exit point from the previous valid direction ``L0`` (or the closest boundary
-        point without one)."""
+        the C.3 exit point of the straight path from the previous valid direction ``L0``.
+
+        When there is no ``L0``, or the exit point is within ``slide`` radians of ``L0`` (``L0``
+        already on the boundary and the path leaving at once, where C.3 would freeze the
+        segment), the closest boundary point of ``L`` is used instead, so the segment slides
+        along the boundary (a projected step)."""
         L = np.asarray(L, dtype=np.float64)
         one = L.ndim == 1
         b = _unit(np.atleast_2d(L))
@@ -300,8 +305,12 @@ class ReachCone:
                 out[out_idx] = self.closest_boundary_point(b[out_idx])
             else:
                 a = _unit(np.atleast_2d(np.asarray(L0, dtype=np.float64)))
-                a = np.broadcast_to(a, b.shape)
-                out[out_idx] = self.exit_point(a[out_idx], b[out_idx])
+                a = np.broadcast_to(a, b.shape)[out_idx]
+                ex = self.exit_point(a, b[out_idx])
+                stuck = np.linalg.norm(ex - a, axis=1) < slide
+                if np.any(stuck):
+                    ex[stuck] = self.closest_boundary_point(b[out_idx][stuck])
+                out[out_idx] = ex
         return out[0] if one else out
 
     def twist_limits(self, L: ArrayLike) -> tuple[Array, Array]:
