@@ -7,17 +7,24 @@ a PNG. Algorithm 3.2 then runs with 200 input points proposed along the silhouet
 
 Printed, all measured in this process:
   * lattice build time (voxelise, Kuhn split, point location, bone association, weights);
-  * time per DFFD solve of the 200-point system: ours (auto = SVD of the active block; the
-    sparse normal-equation and LSMR variants too) against the dense baselines on the same
+  * time per DFFD solve of the 200-point system: ours (auto = sparse normal equations of the
+    active block; the SVD and LSMR variants too) against the dense baselines on the same
     system (numpy.linalg.lstsq and the explicit numpy.linalg.pinv of the full 200 × V matrix),
-    with ratios baseline / ours; and the same for 3000 input points (sparse path);
+    with ratios baseline / ours; and the same for 3000 input points; one BLAS thread for all;
   * mean distance between the mesh silhouette and the sketched outline (px), before and after,
     and the time of one full round (silhouette, proposals, back-projection, solve, apply).
 
     python benchmarks/deform.py [--points 50000] [--cells 3000] [--pairs 200] [--repeat 5]
 """
 
+# ruff: noqa: E402  (BLAS thread count must be set before numpy is imported)
 from __future__ import annotations
+
+import os
+
+# one BLAS thread for every solver, so that the comparison is like for like on a shared machine
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import argparse
 import tempfile

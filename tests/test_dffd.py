@@ -47,7 +47,7 @@ def test_dffd_moves_input_points_exactly_with_minimal_norm(blob, method) -> None
     np.testing.assert_allclose(moved, q_new, atol=1e-8)
     # minimal norm: equals numpy's pseudoinverse of the dense matrix (independent computation)
     ref = np.linalg.pinv(B.toarray()) @ (q_new - pts[rows])
-    np.testing.assert_allclose(sol.delta_s, ref, atol=1e-7)
+    np.testing.assert_allclose(sol.delta_s, ref, atol=1e-6 * np.abs(ref).max())
     assert np.linalg.norm(sol.delta_s) <= np.linalg.norm(dS_true) + 1e-12
     # vertices of no input cell do not move
     untouched = np.setdiff1d(np.arange(L.num_vertices), L.tets[L.cell[rows]].ravel())

@@ -366,3 +366,33 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, figure, capsys, chan
     assert _sha(path) == before
     leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
     assert leftovers == []
+
+
+def test_cli_with_a_key_view_finds_mesh_and_camera(tmp_path, figure, capsys) -> None:
+    path, posed = _character(tmp_path, figure)
+    stage = Usd.Stage.Open(str(path))
+    mesh = stage.GetPrimAtPath("/Character/Body")
+    frame = np.array(UsdGeom.Xformable(mesh).ComputeLocalToWorldTransform(0)).reshape(4, 4)
+    P_world = _camera(center=(2.5, 1.4, 2.5), target=(0.5, 0.95, -0.25))
+    vs = stage.DefinePrim("/Character/ViewSpace", "VdViewSpace")
+    vs.CreateRelationship("vd:target").SetTargets([mesh.GetPath()])
+    kv = stage.DefinePrim("/Character/ViewSpace/Side", "VdKeyView")
+    W_vs = np.array(UsdGeom.Xformable(stage.GetPrimAtPath("/Character"))
+                    .ComputeLocalToWorldTransform(0)).reshape(4, 4)
+    kv.CreateAttribute("vd:cameraMatrix", Sdf.ValueTypeNames.DoubleArray).Set(
+        (P_world @ W_vs.T).reshape(-1).tolist())
+    kv.CreateAttribute("vd:imageSize", Sdf.ValueTypeNames.Int2).Set(Gf.Vec2i(*IMAGE))
+    # a second mesh: the target relationship, not "the only mesh", must pick the body
+    UsdGeom.Mesh.Define(stage, "/Prop")
+    stage.GetRootLayer().Save()
+    P = P_world @ frame.T  # mesh local -> pixels
+    q_true = posed + _bump(posed)
+    idx = np.random.default_rng(11).choice(np.flatnonzero(posed[:, 1] > 0.9), 20,
+                                           replace=False)
+    pts = _points_json(tmp_path, idx, project(P, q_true[idx]))
+    out = tmp_path / "side.usda"
+    assert main(["deform", "--stage", str(path), "--camera", "/Character/ViewSpace/Side",
+                 "--variant", "key", "--points", str(pts), "-o", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mesh"] == "/Character/Body" and summary["image_size"] == list(IMAGE)
+    assert summary["rms_px"]["after"] < 0.5 < summary["rms_px"]["before"]

@@ -20,11 +20,12 @@ per row. Solvers:
 
 * ``"svd"`` — the dense pseudoinverse of the active block from its singular value
   decomposition (the book's method); singular values below ``rcond`` × the largest are
-  treated as zero. Used by ``"auto"`` when the block is small.
-* ``"normal"`` — the minimal-norm solution written as ``ΔS = Bᵀ (B Bᵀ + λ I)⁻¹ Δq``, one sparse
+  treated as zero; reports the numerical rank.
+* ``"normal"`` — the minimal-norm solution written as ``ΔS = Bᵀ (B Bᵀ + ε I)⁻¹ Δq``, one sparse
   LU factorisation of the (rows × rows) matrix ``B Bᵀ`` (sparse: two rows interact only when
-  their cells share a vertex) with a tiny Tikhonov term ``λ`` relative to its diagonal for
-  rank deficient systems. Used by ``"auto"`` for large blocks.
+  their cells share a vertex) with a tiny Tikhonov term ``ε`` relative to its diagonal so that
+  rank deficient systems stay solvable (it acts like a pseudoinverse cut-off near
+  ``sqrt(ε)``). Tens of times faster than the SVD; what ``"auto"`` uses.
 * ``"lsmr"`` — ``scipy.sparse.linalg.lsmr`` from a zero start (which converges to the
   minimal-norm least-squares solution), per coordinate.
 
@@ -44,10 +45,6 @@ from vdusd.errors import VdError
 __all__ = ["METHODS", "DffdSolution", "apply_dffd", "radial_decay_weights", "solve_dffd"]
 
 METHODS = ("auto", "svd", "normal", "lsmr")
-
-#: "auto" uses the dense SVD while rows × active columns stays below this many entries.
-SVD_MAX_ENTRIES = 2_000_000
-
 
 @dataclass(frozen=True)
 class DffdSolution:
@@ -152,10 +149,7 @@ def solve_dffd(
     A = Bs[:, active]
     Aw = sp.diags(sw) @ A
     rhs = sw[:, None] * dq
-    if method == "auto":
-        method_used = "svd" if m * len(active) <= SVD_MAX_ENTRIES else "normal"
-    else:
-        method_used = method
+    method_used = "normal" if method == "auto" else method
     rank = -1
     if method_used == "svd":
         x, rank = _svd_solve(Aw.toarray(), rhs, rcond, damping)

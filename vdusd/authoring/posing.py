@@ -156,7 +156,8 @@ def plan_chains(skeleton: Skeleton, targeted: Sequence[int],
 
     With ``merge``, a group with fewer degrees of freedom than constraints (2 per target; a
     joint has 3 DOF, 2 if limited as universal, 1 as hinge — ``limits`` by joint index) is
-    merged into the group that poses its base, repeatedly: e.g. a knee hinge (1 DOF) cannot put
+    merged into the group that poses its base when that group has DOF to spare (more than its
+    own constraints), repeatedly: e.g. a knee hinge (1 DOF) cannot put
     the ankle on its ray alone, so the thigh (whose twist orients the knee's plane) and the knee
     are solved together for the knee and ankle targets — the "short chains up to 3 segments" of
     §3.5.2."""
@@ -193,6 +194,8 @@ def plan_chains(skeleton: Skeleton, targeted: Sequence[int],
             if owner is None:
                 continue
             oe, od = groups[owner]
+            if ndof(od) <= 2 * len(oe):
+                continue  # the parent group has no spare DOF to lend
             groups[owner] = (oe | effs, od | dofs)
             del groups[base]
             changed = True
@@ -326,47 +329,43 @@ class ViewDependentPoser:
                       ) -> ChainGroup | None:
         return next((g for g in groups if group.base in g.effectors), None)
 
-    def _flip_start(self, group: ChainGroup) -> Array | None:
-        """Parameters with a one-bone, one-effector group's bone turned onto the *other* point
-        where its effector's ray meets the sphere the bone sweeps (None when not applicable)."""
-        if len(group.effectors) != 1 or len(group.dofs) != 1:
+    def _flip_start(self, group: ChainGroup, effector: int) -> Array | None:
+        """Parameters with the group's base joint turned so that ``effector`` (a child of the
+        base) moves to the *other* point where its ray meets the sphere its bone sweeps about
+        the base — the front/back ambiguity of one view. None when not applicable."""
+        a, b = group.base, effector
+        if a not in group.dofs or int(self.skeleton.parents[b]) != a:
             return None
-        a, b = group.dofs[0], group.effectors[0]
-        if int(self.skeleton.parents[b]) != a:
-            return None
-        local = self.local
-        world = self.skeleton.world_transforms(local)
+        world = self.skeleton.world_transforms(self.local)
         oa, xb = world[a, 3, :3], world[b, 3, :3]
         origin, d = pixel_rays(self.P, self.targets[b][None])
         o, d = origin[0], d[0]
-        r = np.linalg.norm(xb - oa)
+        r = float(np.linalg.norm(xb - oa))
         w = o - oa
         half_b = float(d @ w)
         disc = half_b * half_b - (float(w @ w) - r * r)
         if disc <= 0.0 or r <= 0.0:
             return None
-        roots = [-half_b - np.sqrt(disc), -half_b + np.sqrt(disc)]
-        pts = [o + t * d for t in roots]
+        pts = [o + t * d for t in (-half_b - np.sqrt(disc), -half_b + np.sqrt(disc))]
         other = max(pts, key=lambda x: float(np.linalg.norm(x - xb)))
         if np.linalg.norm(other - xb) < 1e-6 * r:
             return None
         # world rotation turning the bone onto `other`, moved into joint a's exp map
         u1, u2 = (xb - oa) / r, (other - oa) / np.linalg.norm(other - oa)
-        qw = from_swing_twist(u2, 0.0, u1)
-        Rw = quat_to_matrix(qw)  # column form, world
+        Rw = quat_to_matrix(from_swing_twist(u2, 0.0, u1))  # column form, world
         parent = int(self.skeleton.parents[a])
         pw = world[parent, :3, :3] if parent >= 0 else np.eye(3)
         pre_col = (self.skeleton.rest_local[a, :3, :3] @ pw).T
-        E = expmap_to_matrix(self.params[a])
-        M = np.linalg.solve(pre_col, Rw @ pre_col @ E)
+        M = np.linalg.solve(pre_col, Rw @ pre_col @ expmap_to_matrix(self.params[a]))
         out = self.params.copy()
         out[a] = matrix_to_expmap(M)
         return out
 
     def _solve_groups(self, groups: Sequence[ChainGroup]) -> None:
-        """Solve groups in order; when one stays off by more than ``flip_px``, retry with its
-        parent group's bone flipped to the other ray–sphere intersection (depth ambiguity of a
-        single view) and keep whichever of the two poses reprojects better."""
+        """Solve groups in order. When one stays off by more than ``flip_px``, retry from the
+        front/back flips of the bones next to it — each effector of the group hanging directly
+        from its base, and the bone of the parent group that placed this group's base — and
+        keep whichever pose reprojects best over the groups involved."""
         s = self.settings
         done: list[ChainGroup] = []
         for g in groups:
@@ -375,18 +374,27 @@ class ViewDependentPoser:
             if not s.flip or worst <= s.flip_px:
                 continue
             parent = self._parent_group(g, done)
-            flipped = self._flip_start(parent) if parent is not None else None
-            if flipped is None:
-                continue
-            keep_params, keep_status = self.params.copy(), list(self.statuses)
-            before = self._group_error([parent, g])
-            self.params = flipped
-            self._solve_group(parent)
-            self._solve_group(g)
-            if self._group_error([parent, g]) >= before:
-                self.params, self.statuses = keep_params, keep_status
-            else:
-                self.statuses = [*keep_status[:-1], "flipped:" + self.statuses[-1]]
+            scope = [g] if parent is None else [parent, g]
+            trials: list[tuple[list[ChainGroup], Array | None]] = [
+                ([g], self._flip_start(g, e)) for e in g.effectors]
+            if parent is not None:
+                trials.append(([parent, g], self._flip_start(parent, g.base)))
+            best_err = self._group_error(scope)
+            best = (self.params.copy(), list(self.statuses))
+            for redo, start in trials:
+                if start is None:
+                    continue
+                self.params, self.statuses = start, list(best[1])
+                for h in redo:
+                    self._solve_group(h)
+                err = self._group_error(scope)
+                if err < best_err:
+                    best_err = err
+                    best = (self.params.copy(),
+                            [*self.statuses[:-len(redo) - 1], "flipped:" + self.statuses[-1]])
+                if best_err <= (s.flip_px ** 2):
+                    break
+            self.params, self.statuses = best[0].copy(), best[1]
 
     def solve(self) -> PoseResult:
         """Run Algorithm 3.1 over every chain group, root-outwards, from the current pose."""
