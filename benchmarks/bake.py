@@ -23,7 +23,7 @@ import vdusd  # noqa: F401  (registers the schema before any USD work)
 from vdusd.authoring.figure import build_figure, random_pose
 from vdusd.authoring.layers import KeySample, MeshData, orbit_camera, write_view_space
 from vdusd.authoring.skeleton import pose_points, write_skel_animation
-from vdusd.eval.bake import bake, frame_weights
+from vdusd.eval.bake import bake
 from vdusd.eval.blend import Evaluator
 from vdusd.eval.camera_sampling import sample_camera
 from vdusd.eval.query import ViewSpaceQuery
@@ -69,18 +69,16 @@ def main() -> None:
     vs = stage.GetPrimAtPath("/Character/ViewSpace")
     cam = sample_camera(stage.GetPrimAtPath("/ShotCamera"), vs, range(f0, f1 + 1))
     evaluator = Evaluator(ViewSpaceQuery(vs).data)
-    flat = evaluator.data.poses.reshape(len(evaluator.data.poses), -1)
-    out = np.empty((args.frames, flat.shape[1]), dtype=np.float32)
+    out = np.empty((args.frames, evaluator.num_points, 3), dtype=np.float32)
 
     def evaluate_all() -> None:
-        w, _ = frame_weights(evaluator, cam.centers, cam.directions, cam.focals,
-                                       cam.sampling_times)
-        w32 = w.astype(np.float32)
+        w = evaluator.weights_many(cam.centers, cam.directions, cam.focals,
+                                   cam.sampling_times).pose_weights
         for s in range(0, args.frames, 32):
-            np.matmul(w32[s:s + 32], flat, out=out[s:s + 32])
+            evaluator.blend_many(w[s:s + 32], out=out[s:s + 32])
 
     t_eval = best(evaluate_all, args.repeat)
-    arrays = [out[i].reshape(-1, 3) for i in range(args.frames)]
+    arrays = list(out)
 
     def floor() -> None:
         layer = Sdf.Layer.CreateNew(str(tmp / "floor.usdc"))

@@ -301,6 +301,22 @@ class IKProblem:
                 V[i] = lim.enforce(V[i], None if Vp is None else Vp[i])
         return np.concatenate([B.T @ V[i] for i, B in enumerate(self.bases)])
 
+    def active_constraints(self, u: ArrayLike, tol: float = 1e-7) -> Array:
+        """Rows (r, n): outward normals, in chain coordinates, of the joint-limit constraints
+        active at ``u`` (see :meth:`JointLimit.active_normals`); (0, n) when none."""
+        V = self.dof_params(u)
+        rows = []
+        for i, k in enumerate(self.dof):
+            lim = self.limits.get(k)
+            if lim is None:
+                continue
+            for nrm in lim.active_normals(V[i], tol):
+                row = np.zeros(self.n)
+                row[self.slices[i]] = nrm @ self.bases[i]
+                if np.linalg.norm(row) > 1e-12:
+                    rows.append(row)
+        return np.array(rows) if rows else np.zeros((0, self.n))
+
     # -- kinematics ------------------------------------------------------------------------
     def _forward(self, u: Array) -> tuple[Array, Array, Array, Array]:
         V = self.dof_params(u)
@@ -437,6 +453,29 @@ class Goals:
         return bool(np.any(dist > problem.max_reach * (1 + 1e-9)))
 
 
+def _constrained_step(J: Array, e: Array, C: Array | None, lam2_mu: float, eps: float,
+                      lam_max: float) -> Array:
+    """The damped least squares step kept tangent to the active limit constraints it would
+    violate: rows of ``C`` with ``c·Δu > 0`` are added to an equality set and the step is
+    recomputed in its null space (a small active-set loop, at most 3 rounds)."""
+    du = _dls_step(J, e, lam2_mu, eps, lam_max)
+    if C is None or C.shape[0] == 0:
+        return du
+    active = np.zeros(C.shape[0], dtype=bool)
+    for _ in range(3):
+        push = (C @ du > 1e-14) & ~active
+        if not np.any(push):
+            break
+        active |= push
+        _, sa, vt = np.linalg.svd(C[active])
+        rank = int(np.sum(sa > 1e-10 * max(sa[0], 1e-300)))
+        N = vt[rank:].T
+        if N.shape[1] == 0:
+            return np.zeros_like(du)
+        du = N @ _dls_step(J @ N, e, lam2_mu, eps, lam_max)
+    return du
+
+
 @dataclass
 class _Run:
     u: Array
@@ -465,10 +504,12 @@ def _lm(problem: IKProblem, goals: Goals, u: Array, s: IKSettings, budget: int) 
         if np.linalg.norm(g) <= s.gtol * max(np.linalg.norm(Jr), 1e-300) * math.sqrt(f):
             return _Run(u, f, it, "stationary")
         e = goals.clamped(r, clamp_len)
+        C = problem.active_constraints(u) if problem.limits else None
         accepted = False
         while not accepted:
             it += 1
-            du = _dls_step(Jr, e, mu * mu, s.singular_epsilon * R, s.singular_damping * R)
+            du = _constrained_step(Jr, e, C, mu * mu, s.singular_epsilon * R,
+                                   s.singular_damping * R)
             # per-joint trust region on the rotation change
             dv = (problem.block @ du).reshape(-1, 3)
             big = float(np.max(np.linalg.norm(dv, axis=1))) if dv.size else 0.0

@@ -570,7 +570,7 @@ def deform_key_pose(
     radius: float | None = None,
     sketch: str | os.PathLike[str] | None = None,
     iterations: int | None = None,
-    damping: float = 0.02,
+    damping: float = 0.05,
     method: str = "auto",
     target_cells: int = 3000,
     max_pairs: int = 200,
@@ -581,8 +581,10 @@ def deform_key_pose(
     `camera_path` (a Camera or VdKeyView): the pose's points (the rest points when the variant
     does not exist yet), the mesh's lattice (stored or built), the input points `pairs`
     and/or pairs proposed from the `sketch` image's outline (re-proposed from the new
-    silhouette in every round; manual pairs and clamps win). `iterations` rounds (default 1,
-    3 with a sketch). Nothing is written; see :func:`write_key_pose_deformation`."""
+    silhouette in every round; manual pairs and clamps win). `iterations`: rounds of
+    Algorithm 3.2 (default 5; without a sketch they stop once the input points are within
+    1e-3 px of their sketch points, which with damping takes 2–4 rounds). Nothing is written;
+    see :func:`write_key_pose_deformation`."""
     from vdusd.authoring.poses import pose_variant_names, read_pose_variants
     from vdusd.render.raster import triangulate
 
@@ -636,7 +638,7 @@ def deform_key_pose(
     lattice, built = mesh_lattice(prim, rest, triangles, target_cells=target_cells)
     B_all = lattice.barycentric_matrix()
     r = radius if radius is not None else (pairs.radius if pairs is not None else None)
-    rounds = iterations if iterations is not None else (3 if sketch is not None else 1)
+    rounds = iterations if iterations is not None else 5
     if rounds < 1:
         raise VdError(f"iterations is {rounds}, expected >= 1")
     q = q0.copy()

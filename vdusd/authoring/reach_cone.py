@@ -438,6 +438,51 @@ class JointLimit:
             out = out - (out @ self.axis) * self.axis
         return out
 
+    def active_normals(self, v: ArrayLike, tol: float = 1e-7) -> list[Array]:
+        """Outward normals, in exponential-map space (gradients ∂g/∂v, radians⁻¹ per radian),
+        of the limit constraints ``g(v) ≤ 0`` that are active at ``v`` (within ``tol``): the
+        hinge bound, the reach cone edges the segment axis lies on (``g = −B̂_i·L``, with
+        ``∂L/∂v`` from eq. B.6–B.8) and the twist bound (``g = ±τ``). A solver keeps its step
+        tangent to these (``n·Δv ≤ 0``)."""
+        v = np.asarray(v, dtype=np.float64)
+        if not self.enabled:
+            return []
+        if self.kind == "hinge":
+            theta = float(v @ self.axis)
+            lo, hi = self.hinge_range
+            if theta >= hi - tol:
+                return [self.axis.copy()]
+            if theta <= lo + tol:
+                return [-self.axis]
+            return []
+        out: list[Array] = []
+        q = expmap.expmap_to_quat(v)
+        L = expmap.quat_rotate(q, self.axis)
+        if self.cone is not None:
+            dL = np.einsum("ijn,j->in", expmap.dmatrix_dexpmap(v), self.axis)  # ∂L/∂v
+            bn = _unit(self.cone.boundary_normals)
+            i = int(self.cone.locate(L)[0][0])
+            n = self.cone.n
+            for j in (i, (i - 1) % n, (i + 1) % n):
+                if float(bn[j] @ L) <= tol:
+                    out.append(-(bn[j] @ dL))
+        if self.kind == "ball" and self.cone is not None:
+            _, twist = expmap.swing_twist(q, self.axis)
+            lo, hi = self.cone.twist_limits(L)
+            qq = np.where(q[3] < 0, -q, q)
+            s_, w_ = float(qq[:3] @ self.axis), float(qq[3])
+            den = s_ * s_ + w_ * w_
+            if den > 1e-24:
+                dtau_dq = np.concatenate([2 * w_ / den * self.axis, [-2 * s_ / den]])
+                if q[3] < 0:
+                    dtau_dq = -dtau_dq
+                grad = dtau_dq @ expmap.dquat_dexpmap(v)
+                if float(twist) >= float(hi) - tol:
+                    out.append(grad)
+                elif float(twist) <= float(lo) + tol:
+                    out.append(-grad)
+        return out
+
     def violation(self, v: ArrayLike, tol: float = 1e-7) -> str | None:
         """None when ``v`` satisfies the limit (within ``tol`` radians), else a short reason."""
         v = np.asarray(v, dtype=np.float64)

@@ -50,9 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mesh", metavar="PRIM",
                    help="mesh to deform (default: the view space target or the only mesh)")
     p.add_argument("--iterations", type=int, metavar="N",
-                   help="rounds of Algorithm 3.2 (default 1; 3 with --auto-silhouette)")
-    p.add_argument("--damping", type=float, default=0.02, metavar="L",
-                   help="damped least squares λ of the DFFD solve (default 0.02; 0 = plain "
+                   help="rounds of Algorithm 3.2 (default 5; with a points file only, they "
+                   "stop once the input points are on their sketch points)")
+    p.add_argument("--damping", type=float, default=0.05, metavar="L",
+                   help="damped least squares λ of the DFFD solve (default 0.05; 0 = plain "
                    "pseudoinverse)")
     p.add_argument("--method", default="auto", choices=["auto", "svd", "normal", "lsmr"],
                    help="DFFD solver (default auto)")

@@ -48,17 +48,6 @@ BLEND_CHUNK = 32
 chunk instead of once per frame; weights of exactly 1 and 0 reproduce a key pose bit for bit."""
 
 
-def frame_weights(evaluator: Evaluator, centers: np.ndarray, directions: np.ndarray,
-                  focals: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """((F, P) pose weights, (F, K) key view weights) of F camera states, rows summing to 1."""
-    c, v, fl, t, _ = evaluator._state(centers, directions, focals, times)
-    sel, _, _, used, dense = evaluator._weights(c, v, fl, t)
-    keys = np.zeros((c.shape[0], evaluator.data.num_key_views))
-    fi, ri = np.nonzero(used)
-    np.add.at(keys, (fi, sel.keys[fi, ri]), sel.weights[fi, ri])
-    return dense, keys
-
-
 def _time_label(tc: float | Usd.TimeCode) -> str:
     if isinstance(tc, Usd.TimeCode):
         return "default" if tc.IsDefault() else f"{tc.GetValue():g}"
@@ -134,8 +123,8 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
                       f"{_time_label(times[at[0]])} (distance 0): no view direction to the "
                       "character", file=stage.GetRootLayer().identifier, prim=cam.camera)
     t_eval = _time.perf_counter()
-    pose_w, key_w = frame_weights(evaluator, cam.centers, cam.directions, cam.focals,
-                                  cam.sampling_times)
+    many = evaluator.weights_many(cam.centers, cam.directions, cam.focals, cam.sampling_times)
+    pose_w, key_w = many.pose_weights, many.key_weights
     eval_seconds = _time.perf_counter() - t_eval
 
     mesh = query.mesh
@@ -151,7 +140,8 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
         layer = Sdf.Layer.CreateNew(str(tmp))
         if layer is None:
             raise VdError("USD could not create the bake layer", file=str(out_path))
-        _fill_layer(layer, stage, query, cam, times, pose_w, key_w, normals, weights, quiet,
+        _fill_layer(layer, stage, query, cam, times, evaluator, pose_w, key_w, normals, weights,
+                    quiet,
                     out_path)
         if not layer.Save():
             raise VdError("USD could not write the bake layer", file=str(out_path))
@@ -161,7 +151,7 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
 
 
 def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: CameraSamples,
-                times: list, pose_w: np.ndarray, key_w: np.ndarray,
+                times: list, evaluator: Evaluator, pose_w: np.ndarray, key_w: np.ndarray,
                 normals: VertexNormals | None, weights: bool, quiet: bool,
                 out_path: Path) -> None:
     """Author the bake's metadata, mesh over and per-frame samples into `layer`."""
@@ -199,17 +189,15 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
         pw_spec = Sdf.AttributeSpec(spec, "vd:poseWeights", Sdf.ValueTypeNames.FloatArray)
         kw_spec.custom = pw_spec.custom = True
 
-    flat = data.poses.reshape(data.poses.shape[0], -1)
-    w32 = pose_w.astype(np.float32)
-    block = np.empty((BLEND_CHUNK, flat.shape[1]), dtype=np.float32)
+    block = np.empty((BLEND_CHUNK, data.num_points, 3), dtype=np.float32)
     with Progress(len(times), "bake", quiet=quiet) as progress:
         for i, tc in enumerate(times):
             j = i % BLEND_CHUNK
             if j == 0:  # blend a chunk of frames as one sgemm: (c, P) @ (P, 3N)
-                rows = w32[i:i + BLEND_CHUNK]
-                np.matmul(rows, flat, out=block[:len(rows)])
+                rows = pose_w[i:i + BLEND_CHUNK]
+                evaluator.blend_many(rows, out=block[:len(rows)])
             w = pose_w[i]
-            pts = block[j].reshape(-1, 3)
+            pts = block[j]
             value_time = tc if isinstance(tc, Usd.TimeCode) and tc.IsDefault() else float(
                 tc.GetValue() if isinstance(tc, Usd.TimeCode) else tc)
             vals = [(pts_spec, Vt.Vec3fArray.FromNumpy(pts)),

@@ -416,3 +416,17 @@ class Evaluator:
         points."""
         c, v, fl, t, _ = self._state(centers, directions, focals, times)
         return self._weights(c, v, fl, t)[4]
+
+    def blend_many(self, pose_weights: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Blended points of several frames at once: (F, P) weights -> (F, N, 3) float32, as one
+        float32 matrix product (F, P) @ (P, 3N). Reading every pose once per call instead of once
+        per frame makes this several times faster than per-frame `blend` for F of 16-64; weights
+        of exactly 1 and 0 reproduce a key pose bit for bit. `out` (F, N, 3) float32 may be
+        given."""
+        w = np.asarray(pose_weights, dtype=np.float32)
+        if w.ndim != 2 or w.shape[1] != self.num_poses:
+            raise VdError(f"pose weights have shape {w.shape}, expected (F, {self.num_poses})")
+        if out is None:
+            out = np.empty((w.shape[0], self.num_points, 3), dtype=np.float32)
+        np.matmul(w, self._flat, out=out.reshape(w.shape[0], -1))
+        return out
