@@ -3,7 +3,7 @@
 A 50k-point figure (vdusd.authoring.figure), a lattice of a few thousand tetrahedra, and a
 sketch made from a known smooth deformation of the figure (the head swells, the belly bulges,
 the left arm thickens), drawn as a filled silhouette through a key camera and written/read as
-a PNG. Algorithm 3.2 then runs with 200 input points proposed along the silhouette (3 rounds).
+a PNG. Algorithm 3.2 then runs with 200 input points proposed along the silhouette (5 rounds).
 
 Printed, all measured in this process:
   * lattice build time (voxelise, Kuhn split, point location, bone association, weights);
@@ -11,10 +11,12 @@ Printed, all measured in this process:
     active block; the SVD and LSMR variants too) against the dense baselines on the same
     system (numpy.linalg.lstsq and the explicit numpy.linalg.pinv of the full 200 × V matrix),
     with ratios baseline / ours; and the same for 3000 input points; one BLAS thread for all;
-  * mean distance between the mesh silhouette and the sketched outline (px), before and after,
-    and the time of one full round (silhouette, proposals, back-projection, solve, apply).
+  * the distance between the mesh silhouette and the sketched outline (px; mean, 95th
+    percentile, max), before and after, without and with the radial decay, and the time of one
+    full round (silhouette, proposals, back-projection, solve, apply).
 
-    python benchmarks/deform.py [--points 50000] [--cells 3000] [--pairs 200] [--repeat 5]
+    python benchmarks/deform.py [--points 50000] [--cells 3000] [--pairs 200] [--rounds 5]
+                                [--damping 0.05] [--radius 0.1] [--repeat 5]
 """
 
 # ruff: noqa: E402  (BLAS thread count must be set before numpy is imported)
@@ -84,9 +86,10 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=50_000)
     ap.add_argument("--cells", type=int, default=3000)
     ap.add_argument("--pairs", type=int, default=200)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--damping", type=float, default=0.02)
+    ap.add_argument("--damping", type=float, default=0.05)
+    ap.add_argument("--radius", type=float, default=0.1)
     args = ap.parse_args()
 
     fig = build_figure(args.points)
@@ -151,29 +154,37 @@ def main() -> None:
               f"lstsq/this {t_np2 / t:6.1f}x   residual {res_ours:.2e} (lstsq {res_np:.2e})")
 
     # ---- Algorithm 3.2 with proposals from the sketch
-    q = pts.copy()
-    before = outline_distance(ms.outline, outline)
-    round_times = []
-    n_pairs = []
-    for _ in range(args.rounds):
-        t = time.perf_counter()
-        ms_q = mesh_silhouette(q, tri, P, IMAGE)
-        pp = propose_pairs(ms_q, outline, max_pairs=args.pairs)
-        res = view_dependent_deform(q, L, P, pp, damping=args.damping)
-        q = res.points
-        round_times.append(time.perf_counter() - t)
-        n_pairs.append(len(pp))
-    after = outline_distance(mesh_silhouette(q, tri, P, IMAGE).outline, outline)
+    from scipy.spatial import cKDTree
+
+    def outline_stats(q: np.ndarray) -> tuple[float, float, float]:
+        """(symmetric mean, 95th percentile, max) mesh-silhouette -> outline distance, px."""
+        o = mesh_silhouette(q, tri, P, IMAGE).outline
+        d = cKDTree(outline.points).query(o.points)[0]
+        return outline_distance(o, outline), float(np.percentile(d, 95)), float(d.max())
+
+    before = outline_stats(pts)
     gt_before = np.linalg.norm(pts - target, axis=1).mean()
-    gt_after = np.linalg.norm(q - target, axis=1).mean()
-    print(f"\nAlgorithm 3.2, {args.rounds} rounds of {n_pairs} proposed input points "
-          f"(damping {args.damping}):")
-    print(f"  mean silhouette-to-outline distance: before {before:6.2f} px   after "
-          f"{after:6.2f} px   (ratio before/after {before / max(after, 1e-9):.1f}x)")
-    print(f"  mean 3D distance to the true deformed mesh: before {gt_before * 1e3:.1f} mm   "
-          f"after {gt_after * 1e3:.1f} mm (silhouettes constrain 2 of 3 directions)")
-    print(f"  time per round (silhouette + proposals + DFFD + apply): "
-          f"{np.median(round_times) * 1e3:.0f} ms")
+    print(f"\nAlgorithm 3.2, {args.rounds} rounds of up to {args.pairs} proposed input points, "
+          f"damping {args.damping}; silhouette-to-outline distance in px (mean / p95 / max), "
+          "mean 3D distance to the true deformed mesh:")
+    print(f"  {'before':28s} {before[0]:6.2f} / {before[1]:5.2f} / {before[2]:5.2f} px   "
+          f"{gt_before * 1e3:5.1f} mm")
+    for radius in (None, args.radius):
+        q = pts.copy()
+        round_times = []
+        for _ in range(args.rounds):
+            t = time.perf_counter()
+            ms_q = mesh_silhouette(q, tri, P, IMAGE)
+            pp = propose_pairs(ms_q, outline, max_pairs=args.pairs)
+            q = view_dependent_deform(q, L, P, pp, damping=args.damping, radius=radius).points
+            round_times.append(time.perf_counter() - t)
+        after = outline_stats(q)
+        gt_after = np.linalg.norm(q - target, axis=1).mean()
+        label = "after" + ("" if radius is None else f", radial decay r_max {radius:g}")
+        print(f"  {label:28s} {after[0]:6.2f} / {after[1]:5.2f} / {after[2]:5.2f} px   "
+              f"{gt_after * 1e3:5.1f} mm   before/after (mean) {before[0] / after[0]:4.1f}x   "
+              f"{np.median(round_times) * 1e3:.0f} ms per round")
+    print("  (a silhouette constrains the mesh only across the view: depth stays as it was)")
 
 
 if __name__ == "__main__":

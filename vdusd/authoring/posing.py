@@ -364,7 +364,7 @@ class ViewDependentPoser:
     def _solve_groups(self, groups: Sequence[ChainGroup]) -> None:
         """Solve groups in order. When one stays off by more than ``flip_px``, retry from the
         front/back flips of the bones next to it — each effector of the group hanging directly
-        from its base, and the bone of the parent group that placed this group's base — and
+        from its base, then each of the parent group's (re-solving the parent group too) — and
         keep whichever pose reprojects best over the groups involved."""
         s = self.settings
         done: list[ChainGroup] = []
@@ -378,7 +378,7 @@ class ViewDependentPoser:
             trials: list[tuple[list[ChainGroup], Array | None]] = [
                 ([g], self._flip_start(g, e)) for e in g.effectors]
             if parent is not None:
-                trials.append(([parent, g], self._flip_start(parent, g.base)))
+                trials += [([parent, g], self._flip_start(parent, e)) for e in parent.effectors]
             best_err = self._group_error(scope)
             best = (self.params.copy(), list(self.statuses))
             for redo, start in trials:
