@@ -624,20 +624,3 @@ def validate_stage(stage: Usd.Stage, *, stock: bool = True,
                                            f.message))
 
 
-def open_stage(path: str) -> Usd.Stage:
-    """Open the stage at `path` for validation; VdError (exit status 2) when it is missing or
-    USD cannot read it."""
-    import os
-
-    from pxr import Tf
-
-    if not os.path.isfile(path):
-        raise VdError("stage file does not exist", file=path)
-    try:
-        stage = Usd.Stage.Open(path)
-    except Tf.ErrorException as exc:
-        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unreadable"
-        raise VdError(f"USD cannot open the stage: {first}", file=path) from None
-    if stage is None:
-        raise VdError("USD cannot open the stage", file=path)
-    return stage

@@ -4,28 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from pxr import Usd
-
 from vdusd.cli import add_common, emit, warn
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import parse_frames
 from vdusd.eval.query import find_view_spaces
-
-
-def open_stage(path: str) -> Usd.Stage:
-    """Open a USD stage read-only in spirit (vdusd never saves it); VdError when unreadable."""
-    import os
-
-    if not os.path.isfile(path):
-        raise VdError("no such file (expected a USD stage)", file=path)
-    try:
-        stage = Usd.Stage.Open(path)
-    except Exception as exc:  # pxr raises Tf.ErrorException
-        raise VdError(f"USD could not open it: {str(exc).splitlines()[-1].strip()}",
-                      file=path) from None
-    if stage is None:
-        raise VdError("USD could not open it", file=path)
-    return stage
+from vdusd.stage_io import open_stage
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from vdusd.cli import add_common, emit, warn
 from vdusd.errors import VdError
+from vdusd.stage_io import open_stage
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -78,21 +79,6 @@ def _image_size(text: str | None) -> tuple[int, int] | None:
     return int(m.group(1)), int(m.group(2))
 
 
-def _open_stage(path: str):
-    from pxr import Usd
-
-    if not os.path.isfile(path):
-        raise VdError("no such file (expected a USD stage)", file=path)
-    try:
-        stage = Usd.Stage.Open(path)
-    except Exception as exc:  # pxr raises Tf.ErrorException
-        raise VdError(f"USD could not open it: {str(exc).strip().splitlines()[-1]}",
-                      file=path) from None
-    if stage is None:
-        raise VdError("USD could not open it", file=path)
-    return stage
-
-
 def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
     from vdusd.authoring.mesh_deform import (
@@ -142,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         raise VdError("points file exists; --propose-only writes a new one (remove it or name "
                       "another file)", file=args.points)
 
-    stage = _open_stage(str(stage_path))
+    stage = open_stage(str(stage_path))
     d = deform_key_pose(
         stage, args.camera, args.variant, pairs=pairs, mesh_path=args.mesh, image_size=size,
         radius=args.radius, sketch=args.auto_silhouette,

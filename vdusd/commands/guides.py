@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.guides import write_guides
-    from vdusd.validation import open_stage
+    from vdusd.stage_io import open_stage
 
     stage = open_stage(args.stage)
     frames = parse_frames(args.frames) if args.frames else None

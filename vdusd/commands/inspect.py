@@ -7,8 +7,8 @@ import argparse
 import numpy as np
 
 from vdusd.cli import add_common, emit
-from vdusd.commands.bake import open_stage
 from vdusd.eval.query import ViewSpaceQuery, find_view_spaces
+from vdusd.stage_io import open_stage
 
 
 def register(sub: argparse._SubParsersAction) -> None:

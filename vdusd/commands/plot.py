@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.eval.query import find_view_spaces
     from vdusd.guides import build_scene
-    from vdusd.validation import open_stage
+    from vdusd.stage_io import open_stage
     from vdusd.viz.viewspace_plot import plot_view_space
 
     try:

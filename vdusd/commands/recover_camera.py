@@ -18,6 +18,7 @@ from pathlib import Path
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.cli import add_common, emit, warn
 from vdusd.errors import VdError
+from vdusd.stage_io import open_stage
 
 DEFAULT_VIEW_SPACE = "/Character/ViewSpace"
 
@@ -49,21 +50,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _open_stage(path: str):
-    from pxr import Usd
-
-    if not os.path.isfile(path):
-        raise VdError("no such file (expected a USD stage)", file=path)
-    try:
-        stage = Usd.Stage.Open(path)
-    except Exception as exc:  # pxr raises Tf.ErrorException
-        raise VdError(f"USD could not open it: {str(exc).splitlines()[-1].strip()}",
-                      file=path) from None
-    if stage is None:
-        raise VdError("USD could not open it", file=path)
-    return stage
-
-
 def _default_name(path: str) -> str:
     from pxr import Tf
 
@@ -88,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if not Sdf.Path.IsValidIdentifier(name) or name == "KeyCameras":
         raise VdError(f"--name {name!r} is not a valid prim name (or is reserved)")
     model = get_model(args.model)
-    char = _open_stage(args.stage) if args.stage else None
+    char = open_stage(args.stage) if args.stage else None
     corr = load_correspondences(args.correspondences, stage=char,
                                 view_space_path=str(vs_path))
     scale = args.pixels_per_unit if args.pixels_per_unit is not None else corr.pixels_per_unit

@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.render.render_stage import parse_size, render_frames, render_key_views
-    from vdusd.validation import open_stage
+    from vdusd.stage_io import open_stage
 
     if not args.camera and not args.key_views:
         raise VdError("give --camera (and/or --key-views)")

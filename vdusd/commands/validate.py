@@ -27,12 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdusd.validation import (
-        open_stage,
-        register_validators,
-        stock_validators,
-        validate_stage,
-    )
+    from vdusd.stage_io import open_stage
+    from vdusd.validation import register_validators, stock_validators, validate_stage
 
     if args.list:
         from pxr import UsdValidation
