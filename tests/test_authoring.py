@@ -292,3 +292,31 @@ def test_orbit_camera_layer_time_range(tmp_path: Path) -> None:
                              write_camera=lambda st: orbit_camera(st, frames=(10, 20)))
     stage = Usd.Stage.Open(str(files.shot))
     assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (10.0, 20.0)
+
+
+def test_cli_add_sample_as_a_layer(shot_dir: Path, tmp_path: Path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "augment.usda"
+    cmd = [sys.executable, "-m", "vdusd.cli", "add-sample", str(shot_dir / "shot.usda"),
+           "--key-view", f"{VS}/Front", "--pose", "poseBack", "--distance", "2.0",
+           "--focal-length", "50", "-o", str(out), "--json"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["sample"] == f"{VS}/Front/S1"
+    before = (shot_dir / "viewspace.usda").read_text()
+    stage = Usd.Stage.Open(str(out))  # the new layer alone: only the sample, as overs
+    assert stage.GetPrimAtPath(f"{VS}/Front/S1").GetAttribute("vd:distance").Get() == 2.0
+    root = Sdf.Layer.CreateAnonymous(".usda")
+    root.subLayerPaths = [str(out), str(shot_dir / "shot.usda")]
+    composed = Usd.Stage.Open(root)
+    q = ViewSpaceQuery(composed.GetPrimAtPath(VS))
+    front = q.data.sample_key == 0
+    assert sorted(q.data.sample_distance[front]) == [2.0, 4.0]
+    assert (shot_dir / "viewspace.usda").read_text() == before  # input untouched
+    bad = subprocess.run(cmd[:7] + ["--pose", "nope", "-o", str(tmp_path / "x.usda")],
+                         capture_output=True, text=True, check=False, cwd=REPO)
+    assert bad.returncode == 2 and "'nope' does not exist" in bad.stderr
+    assert not (tmp_path / "x.usda").exists()
