@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 
 from vdusd.cli import add_common, emit, warn
-from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import parse_frames
-from vdusd.eval.query import find_view_spaces
+from vdusd.eval.query import resolve_view_space
 from vdusd.stage_io import open_stage
 
 
@@ -30,13 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.eval.bake import bake
 
     stage = open_stage(args.stage)
-    vs = args.viewspace
-    if vs is None:
-        found = find_view_spaces(stage)
-        if len(found) != 1:
-            raise VdError(f"found {len(found)} VdViewSpace prims; name one with --viewspace",
-                          file=args.stage)
-        vs = str(found[0].GetPath())
+    vs = str(resolve_view_space(stage, args.viewspace).GetPath())
     frames = parse_frames(args.frames) if args.frames else None
     result = bake(stage, vs, args.camera, args.output, frames=frames, weights=args.weights,
                   quiet=args.quiet or args.json)

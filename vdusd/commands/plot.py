@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.eval.camera_sampling import parse_frames
-    from vdusd.eval.query import find_view_spaces
+    from vdusd.eval.query import resolve_view_space
     from vdusd.guides import build_scene
     from vdusd.stage_io import open_stage
     from vdusd.viz.viewspace_plot import plot_view_space
@@ -40,15 +40,7 @@ def run(args: argparse.Namespace) -> int:
     if not (0 < w <= 100 and 0 < h <= 100) or not (10 <= args.dpi <= 1000):
         raise VdError("--size must be 0..100 inches each way and --dpi 10..1000")
     stage = open_stage(args.stage)
-    vs = args.viewspace
-    if vs is None:
-        found = find_view_spaces(stage)
-        if len(found) != 1:
-            raise VdError(f"found {len(found)} VdViewSpace prims; name one with --viewspace",
-                          file=args.stage)
-        vs = str(found[0].GetPath())
-    elif not stage.GetPrimAtPath(vs):
-        raise VdError("no prim at the view space path", file=args.stage, prim=vs)
+    vs = str(resolve_view_space(stage, args.viewspace).GetPath())
     frames = parse_frames(args.frames) if args.frames else None
     scene = build_scene(stage, vs, camera=args.camera, frames=frames)
     summary = plot_view_space(scene, args.output, frame=args.frame, size=(w, h), dpi=args.dpi)

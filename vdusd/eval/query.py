@@ -11,12 +11,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.authoring.poses import DEFAULT_VARIANT_SET, read_pose_variants
 from vdusd.errors import VdError
 from vdusd.eval.data import METRICS, SELECTIONS, BlendSettings, ViewSpaceData
-from vdusd.schema import KeyView, PoseSample, ViewDependentAPI, ViewSpace
+from vdusd.schema import ViewDependentAPI, ViewSpace
 
 
 @dataclass(frozen=True)
@@ -213,9 +213,20 @@ def find_view_spaces(stage: Usd.Stage) -> list[Usd.Prim]:
     return [p for p in stage.Traverse() if p.IsA("VdViewSpace")]
 
 
-def gf_vec(v: np.ndarray) -> Gf.Vec3d:
-    return Gf.Vec3d(*[float(x) for x in v])
 
 
-__all__ = ["SampleInfo", "ViewSpaceQuery", "find_view_spaces"]
-_ = (KeyView, PoseSample, Sdf)
+def resolve_view_space(stage: Usd.Stage, path: str | None) -> Usd.Prim:
+    """The VdViewSpace at `path`, or the stage's only one when `path` is None; VdError naming the
+    stage otherwise (none, several, or no prim there)."""
+    file = stage.GetRootLayer().identifier
+    if path is None:
+        found = find_view_spaces(stage)
+        if len(found) != 1:
+            raise VdError(f"found {len(found)} VdViewSpace prims; name one with --viewspace",
+                          file=file)
+        return found[0]
+    prim = stage.GetPrimAtPath(path) if Sdf.Path.IsValidPathString(path) else None
+    if not prim:
+        raise VdError("no prim at the view space path (expected a VdViewSpace)", file=file,
+                      prim=path)
+    return prim
