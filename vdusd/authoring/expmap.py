@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "SMALL_ANGLE",
+    "cross",
     "dmatrix_dexpmap",
     "dmatrix_dquat",
     "dquat_dexpmap",
@@ -42,6 +43,7 @@ __all__ = [
     "quat_to_matrix",
     "reparameterize",
     "swing_twist",
+    "twist_angle",
 ]
 
 #: Below this angle (the fourth root of machine epsilon, eq. B.5) sin(θ/2)/θ uses its Taylor form.
@@ -55,6 +57,15 @@ Array = NDArray[np.float64]
 
 def _f64(x: ArrayLike) -> Array:
     return np.asarray(x, dtype=np.float64)
+
+
+def cross(a: ArrayLike, b: ArrayLike) -> Array:
+    """Cross product over the last axis (broadcasting), without np.cross's axis shuffling
+    (several times faster on small stacks)."""
+    a, b = _f64(a), _f64(b)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def half_sinc(theta: ArrayLike) -> Array:
@@ -80,7 +91,7 @@ def expmap_to_quat(v: ArrayLike) -> Array:
     """Unit quaternion ``[x, y, z, w]`` of the rotation ``v`` (radians): eq. B.2,
     ``q = [sin(θ/2)/θ · v, cos(θ/2)]`` with θ = |v| (B.5 near zero)."""
     v = _f64(v)
-    theta = np.linalg.norm(v, axis=-1)
+    theta = np.sqrt(np.einsum("...i,...i->...", v, v))
     s = half_sinc(theta)
     return np.concatenate([v * s[..., None], np.cos(0.5 * theta)[..., None]], axis=-1)
 
@@ -105,18 +116,14 @@ def quat_to_expmap(q: ArrayLike) -> Array:
 def quat_to_matrix(q: ArrayLike) -> Array:
     """Column-vector rotation matrix ``R`` (…, 3, 3) of the unit quaternion ``q = [x, y, z, w]``."""
     q = _f64(q)
-    x, y, z, w = (q[..., i] for i in range(4))
-    out = np.empty((*q.shape[:-1], 3, 3))
-    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    out[..., 0, 1] = 2 * (x * y - z * w)
-    out[..., 0, 2] = 2 * (x * z + y * w)
-    out[..., 1, 0] = 2 * (x * y + z * w)
-    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    out[..., 1, 2] = 2 * (y * z - x * w)
-    out[..., 2, 0] = 2 * (x * z - y * w)
-    out[..., 2, 1] = 2 * (y * z + x * w)
-    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return out
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    out = np.stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+                    2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+                    2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)], axis=-1)
+    return out.reshape((*q.shape[:-1], 3, 3))
 
 
 def expmap_to_matrix(v: ArrayLike) -> Array:
@@ -167,10 +174,7 @@ def dquat_dexpmap(v: ArrayLike) -> Array:
     return out
 
 
-def dmatrix_dquat(q: ArrayLike) -> Array:
-    """``∂R/∂q`` (…, 3, 3, 4) of :func:`quat_to_matrix` (the unit-quaternion formula,
-    differentiated without renormalisation, as eq. B.6 uses it)."""
-    q = _f64(q)
+def _dmatrix_dquat_formula(q: Array) -> Array:
     x, y, z, w = (q[..., i] for i in range(4))
     zero = np.zeros_like(x)
     d = np.empty((*q.shape[:-1], 3, 3, 4))
@@ -185,6 +189,16 @@ def dmatrix_dquat(q: ArrayLike) -> Array:
     d[..., 2, 1, :] = np.stack([2 * w, 2 * z, 2 * y, 2 * x], -1)
     d[..., 2, 2, :] = np.stack([-4 * x, -4 * y, zero, zero], -1)
     return d
+
+
+#: ∂R/∂q is linear in q: ∂R_ij/∂q_c = Σ_d _DRDQ[i, j, c, d] q_d.
+_DRDQ = np.moveaxis(_dmatrix_dquat_formula(np.eye(4)), 0, -1)
+
+
+def dmatrix_dquat(q: ArrayLike) -> Array:
+    """``∂R/∂q`` (…, 3, 3, 4) of :func:`quat_to_matrix` (the unit-quaternion formula,
+    differentiated without renormalisation, as eq. B.6 uses it)."""
+    return np.einsum("ijcd,...d->...ijc", _DRDQ, _f64(q))
 
 
 def dmatrix_dexpmap(v: ArrayLike) -> Array:
@@ -211,7 +225,7 @@ def quat_multiply(a: ArrayLike, b: ArrayLike) -> Array:
     a, b = _f64(a), _f64(b)
     av, aw = a[..., :3], a[..., 3:]
     bv, bw = b[..., :3], b[..., 3:]
-    vec = aw * bv + bw * av + np.cross(av, bv)
+    vec = aw * bv + bw * av + cross(av, bv)
     w = aw * bw - np.sum(av * bv, axis=-1, keepdims=True)
     return np.concatenate([vec, w], axis=-1)
 
@@ -226,8 +240,8 @@ def quat_rotate(q: ArrayLike, p: ArrayLike) -> Array:
     """Rotate vectors ``p`` (…, 3) by unit quaternions ``q`` (…, 4): ``q p q*``."""
     q, p = _f64(q), _f64(p)
     u, w = q[..., :3], q[..., 3:]
-    t = 2.0 * np.cross(u, p)
-    return p + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, p)
+    return p + w * t + cross(u, t)
 
 
 def quat_slerp(a: ArrayLike, b: ArrayLike, t: ArrayLike) -> Array:
@@ -268,6 +282,19 @@ def swing_twist(q: ArrayLike, axis: ArrayLike) -> tuple[Array, Array]:
     return swing, twist
 
 
+def twist_angle(q: ArrayLike, axis: ArrayLike) -> Array:
+    """The twist angle of :func:`swing_twist` alone (radians, in (−π, π]; 0 for a half-turn
+    swing), without forming the swing quaternion."""
+    q = _f64(q)
+    a = _f64(axis)
+    sign = np.where(q[..., 3] < 0.0, -1.0, 1.0)
+    proj = sign * np.sum(q[..., :3] * a, axis=-1)
+    w = sign * q[..., 3]
+    degenerate = np.hypot(proj, w) < 1e-12
+    tw = np.where(degenerate, 0.0, 2.0 * np.arctan2(proj, np.where(degenerate, 1.0, w)))
+    return np.where(tw > np.pi, tw - 2 * np.pi, tw)
+
+
 def from_swing_twist(direction: ArrayLike, twist: ArrayLike, axis: ArrayLike) -> Array:
     """Unit quaternion ``swing(axis → direction) · twist(axis, angle)``: the rotation that first
     twists by ``twist`` radians about unit ``axis`` and then turns ``axis`` onto the unit vector
@@ -276,15 +303,15 @@ def from_swing_twist(direction: ArrayLike, twist: ArrayLike, axis: ArrayLike) ->
     a = np.broadcast_to(_f64(axis), d.shape)
     tw = _f64(twist)
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    cross = np.cross(a, d)
+    axd = cross(a, d)
     dot = np.sum(a * d, axis=-1)
     # shortest-arc quaternion [a×d, 1 + a·d] normalised; at d = −a pick any axis ⟂ a
     w = 1.0 + dot
     opposite = w < 1e-12
-    perp = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+    perp = cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
     perp = perp / np.linalg.norm(perp, axis=-1, keepdims=True)
     sq = np.where(opposite[..., None], np.concatenate([perp, np.zeros_like(w)[..., None]], -1),
-                  np.concatenate([cross, w[..., None]], -1))
+                  np.concatenate([axd, w[..., None]], -1))
     sq = sq / np.linalg.norm(sq, axis=-1, keepdims=True)
     tq = np.concatenate([a * np.sin(0.5 * tw)[..., None], np.cos(0.5 * tw)[..., None]], -1)
     return quat_multiply(sq, tq)

@@ -27,19 +27,28 @@ Damped least squares through the SVD ``J = U Σ Vᵀ``: ``Δu = V diag(σ/(σ² 
   lowers the error, ×4 after one that does not, which is then rejected) and ``λ_s`` regularises
   near singularities (Maciejewski's numerical filtering): ``λ_s² = λ_max² (1 − (σ_min/ε)²)``
   when the smallest singular value ``σ_min < ε``, else 0 — so far from singularities the step is
-  the undamped Gauss–Newton step and near them its norm stays bounded;
+  the undamped Gauss–Newton step and near them its norm stays bounded. ``λ_max`` is scaled by
+  ``min(1, ‖e‖/ε)`` (error-scaled damping, after Sugihara), so a goal whose solution is itself
+  singular (a nearly straight arm) is still reached quickly;
 * each effector's error vector clamped to ``clamp`` × reach (Buss & Kim's error clamping) and
   each joint's rotation change to ``max_step`` radians;
-* after every step the joint limits are enforced (reach cone projection C.3, twist clamping C.4,
-  hinge clamping) and exponential maps with |v| > π reparameterised.
+* limits: when the free step would break a limit constraint that is (nearly) active — hinge
+  bound, reach cone edge, twist bound, linearised by :meth:`JointLimit.constraints` as
+  ``C Δu ≤ gap`` — the damped least squares problem is re-solved under those inequalities
+  exactly (least distance programming: QR + NNLS); after every step the limits are enforced
+  (reach cone projection C.3, twist clamping C.4, hinge clamping) and exponential maps with
+  |v| > π reparameterised.
 
 Stopping (``IKSettings``; lengths relative to the chain's reach, the largest distance from a
 chain joint to an effector it moves): converged when every effector is within ``tolerance``
-of its goal; stationary when the gradient ``‖Jᵀ e‖ ≤ gtol · ‖J‖ ‖e‖``, or ``μ`` exceeds
+of its goal; stationary when the gradient ``‖Jᵀ e‖ ≤ gtol · ‖J‖ ‖e‖`` (with limits active: the
+part of it not balanced by the active constraint normals with nonnegative multipliers, a
+KKT test), or ``μ`` exceeds
 ``max_damping``, or a step lowers the squared error by less than ``ftol`` relative. A stationary
 point that is not a solution (e.g. a straight arm whose goal lies along it, where ``Jᵀ e = 0``)
-is retried from up to ``escapes`` small deterministic perturbations and the best pose kept; an
-out-of-reach goal thus ends at the closest reachable pose (the arm straight toward it).
+is retried from up to ``escapes`` deterministic perturbations of growing size and the best pose
+kept; an out-of-reach goal thus ends at the closest reachable pose (the arm straight toward
+it).
 """
 
 from __future__ import annotations
@@ -50,6 +59,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import nnls
 
 from vdusd.authoring import expmap
 from vdusd.authoring.reach_cone import JointLimit
@@ -149,9 +159,9 @@ class IKSettings:
     singular_damping: float = 5e-2  #: λ_max of the singularity damping (× reach)
     gtol: float = 1e-9           #: stationary when ‖Jᵀe‖ ≤ gtol ‖J‖ ‖e‖
     ftol: float = 1e-10          #: stationary when a step lowers ‖e‖² by less than this, relative
-    escapes: int = 2             #: perturbed restarts from a stationary non-solution
-    escape_size: float = 0.15    #: size of those perturbations, radians per parameter
-    escape_trial: int = 10       #: iterations a restart gets to beat the stationary pose
+    escapes: int = 3             #: perturbed restarts from a stationary non-solution
+    escape_size: float = 0.2     #: size of the k-th perturbation: k × this, radians per parameter
+    escape_trial: int = 15       #: iterations a restart gets to beat the stationary pose
     use_limits: bool = True      #: enforce the joint limits (read by the problem builders)
 
 
@@ -301,21 +311,25 @@ class IKProblem:
                 V[i] = lim.enforce(V[i], None if Vp is None else Vp[i])
         return np.concatenate([B.T @ V[i] for i, B in enumerate(self.bases)])
 
-    def active_constraints(self, u: ArrayLike, tol: float = 1e-7) -> Array:
-        """Rows (r, n): outward normals, in chain coordinates, of the joint-limit constraints
-        active at ``u`` (see :meth:`JointLimit.active_normals`); (0, n) when none."""
+    def linear_constraints(self, u: ArrayLike, tol: float = 1e-3) -> tuple[Array, Array]:
+        """The joint-limit constraints near activity at ``u``, linearised in chain coordinates:
+        rows C (r, n) and gaps (r,) with ``C Δu ≤ gaps`` keeping the limits to first order
+        (see :meth:`JointLimit.constraints`); (0, n) and (0,) when none."""
         V = self.dof_params(u)
-        rows = []
+        rows, gaps = [], []
         for i, k in enumerate(self.dof):
             lim = self.limits.get(k)
             if lim is None:
                 continue
-            for nrm in lim.active_normals(V[i], tol):
+            for nrm, gap in lim.constraints(V[i], tol):
                 row = np.zeros(self.n)
                 row[self.slices[i]] = nrm @ self.bases[i]
                 if np.linalg.norm(row) > 1e-12:
                     rows.append(row)
-        return np.array(rows) if rows else np.zeros((0, self.n))
+                    gaps.append(gap)
+        if not rows:
+            return np.zeros((0, self.n)), np.zeros(0)
+        return np.array(rows), np.array(gaps)
 
     # -- kinematics ------------------------------------------------------------------------
     def _forward(self, u: Array) -> tuple[Array, Array, Array, Array]:
@@ -409,9 +423,9 @@ class Goals:
         for k in range(m):
             if np.all(np.isfinite(d[k])) and np.linalg.norm(d[k]) > 0:
                 a = d[k] / np.linalg.norm(d[k])
-                e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+                e1 = expmap.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
                 e1 /= np.linalg.norm(e1)
-                e2 = np.cross(a, e1)
+                e2 = expmap.cross(a, e1)
                 blk = np.zeros((2, 3 * m))
                 blk[0, 3 * k:3 * k + 3] = e1
                 blk[1, 3 * k:3 * k + 3] = e2
@@ -453,27 +467,46 @@ class Goals:
         return bool(np.any(dist > problem.max_reach * (1 + 1e-9)))
 
 
-def _constrained_step(J: Array, e: Array, C: Array | None, lam2_mu: float, eps: float,
-                      lam_max: float) -> Array:
-    """The damped least squares step kept tangent to the active limit constraints it would
-    violate: rows of ``C`` with ``c·Δu > 0`` are added to an equality set and the step is
-    recomputed in its null space (a small active-set loop, at most 3 rounds)."""
-    du = _dls_step(J, e, lam2_mu, eps, lam_max)
-    if C is None or C.shape[0] == 0:
+def _ldp(G: Array, h: Array) -> Array | None:
+    """Least distance programming (Lawson & Hanson ch. 23): the z of least norm with
+    ``G z ≥ h``, through NNLS; None when infeasible."""
+    n = G.shape[1]
+    E = np.vstack([G.T, h[None, :]])
+    f = np.zeros(n + 1)
+    f[n] = 1.0
+    lam, _ = nnls(E, f)
+    r = E @ lam - f
+    if abs(r[n]) < 1e-12:
+        return None
+    return -r[:n] / r[n]
+
+
+def _constrained_step(J: Array, e: Array, C: Array | None, gaps: Array | None,
+                      lam2: float, eps: float, lam_max: float, floor: float) -> Array:
+    """The damped least squares step, subject to the linearised limits ``C Δu ≤ gaps`` when
+    the free step breaks one: then ``min ‖J Δu − e‖² + λ² ‖Δu‖²`` under those inequalities is
+    solved exactly as a least distance problem (QR + NNLS), with the damping the free step
+    used (at least ``floor``)."""
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    smin = S[-1] if S.size else 0.0
+    lam2_s = lam_max ** 2 * (1.0 - (smin / eps) ** 2) if smin < eps else 0.0
+    lam2 = max(lam2, lam2_s)
+    du = Vt.T @ ((S / (S * S + lam2)) * (U.T @ e))
+    if C is None or C.shape[0] == 0 or np.all(C @ du <= gaps + 1e-14):
         return du
-    active = np.zeros(C.shape[0], dtype=bool)
-    for _ in range(3):
-        push = (C @ du > 1e-14) & ~active
-        if not np.any(push):
-            break
-        active |= push
-        _, sa, vt = np.linalg.svd(C[active])
-        rank = int(np.sum(sa > 1e-10 * max(sa[0], 1e-300)))
-        N = vt[rank:].T
-        if N.shape[1] == 0:
-            return np.zeros_like(du)
-        du = N @ _dls_step(J @ N, e, lam2_mu, eps, lam_max)
-    return du
+    n = J.shape[1]
+    lam = math.sqrt(max(lam2, floor * floor))
+    A = np.vstack([J, lam * np.eye(n)])
+    b = np.concatenate([e, np.zeros(n)])
+    Q, R = np.linalg.qr(A)
+    c0 = Q.T @ b
+    Rinv = np.linalg.inv(R)
+    G = -C @ Rinv
+    h = -gaps + C @ (Rinv @ c0)
+    z = _ldp(G, h)
+    if z is None:
+        return np.zeros(n)
+    return Rinv @ (z + c0)
 
 
 @dataclass
@@ -500,16 +533,25 @@ def _lm(problem: IKProblem, goals: Goals, u: Array, s: IKSettings, budget: int) 
             return _Run(u, f, it, "converged")
         if it >= budget:
             return _Run(u, f, it, "max_iterations")
-        g = Jr.T @ r
-        if np.linalg.norm(g) <= s.gtol * max(np.linalg.norm(Jr), 1e-300) * math.sqrt(f):
+        g = Jr.T @ r  # steepest descent direction of ‖r‖² (up to a factor 2)
+        C, gaps = problem.linear_constraints(u) if problem.limits else (None, None)
+        act = None if C is None else C[gaps <= 1e-7]
+        if act is not None and act.shape[0]:
+            # KKT: the part of g not explained by the active normals (λ ≥ 0) is what is left
+            _, g_norm = nnls(act.T, g)
+        else:
+            g_norm = float(np.linalg.norm(g))
+        if g_norm <= s.gtol * max(np.linalg.norm(Jr), 1e-300) * math.sqrt(f):
             return _Run(u, f, it, "stationary")
         e = goals.clamped(r, clamp_len)
-        C = problem.active_constraints(u) if problem.limits else None
         accepted = False
         while not accepted:
             it += 1
-            du = _constrained_step(Jr, e, C, mu * mu, s.singular_epsilon * R,
-                                   s.singular_damping * R)
+            # the singularity damping fades as the error vanishes (Sugihara's error-scaled
+            # damping), so a solution at a singular pose is still reached quadratically
+            lam_s = s.singular_damping * R * min(1.0, math.sqrt(f) / (s.singular_epsilon * R))
+            du = _constrained_step(Jr, e, C, gaps, mu * mu, s.singular_epsilon * R, lam_s,
+                                   1e-6 * R)
             # per-joint trust region on the rotation change
             dv = (problem.block @ du).reshape(-1, 3)
             big = float(np.max(np.linalg.norm(dv, axis=1))) if dv.size else 0.0
@@ -562,7 +604,7 @@ def solve_ik(problem: IKProblem, goals: ArrayLike | Goals, settings: IKSettings 
     while (best.status == "stationary" and not hopeless and tries < s.escapes
            and used < s.max_iterations):
         tries += 1
-        start = problem.enforce(best.u + _perturbation(problem, tries, s.escape_size))
+        start = problem.enforce(best.u + _perturbation(problem, tries, tries * s.escape_size))
         trial = _lm(problem, G, start, s, min(s.escape_trial, s.max_iterations - used))
         used += trial.it
         if trial.f < best.f * (1.0 - 1e-9):

@@ -9,7 +9,8 @@ Algorithm 3.1, made automatic (as §3.5.2 suggests):
    their base's depth (ties by joint order), so a chain is posed only after the joints above it.
    A chain never spans a branch: it is the path from its base down to its end-effector. A
    group's degrees of freedom are the union of its chains' joints (base included, end-effectors
-   excluded).
+   excluded). A group with fewer DOF than constraints (a knee hinge for the ankle) is merged
+   into its parent group when that one has DOF to spare (:func:`plan_chains`).
 2. *Back-projection.* Each end-effector's 2D target is back-projected to the point of its ray
    nearest the joint's current 3D position (eq. 3.8 in closed form,
    :func:`vdusd.authoring.backproject.nearest_point_on_ray`).
@@ -29,7 +30,11 @@ Two ways to run steps 2–3 (``PosingSettings.mode``):
     The book's literal loop: back-project once, IK to that fixed point, and repeat from the new
     pose (up to ``rounds`` times, until the worst error of the group improves by less than
     ``px_tolerance``) — alternating projections between the ray and the reachable set, which
-    converge slowly for short chains. Kept for comparison (benchmarks/posing.py).
+    converge slowly for short chains. Kept for comparison.
+
+A single view leaves a front/back ambiguity: a ray meets the sphere a bone sweeps twice. When a
+group stays more than ``flip_px`` off its targets, the bones next to it are tried at the other
+intersection and the better pose is kept (``PosingSettings.flip``).
 
 Joints with no target keep their local pose unless they lie inside a chain. Targets on a root
 joint cannot be met by rotations (the base is fixed); they are reported but not solved for.
@@ -42,8 +47,8 @@ for a USD camera.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -67,7 +72,7 @@ from vdusd.authoring.ik import (
     params_from_local,
     solve_ik,
 )
-from vdusd.authoring.poses import DEFAULT_VARIANT_SET, write_pose_variant
+from vdusd.authoring.poses import DEFAULT_VARIANT_SET, REST_VARIANT, write_pose_variant
 from vdusd.authoring.reach_cone import JointLimit
 from vdusd.authoring.skeleton import (
     LbsDeformer,
@@ -110,16 +115,22 @@ class PosingSettings:
     by less than that in a round (``"point"`` mode only); ``flip``: when a group stays more than
     ``flip_px`` pixels off, retry with the bone of its parent group (if that is a one-bone
     chain) turned to the other point where its ray meets the bone's sphere — the front/back
-    ambiguity of a single view — and keep the better of the two; ``merge``: merge groups with
-    fewer DOF than constraints into their parent group (:func:`plan_chains`)."""
+    ambiguity of a single view — and keep the better of the two (each such trial gets at most
+    ``flip_iterations`` IK iterations and no restarts); ``merge``: merge groups with
+    fewer DOF than constraints into their parent group (:func:`plan_chains`); ``ik``: the IK
+    solver's settings; ``solver``: replaces :func:`vdusd.authoring.ik.solve_ik` (same signature)
+    — the book's point that other IK variants plug in without changing the algorithm (used by
+    benchmarks/posing.py to run scipy's least_squares on the same sub-problems)."""
 
     mode: str = "ray"
     rounds: int = 6
     px_tolerance: float = 1e-3
     flip: bool = True
     flip_px: float = 0.25
+    flip_iterations: int = 30
     merge: bool = True
     ik: IKSettings = field(default_factory=IKSettings)
+    solver: Callable[[IKProblem, Goals | Array, IKSettings], IKResult] | None = None
 
 
 @dataclass
@@ -296,9 +307,10 @@ class ViewDependentPoser:
         pix = np.array([self.targets[e] for e in effs])
         return float(np.sum((_project(self.P, pos) - pix) ** 2))
 
-    def _solve_group(self, group: ChainGroup) -> float:
+    def _solve_group(self, group: ChainGroup, ik_settings: IKSettings | None = None) -> float:
         """Steps 2–3 of Algorithm 3.1 for one group; returns its worst error in pixels."""
         s = self.settings
+        iks = ik_settings or s.ik
         effs = list(group.effectors)
         pix = np.array([self.targets[e] for e in effs])
         prev_worst = np.inf
@@ -313,7 +325,7 @@ class ViewDependentPoser:
             if s.mode == "ray":
                 _, directions = pixel_rays(self.P, pix)
                 goals = Goals(goals, directions)
-            res: IKResult = solve_ik(prob, goals, s.ik)
+            res: IKResult = (s.solver or solve_ik)(prob, goals, iks)
             self.iterations += res.iterations
             status = res.status
             self.params = res.params
@@ -367,6 +379,8 @@ class ViewDependentPoser:
         from its base, then each of the parent group's (re-solving the parent group too) — and
         keep whichever pose reprojects best over the groups involved."""
         s = self.settings
+        trial_ik = replace(s.ik, max_iterations=min(s.ik.max_iterations, s.flip_iterations),
+                           escapes=0)
         done: list[ChainGroup] = []
         for g in groups:
             worst = self._solve_group(g)
@@ -380,21 +394,22 @@ class ViewDependentPoser:
             if parent is not None:
                 trials += [([parent, g], self._flip_start(parent, e)) for e in parent.effectors]
             best_err = self._group_error(scope)
-            best = (self.params.copy(), list(self.statuses))
+            base_statuses = list(self.statuses)
+            best = (self.params.copy(), base_statuses)
             for redo, start in trials:
                 if start is None:
                     continue
-                self.params, self.statuses = start, list(best[1])
-                for h in redo:
-                    self._solve_group(h)
+                self.params, self.statuses = start, []
+                for h in redo:  # a trial: a good start converges fast, a bad one is cut short
+                    self._solve_group(h, trial_ik)
                 err = self._group_error(scope)
                 if err < best_err:
                     best_err = err
                     best = (self.params.copy(),
-                            [*self.statuses[:-len(redo) - 1], "flipped:" + self.statuses[-1]])
+                            [*base_statuses[:-1], "flipped:" + self.statuses[-1]])
                 if best_err <= (s.flip_px ** 2):
                     break
-            self.params, self.statuses = best[0].copy(), best[1]
+            self.params, self.statuses = best[0].copy(), list(best[1])
 
     def solve(self) -> PoseResult:
         """Run Algorithm 3.1 over every chain group, root-outwards, from the current pose."""
@@ -477,18 +492,36 @@ def bound_meshes(stage: Usd.Stage, skeleton_path: str | Sdf.Path) -> list[str]:
     return out
 
 
-def _base_points(prim: Usd.Prim, variant_set: str) -> Array:
-    """The mesh's own points, ignoring opinions inside the pose variant set."""
+def _base_value(prim: Usd.Prim, variant_set: str, name: str):
+    """The mesh's own (unposed) value of attribute ``name``: the strongest default authored
+    outside the pose variant set, or else in its ``rest`` variant (where
+    :func:`vdusd.authoring.poses.make_rest_variant` moves the base pose) — read from the
+    variant specs directly, so the current selection does not matter. None when neither
+    exists."""
+    rest = None
     for spec in prim.GetPrimStack():
         path = spec.path
         if path.ContainsPrimVariantSelection():
             vs = path.GetVariantSelection()
             if vs and vs[0] == variant_set:
-                continue
-        attr = spec.attributes.get(UsdGeom.Tokens.points)
+                continue  # a selected pose variant (or rest, found below): not the base
+        attr = spec.attributes.get(name)
         if attr is not None and attr.default is not None:
-            return np.asarray(attr.default, dtype=np.float64)
-    value = UsdGeom.Mesh(prim).GetPointsAttr().Get()
+            return attr.default
+        if rest is None and variant_set in spec.variantSets:
+            variants = spec.variantSets[variant_set].variants
+            if REST_VARIANT in variants:
+                rattr = variants[REST_VARIANT].primSpec.attributes.get(name)
+                if rattr is not None and rattr.default is not None:
+                    rest = rattr.default
+    return rest
+
+
+def _base_points(prim: Usd.Prim, variant_set: str) -> Array:
+    """The mesh's base points (see :func:`_base_value`), float64 (N, 3)."""
+    value = _base_value(prim, variant_set, UsdGeom.Tokens.points)
+    if value is None:
+        value = UsdGeom.Mesh(prim).GetPointsAttr().Get()
     if value is None:
         raise VdError("mesh has no points", file=prim.GetStage().GetRootLayer().identifier,
                       prim=str(prim.GetPath()))
@@ -496,16 +529,8 @@ def _base_points(prim: Usd.Prim, variant_set: str) -> Array:
 
 
 def _base_normals(prim: Usd.Prim, variant_set: str) -> Array | None:
-    for spec in prim.GetPrimStack():
-        path = spec.path
-        if path.ContainsPrimVariantSelection():
-            vs = path.GetVariantSelection()
-            if vs and vs[0] == variant_set:
-                continue
-        attr = spec.attributes.get(UsdGeom.Tokens.normals)
-        if attr is not None and attr.default is not None:
-            return np.asarray(attr.default, dtype=np.float64)
-    return None
+    value = _base_value(prim, variant_set, UsdGeom.Tokens.normals)
+    return None if value is None else np.asarray(value, dtype=np.float64)
 
 
 def _gf(m) -> Array:
@@ -522,13 +547,18 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
       skinned twice; bind it (``skel:animationSource``) to see the pose through UsdSkel;
     * on every mesh bound to the skeleton (or ``mesh_paths``): pose variant ``variant`` with the
       linear-blend-skinned points (and normals when the mesh has vertex normals), in the mesh's
-      local space — what UsdSkel computes for that animation.
+      local space — what UsdSkel computes for that animation. The points skinned are the mesh's
+      base points (authored outside the pose variant set, or in its ``rest`` variant), whatever
+      variant is selected.
 
     Returns {"animation": path, "meshes": [paths]}. Raises VdError on bad names or bindings."""
     file = stage.GetRootLayer().identifier
     spath = Sdf.Path(str(skeleton_path))
     if not Sdf.Path.IsValidIdentifier(variant):
         raise VdError(f"pose variant name {variant!r} is not a valid identifier", file=file,
+                      prim=str(spath))
+    if variant == REST_VARIANT:
+        raise VdError(f"pose variant name {variant!r} is reserved for the base pose", file=file,
                       prim=str(spath))
     skeleton = read_skeleton(stage, spath)
     L = np.asarray(local, dtype=np.float64)

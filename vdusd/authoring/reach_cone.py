@@ -97,9 +97,9 @@ def cyclic_order(points: ArrayLike, visible: ArrayLike) -> NDArray[np.int64]:
     if np.any(denom < 1e-12):
         raise VdError("a reach cone boundary point is antipodal to the visible point")
     proj = -v + (p + v) * (2.0 / denom)[:, None]  # on the plane x·V = 1
-    e1 = np.cross(v, [1.0, 0.0, 0.0] if abs(v[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 = expmap.cross(v, [1.0, 0.0, 0.0] if abs(v[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 = _unit(e1)
-    e2 = np.cross(v, e1)
+    e2 = expmap.cross(v, e1)
     ang = np.arctan2((proj - v) @ e2, (proj - v) @ e1)
     return np.argsort(ang, kind="stable")
 
@@ -119,6 +119,9 @@ class ReachCone:
     slice_normals: Array = field(repr=False)
     boundary_normals: Array = field(repr=False)
     det: Array = field(repr=False)  # V × P_i · P_{i+1} > 0, eq. C.2
+    slice_next: Array = field(repr=False)  # S_{i+1}, rolled once
+    unit_boundary: Array = field(repr=False)  # B_i / |B_i|
+    convex: NDArray[np.bool_] = field(repr=False)  # P_{i-1} × P_i · P_{i+1} > 0
 
     @classmethod
     def create(
@@ -153,17 +156,20 @@ class ReachCone:
         if np.any(tmin > tmax) or visible_twist[0] > visible_twist[1]:
             raise VdError("reach cone twist limits need min <= max at every point")
         pn = np.roll(p, -1, axis=0)
-        s = np.cross(v, p)
-        b = np.cross(p, pn)
+        s = expmap.cross(v, p)
+        b = expmap.cross(p, pn)
         det = np.einsum("ij,ij->i", s, pn)
         if np.any(det <= 1e-12):
             bad = int(np.argmin(det))
             raise VdError(f"reach cone visible point {np.round(v, 6).tolist()} does not see edge "
                           f"{bad}-{(bad + 1) % n} (eq. C.2: V x P_i . P_i+1 must be > 0)")
-        for arr in (p, v, tmin, tmax, s, b, det):
+        sn = np.roll(s, -1, axis=0)
+        bu = _unit(b)
+        convex = np.einsum("ij,ij->i", expmap.cross(np.roll(p, 1, axis=0), p), pn) > 0
+        for arr in (p, v, tmin, tmax, s, b, det, sn, bu, convex):
             arr.setflags(write=False)
         return cls(p, v, tmin, tmax, (float(visible_twist[0]), float(visible_twist[1])),
-                   s, b, det)
+                   s, b, det, sn, bu, convex)
 
     @classmethod
     def circular(cls, axis: ArrayLike, half_angle: float, n: int = 12, *,
@@ -181,9 +187,9 @@ class ReachCone:
         toward ``axis × up``, sampled at n boundary points; constant twist limits."""
         a = _unit(axis)
         if up is None:
-            up = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+            up = expmap.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
         u = _unit(np.asarray(up, dtype=np.float64) - np.dot(up, a) * a)
-        w = np.cross(a, u)
+        w = expmap.cross(a, u)
         phi = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
         # the boundary direction at polar angle phi, angular distance r(phi) from the axis
         r = half_angle_u * half_angle_v / np.hypot(half_angle_v * np.cos(phi),
@@ -206,7 +212,7 @@ class ReachCone:
         L = np.asarray(L, dtype=np.float64)
         flat = np.atleast_2d(L)
         p = flat @ self.slice_normals.T  # (m, n)
-        pn = np.roll(p, -1, axis=1)
+        pn = flat @ self.slice_next.T
         scale = np.linalg.norm(flat, axis=1, keepdims=True) * 1e-14
         mask = (p >= -scale) & (pn < scale)
         # resolve ties from rounding: prefer the wedge whose triangle contains L
@@ -248,7 +254,7 @@ class ReachCone:
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(np.abs(den) > 1e-300, num / den, np.inf)
         X = a[:, None, :] + t[..., None] * d[:, None, :]  # (m, n, 3)
-        sn = np.roll(self.slice_normals, -1, axis=0)
+        sn = self.slice_next
         pi = np.einsum("mnk,nk->mn", X, self.slice_normals)
         pi1 = np.einsum("mnk,nk->mn", X, sn)
         tiny = 1e-12 * np.linalg.norm(X, axis=-1)
@@ -270,15 +276,15 @@ class ReachCone:
         L = np.asarray(L, dtype=np.float64)
         one = L.ndim == 1
         u = _unit(np.atleast_2d(L))
-        bn = _unit(self.boundary_normals)
+        bn = self.unit_boundary
         # foot of u on each edge's great circle
         foot = u[:, None, :] - (u @ bn.T)[..., None] * bn[None, :, :]
         foot = _unit(foot)
         p = self.points
         pn = np.roll(p, -1, axis=0)
         # on the arc P_i -> P_i+1 iff it is a nonnegative combination of the two
-        on_arc = ((np.einsum("mnk,nk->mn", np.cross(p[None], foot), bn) >= 0)
-                  & (np.einsum("mnk,nk->mn", np.cross(foot, pn[None]), bn) >= 0))
+        on_arc = ((np.einsum("mnk,nk->mn", expmap.cross(p[None], foot), bn) >= 0)
+                  & (np.einsum("mnk,nk->mn", expmap.cross(foot, pn[None]), bn) >= 0))
         cand_edge = np.where(on_arc[..., None], foot, p[None, :, :])
         cands = np.concatenate([cand_edge, np.broadcast_to(p, (u.shape[0], *p.shape))], axis=1)
         best = np.argmax(np.einsum("mck,mk->mc", cands, u), axis=1)
@@ -313,15 +319,33 @@ class ReachCone:
                 out[out_idx] = ex
         return out[0] if one else out
 
-    def twist_limits(self, L: ArrayLike) -> tuple[Array, Array]:
-        """Twist limits (min, max), radians, interpolated at directions ``L`` (m, 3) inside the
-        cone (C.4, eq. C.7): the weights of V, P_i and P_{i+1} are ``L``'s barycentric
-        coordinates in the spherical triangle (V, P_i, P_{i+1}), proportional to
-        ``B_i·L``, ``−S_{i+1}·L`` and ``S_i·L``. (The book's eq. C.7 pairs ``p_i`` with ``P_i``;
-        ``p_i = S_i·L`` vanishes on the V–P_i side, so it is the weight of ``P_{i+1}``.)
-        Directions outside are evaluated at the clamped weights (≥ 0)."""
+    def locate_one(self, L: Array) -> tuple[int, float, float, float]:
+        """:meth:`locate` for a single direction (3,), returning Python scalars (fast path)."""
+        p = self.slice_normals @ L
+        pn = self.slice_next @ L
+        scale = 1e-14 * math.sqrt(float(L @ L))
+        mask = (p >= -scale) & (pn < scale)
+        i = int(np.argmax(mask))
+        return i, float(p[i]), float(pn[i]), float(self.boundary_normals[i] @ L)
+
+    def inside_and_twist(self, L: ArrayLike, tol: float = 0.0) -> tuple[bool, float, float]:
+        """For one direction ``L`` (3,): (inside the cone, twist min, twist max at L) with a
+        single slice search — :meth:`contains` and :meth:`twist_limits` together."""
         L = np.asarray(L, dtype=np.float64)
-        i, pi, pi1, vi = self.locate(L)
+        i, pi, pi1, vi = self.locate_one(L)
+        inside = vi >= -tol * math.sqrt(float(L @ L))
+        w_next, w_this, w_v = max(pi, 0.0), max(-pi1, 0.0), max(vi, 0.0)
+        tot = w_next + w_this + w_v
+        if tot <= 0:
+            w_next = w_this = 0.0
+            w_v = tot = 1.0
+        j = (i + 1) % self.n
+        vmin, vmax = self.visible_twist
+        lo = (w_this * self.twist_min[i] + w_next * self.twist_min[j] + w_v * vmin) / tot
+        hi = (w_this * self.twist_max[i] + w_next * self.twist_max[j] + w_v * vmax) / tot
+        return bool(inside), float(lo), float(hi)
+
+    def _twist_from(self, i, pi, pi1, vi) -> tuple[Array, Array]:
         w_next = np.maximum(pi, 0.0)
         w_this = np.maximum(-pi1, 0.0)
         w_v = np.maximum(vi, 0.0)
@@ -333,6 +357,17 @@ class ReachCone:
         vmin, vmax = self.visible_twist
         lo = (w_this * self.twist_min[i] + w_next * self.twist_min[inext] + w_v * vmin) / s
         hi = (w_this * self.twist_max[i] + w_next * self.twist_max[inext] + w_v * vmax) / s
+        return lo, hi
+
+    def twist_limits(self, L: ArrayLike) -> tuple[Array, Array]:
+        """Twist limits (min, max), radians, interpolated at directions ``L`` (m, 3) inside the
+        cone (C.4, eq. C.7): the weights of V, P_i and P_{i+1} are ``L``'s barycentric
+        coordinates in the spherical triangle (V, P_i, P_{i+1}), proportional to
+        ``B_i·L``, ``−S_{i+1}·L`` and ``S_i·L``. (The book's eq. C.7 pairs ``p_i`` with ``P_i``;
+        ``p_i = S_i·L`` vanishes on the V–P_i side, so it is the weight of ``P_{i+1}``.)
+        Directions outside are evaluated at the clamped weights (≥ 0)."""
+        L = np.asarray(L, dtype=np.float64)
+        lo, hi = self._twist_from(*self.locate(L))
         if L.ndim == 1:
             return lo[0], hi[0]
         return lo, hi
@@ -394,8 +429,28 @@ class JointLimit:
         if self.kind == "hinge":
             return self.axis[:, None].copy()
         a = self.axis
-        e1 = _unit(np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0]))
-        return np.stack([e1, np.cross(a, e1)], axis=1)
+        e1 = _unit(expmap.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0]))
+        return np.stack([e1, expmap.cross(a, e1)], axis=1)
+
+    def _state(self, v: Array) -> tuple[Array, Array, float]:
+        """(quaternion, segment axis L = E(v) a, twist about a) of one exponential map, in
+        scalar arithmetic (the hot path of every IK step)."""
+        x, y, z = float(v[0]), float(v[1]), float(v[2])
+        theta = math.sqrt(x * x + y * y + z * z)
+        sh = 0.5 - theta * theta / 48.0 if theta <= expmap.SMALL_ANGLE else (
+            math.sin(0.5 * theta) / theta)
+        qx, qy, qz, qw = sh * x, sh * y, sh * z, math.cos(0.5 * theta)
+        ax, ay, az = float(self.axis[0]), float(self.axis[1]), float(self.axis[2])
+        # L = a + 2w (u × a) + 2 u × (u × a)
+        tx, ty, tz = 2 * (qy * az - qz * ay), 2 * (qz * ax - qx * az), 2 * (qx * ay - qy * ax)
+        L = np.array([ax + qw * tx + (qy * tz - qz * ty), ay + qw * ty + (qz * tx - qx * tz),
+                      az + qw * tz + (qx * ty - qy * tx)])
+        sign = -1.0 if qw < 0 else 1.0
+        proj, w = sign * (qx * ax + qy * ay + qz * az), sign * qw
+        twist = 0.0 if math.hypot(proj, w) < 1e-12 else 2.0 * math.atan2(proj, w)
+        if twist > math.pi:
+            twist -= 2 * math.pi
+        return np.array([qx, qy, qz, qw]), L, twist
 
     def enforce(self, v: ArrayLike, v_prev: ArrayLike | None = None) -> Array:
         """The exponential map ``v`` (radians, rest frame) moved into the limit: for a hinge the
@@ -411,23 +466,24 @@ class JointLimit:
             theta = (theta + math.pi) % (2 * math.pi) - math.pi if abs(theta) > math.pi else theta
             lo, hi = self.hinge_range
             return self.axis * min(max(theta, lo), hi)
-        q = expmap.expmap_to_quat(v)
-        _, twist = expmap.swing_twist(q, self.axis)
-        L = expmap.quat_rotate(q, self.axis)
+        _, L, twist = self._state(v)
         changed = False
-        if self.cone is not None and not self.cone.contains(L):
-            L0 = None
-            if v_prev is not None:
-                L0 = expmap.quat_rotate(expmap.expmap_to_quat(v_prev), self.axis)
-                if not self.cone.contains(L0):
-                    L0 = None
-            L = self.cone.clamp(L, L0)
-            changed = True
+        lo = hi = 0.0
+        if self.cone is not None:
+            inside, lo, hi = self.cone.inside_and_twist(L)
+            if not inside:
+                L0 = None
+                if v_prev is not None:
+                    L0 = expmap.quat_rotate(expmap.expmap_to_quat(v_prev), self.axis)
+                    if not self.cone.contains(L0):
+                        L0 = None
+                L = self.cone.clamp(L, L0)
+                _, lo, hi = self.cone.inside_and_twist(L)
+                changed = True
         if self.kind == "universal":
             changed = changed or abs(float(twist)) > 0.0
             twist = 0.0
         elif self.cone is not None:
-            lo, hi = self.cone.twist_limits(L)
             clipped = min(max(float(twist), float(lo)), float(hi))
             changed = changed or clipped != float(twist)
             twist = clipped
@@ -438,50 +494,71 @@ class JointLimit:
             out = out - (out @ self.axis) * self.axis
         return out
 
-    def active_normals(self, v: ArrayLike, tol: float = 1e-7) -> list[Array]:
-        """Outward normals, in exponential-map space (gradients ∂g/∂v, radians⁻¹ per radian),
-        of the limit constraints ``g(v) ≤ 0`` that are active at ``v`` (within ``tol``): the
-        hinge bound, the reach cone edges the segment axis lies on (``g = −B̂_i·L``, with
-        ``∂L/∂v`` from eq. B.6–B.8) and the twist bound (``g = ±τ``). A solver keeps its step
-        tangent to these (``n·Δv ≤ 0``)."""
+    def constraints(self, v: ArrayLike, tol: float = 1e-3) -> list[tuple[Array, float]]:
+        """The limit constraints ``g(v) ≤ 0`` within ``tol`` of being active at ``v``, each as
+        (outward normal ``∂g/∂v`` (3,) in exponential-map space, gap ``−g(v) ≥ 0``), for a
+        solver that linearises them (``n·Δv ≤ gap``): the hinge bounds (``g = θ − max`` or
+        ``min − θ``), the reach cone edge of L's slice (``g = −B̂_i·L``, with ``∂L/∂v`` from
+        eq. B.6–B.8) together with up to two further edges on each side across convex
+        vertices, and the twist bounds (``g = τ − max`` or ``min − τ``, limits interpolated at
+        L)."""
         v = np.asarray(v, dtype=np.float64)
         if not self.enabled:
             return []
         if self.kind == "hinge":
             theta = float(v @ self.axis)
             lo, hi = self.hinge_range
-            if theta >= hi - tol:
-                return [self.axis.copy()]
-            if theta <= lo + tol:
-                return [-self.axis]
-            return []
-        out: list[Array] = []
-        q = expmap.expmap_to_quat(v)
-        L = expmap.quat_rotate(q, self.axis)
+            out_h = []
+            if hi - theta <= tol:
+                out_h.append((self.axis.copy(), max(hi - theta, 0.0)))
+            if theta - lo <= tol:
+                out_h.append((-self.axis, max(theta - lo, 0.0)))
+            return out_h
+        out: list[tuple[Array, float]] = []
+        q, L, tw = self._state(v)
         if self.cone is not None:
-            dL = np.einsum("ijn,j->in", expmap.dmatrix_dexpmap(v), self.axis)  # ∂L/∂v
-            bn = _unit(self.cone.boundary_normals)
-            i = int(self.cone.locate(L)[0][0])
-            n = self.cone.n
-            for j in (i, (i - 1) % n, (i + 1) % n):
-                if float(bn[j] @ L) <= tol:
-                    out.append(-(bn[j] @ dL))
+            cone = self.cone
+            bn = cone.unit_boundary
+            i = cone.locate_one(L)[0]
+            n = cone.n
+            near = []
+            if float(bn[i] @ L) <= tol:
+                near.append(i)
+                # the next edges on either side across convex vertices, so that a step sliding
+                # along edge i stops at its vertex instead of cutting the corner (at a reflex
+                # vertex the next edge's plane passes through the inside: not a constraint)
+                for step in (-1, 1):
+                    j = i
+                    for _ in range(2):
+                        vertex = j if step < 0 else (j + 1) % n
+                        if not cone.convex[vertex]:
+                            break
+                        j = (j + step) % n
+                        near.append(j)
+            if near:
+                dL = np.einsum("ijn,j->in", expmap.dmatrix_dexpmap(v), self.axis)  # ∂L/∂v
+                out += [(-(bn[j] @ dL), max(float(bn[j] @ L), 0.0))
+                        for j in dict.fromkeys(near)]
         if self.kind == "ball" and self.cone is not None:
-            _, twist = expmap.swing_twist(q, self.axis)
-            lo, hi = self.cone.twist_limits(L)
-            qq = np.where(q[3] < 0, -q, q)
+            _, lo, hi = self.cone.inside_and_twist(L)
+            qq = q if q[3] >= 0 else -q
             s_, w_ = float(qq[:3] @ self.axis), float(qq[3])
             den = s_ * s_ + w_ * w_
-            if den > 1e-24:
+            if den > 1e-24 and (hi - tw <= tol or tw - lo <= tol):
                 dtau_dq = np.concatenate([2 * w_ / den * self.axis, [-2 * s_ / den]])
                 if q[3] < 0:
                     dtau_dq = -dtau_dq
                 grad = dtau_dq @ expmap.dquat_dexpmap(v)
-                if float(twist) >= float(hi) - tol:
-                    out.append(grad)
-                elif float(twist) <= float(lo) + tol:
-                    out.append(-grad)
+                if hi - tw <= tol:
+                    out.append((grad, max(hi - tw, 0.0)))
+                if tw - lo <= tol:
+                    out.append((-grad, max(tw - lo, 0.0)))
         return out
+
+    def active_normals(self, v: ArrayLike, tol: float = 1e-7) -> list[Array]:
+        """Outward normals (exponential-map space) of the constraints active at ``v`` within
+        ``tol`` (see :meth:`constraints`). A solver keeps its step tangent to these."""
+        return [nrm for nrm, _ in self.constraints(v, tol)]
 
     def violation(self, v: ArrayLike, tol: float = 1e-7) -> str | None:
         """None when ``v`` satisfies the limit (within ``tol`` radians), else a short reason."""
@@ -497,9 +574,7 @@ class JointLimit:
             if not (lo - tol <= theta <= hi + tol):
                 return f"hinge angle {theta:.6g} outside [{lo:.6g}, {hi:.6g}]"
             return None
-        q = expmap.expmap_to_quat(v)
-        _, twist = expmap.swing_twist(q, self.axis)
-        L = expmap.quat_rotate(q, self.axis)
+        _, L, twist = self._state(v)
         if self.cone is not None and not self.cone.contains(L, tol=tol):
             return "segment axis outside the reach cone"
         if self.kind == "universal":
@@ -720,14 +795,14 @@ def humanoid_limits(parents: ArrayLike, rest_local: ArrayLike, joints: Sequence[
             return any(k in _n for k in keys)
 
         if has("lowerarm", "forearm", "elbow"):
-            h = _unit(np.cross(a, fwd))
+            h = _unit(expmap.cross(a, fwd))
             out[path] = JointLimit.hinge(h, 0.0, deg(150))
         elif has("lowerleg", "shin", "knee", "calf"):
-            h = _unit(np.cross(a, -fwd))
+            h = _unit(expmap.cross(a, -fwd))
             out[path] = JointLimit.hinge(h, 0.0, deg(150))
         elif has("toe"):
-            lateral = _unit(np.cross(fwd, [0.0, 1.0, 0.0]) if abs(fwd[1]) < 0.9
-                            else np.cross(fwd, a))
+            lateral = _unit(expmap.cross(fwd, [0.0, 1.0, 0.0]) if abs(fwd[1]) < 0.9
+                            else expmap.cross(fwd, a))
             out[path] = JointLimit.hinge(lateral, -deg(40), deg(60))
         elif has("hand", "wrist"):
             out[path] = JointLimit.universal(a, ReachCone.elliptical(
