@@ -12,6 +12,7 @@ Targets: (a) >= 1000 frames/s, (b) <= 1.25, (c) <= 1.0.
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -32,13 +33,21 @@ DIRECTIONS = [(0, 0, -1), (0, 0, 1), (1, 0, 0), (-1, 0, 0), (0, -1, 0), (0, 1, 0
               (0.577, -0.577, -0.577), (-0.577, -0.577, 0.577)]
 
 
-def best(fn, repeat: int) -> float:
-    times = []
+def interleaved_best(fns: list, repeat: int, outputs: list | None = None) -> list[float]:
+    """Best time of each function over `repeat` rounds, run in turn (a, b, c, a, b, c, ...),
+    each after os.sync() and after deleting its previous output (untimed: freeing a 300 MB
+    file on ext4 costs 0.1-0.2 s that neither side should be charged), so no run pays for
+    another's dirty pages or deleted blocks."""
+    best = [float("inf")] * len(fns)
     for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        for k, fn in enumerate(fns):
+            if outputs and outputs[k] is not None:
+                outputs[k].unlink(missing_ok=True)
+            os.sync()
+            t = time.perf_counter()
+            fn()
+            best[k] = min(best[k], time.perf_counter() - t)
+    return best
 
 
 def main() -> None:
@@ -77,7 +86,7 @@ def main() -> None:
         for s in range(0, args.frames, 32):
             evaluator.blend_many(w[s:s + 32], out=out[s:s + 32])
 
-    t_eval = best(evaluate_all, args.repeat)
+    (t_eval,) = interleaved_best([evaluate_all], args.repeat)
     arrays = list(out)
 
     def floor() -> None:
@@ -115,9 +124,9 @@ def main() -> None:
     st.GetRootLayer().Save()
     del st
 
-    t_floor = best(floor, args.repeat)
-    t_bake = best(our_bake, args.repeat)
-    t_skel = best(skel_bake, max(1, args.repeat - 1))
+    t_floor, t_bake, t_skel = interleaved_best(
+        [floor, our_bake, skel_bake], args.repeat,
+        [tmp / "floor.usdc", tmp / "bake.usdc", tmp / "skel_baked.usdc"])
     baked = Sdf.Layer.FindOrOpen(str(tmp / "bake.usdc"))
     assert baked.GetNumTimeSamplesForPath("/Character/Body.points") == args.frames
     print(f"vdusd bake benchmark: {n} points, {len(samples)} samples in {len(DIRECTIONS)} key "

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import AXES, REPO, axis_samples, box_mesh, run_fresh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 from vdusd.authoring.layers import KeySample, ShotFiles, write_shot_layer, write_view_space
@@ -269,3 +271,14 @@ def test_sampling_order_follows_the_camera_path_time(tmp_path: Path) -> None:
             np.testing.assert_allclose(b, back[0].points, atol=1e-6)
         else:  # both frames are the same distance-only blend
             np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 3000), seed=st.integers(0, 2**31 - 1))
+def test_fast_extents_equal_numpy(n: int, seed: int) -> None:
+    from vdusd.eval.extent import chunk_bounds, points_bounds
+
+    p = np.random.default_rng(seed).normal(size=(2, n, 3)).astype(np.float32) * 10
+    expected = np.stack([np.stack([f.min(axis=0), f.max(axis=0)]) for f in p])
+    assert np.array_equal(points_bounds(p[0]), expected[0])
+    assert np.array_equal(chunk_bounds(p), expected)

@@ -24,7 +24,7 @@ from vdusd.atomic import atomic_output, check_output_path
 from vdusd.errors import VdError
 from vdusd.eval.blend import Evaluator
 from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_camera, sample_camera
-from vdusd.eval.extent import points_bounds
+from vdusd.eval.extent import chunk_bounds
 from vdusd.eval.normals import VertexNormals
 from vdusd.eval.query import ViewSpaceQuery
 from vdusd.progress import Progress
@@ -189,19 +189,26 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
         pw_spec = Sdf.AttributeSpec(spec, "vd:poseWeights", Sdf.ValueTypeNames.FloatArray)
         kw_spec.custom = pw_spec.custom = True
 
-    block = np.empty((BLEND_CHUNK, data.num_points, 3), dtype=np.float32)
+    buffer = np.empty((min(BLEND_CHUNK, len(times)), data.num_points, 3), dtype=np.float32)
+
+    def compute(start: int) -> tuple[np.ndarray, np.ndarray]:
+        """Blend frames start..start+BLEND_CHUNK as one sgemm into the reused buffer (a fresh
+        38 MB array per chunk would pay its page faults every time) and take their extents."""
+        rows = pose_w[start:start + BLEND_CHUNK]
+        block = evaluator.blend_many(rows, out=buffer[:len(rows)])
+        return block, chunk_bounds(block)
+
     with Progress(len(times), "bake", quiet=quiet) as progress:
         for i, tc in enumerate(times):
             j = i % BLEND_CHUNK
-            if j == 0:  # blend a chunk of frames as one sgemm: (c, P) @ (P, 3N)
-                rows = pose_w[i:i + BLEND_CHUNK]
-                evaluator.blend_many(rows, out=block[:len(rows)])
+            if j == 0:
+                block, bounds = compute(i)
             w = pose_w[i]
             pts = block[j]
             value_time = tc if isinstance(tc, Usd.TimeCode) and tc.IsDefault() else float(
                 tc.GetValue() if isinstance(tc, Usd.TimeCode) else tc)
             vals = [(pts_spec, Vt.Vec3fArray.FromNumpy(pts)),
-                    (ext_spec, Vt.Vec3fArray.FromNumpy(points_bounds(pts)))]
+                    (ext_spec, Vt.Vec3fArray.FromNumpy(bounds[j]))]
             if nrm_spec is not None:
                 vals.append((nrm_spec, Vt.Vec3fArray.FromNumpy(normals.compute(pts))))
             if weights:

@@ -428,5 +428,10 @@ class Evaluator:
             raise VdError(f"pose weights have shape {w.shape}, expected (F, {self.num_poses})")
         if out is None:
             out = np.empty((w.shape[0], self.num_points, 3), dtype=np.float32)
-        np.matmul(w, self._flat, out=out.reshape(w.shape[0], -1))
+        used = np.flatnonzero(w.any(axis=0))  # poses some frame of the chunk uses
+        if used.size * 4 < 3 * self.num_poses:  # gathering pays when a quarter is unused
+            np.matmul(np.ascontiguousarray(w[:, used]), self._flat[used],
+                      out=out.reshape(w.shape[0], -1))
+        else:
+            np.matmul(w, self._flat, out=out.reshape(w.shape[0], -1))
         return out
