@@ -69,9 +69,11 @@ def test_demo_key_cameras_reproduce_key_poses(demo: Path, tmp_path: Path) -> Non
         assert res.pose_weights.max() == 1.0
 
 
-def test_demo_shot_passes_omni_asset_validate(demo: Path) -> None:
+@pytest.mark.parametrize("layer", ["shot.usda", "guides.usdc"])
+def test_demo_layers_pass_omni_asset_validate(demo: Path, layer: str) -> None:
+    assert (demo / "preview" / "contact_sheet.png").is_file()
     exe = Path(sys.executable).parent / "omni_asset_validate"
-    proc = subprocess.run([str(exe), str(demo / "shot.usda")], capture_output=True, text=True,
+    proc = subprocess.run([str(exe), str(demo / layer)], capture_output=True, text=True,
                           env={"PXR_PLUGINPATH_NAME": str(REPO / "plugInfo"),
                                "PATH": "/usr/bin:/bin"}, timeout=600, check=False)
     assert_validator_clean(proc.stdout + proc.stderr)

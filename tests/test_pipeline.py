@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from conftest import REPO
+from conftest import REPO, assert_validator_clean
 from pxr import Sdf, Usd
 
 from vdusd.authoring.figure import build_figure
@@ -70,6 +70,9 @@ def test_sketch_to_bake(tmp_path: Path) -> None:
     assert abs(added["distance"] - rec["distance"]) < 1e-6  # C to the key view look-at
     final = Sdf.Layer.CreateNew(str(tmp_path / "final.usda"))
     final.subLayerPaths = ["./diag_sample.usda", "./diag_pose.usda"]
+    final.pseudoRoot.SetInfo("upAxis", "Y")
+    final.pseudoRoot.SetInfo("metersPerUnit", 1.0)
+    final.defaultPrim = "Character"
     final.Save()
     out = _cli("bake", str(tmp_path / "final.usda"), "--camera", rec["camera_prim"],
                "--frames", "1", "-o", str(tmp_path / "diag_bake.usdc"))
@@ -84,3 +87,11 @@ def test_sketch_to_bake(tmp_path: Path) -> None:
         Usd.TimeCode.Default()))
     assert len(baked) == len(fig.points)
     np.testing.assert_allclose(baked, expected, atol=1e-5)
+    # everything the pipeline wrote composes into a stage the asset validator accepts
+    final.subLayerPaths = ["./diag_bake.usdc", "./diag_sample.usda", "./diag_pose.usda"]
+    final.Save()
+    proc = subprocess.run([str(Path(sys.executable).parent / "omni_asset_validate"),
+                           str(tmp_path / "final.usda")], capture_output=True, text=True,
+                          env={"PXR_PLUGINPATH_NAME": str(REPO / "plugInfo"),
+                               "PATH": "/usr/bin:/bin"}, timeout=600, check=False)
+    assert_validator_clean(proc.stdout + proc.stderr)

@@ -58,7 +58,7 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
                frames: tuple[int, int] = (1, 120), quiet: bool = True,
                preview: bool = True) -> DemoResult:
     """Write the demo shot into folder `out` (created if missing) and bake it; with `preview`
-    also write guides.usda (the shot with usdview guides) and preview/contact_sheet.png."""
+    also write guides.usdc (the shot with usdview guides) and preview/contact_sheet.png."""
     folder = Path(out).absolute()
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -99,7 +99,7 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
         from vdusd.render.render_stage import render_frames
 
         shot = Usd.Stage.Open(str(files.shot))
-        extras["guides"] = write_guides(shot, folder / "guides.usda", camera="/ShotCamera")[0]
+        extras["guides"] = write_guides(shot, folder / "guides.usdc", camera="/ShotCamera")[0]
         step = max(1, (frames[1] - frames[0] + 1) // 12)
         summary = render_frames(shot, "/ShotCamera", folder / "preview",
                                 frames=[float(f) for f in range(frames[0], frames[1] + 1, step)],

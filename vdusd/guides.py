@@ -275,8 +275,7 @@ def _curves(stage: Usd.Stage, path: Sdf.Path, segments: list[np.ndarray], width:
     c.CreateCurveVertexCountsAttr(Vt.IntArray([len(s) for s in segments]))
     c.CreateWidthsAttr(Vt.FloatArray([float(width)]))
     c.SetWidthsInterpolation(UsdGeom.Tokens.constant)
-    c.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0) - width,
-                                                         pts.max(0) + width])))
+    c.CreateExtentAttr(UsdGeom.Boundable.ComputeExtentFromPlugins(c, Usd.TimeCode.Default()))
     if colors is not None:
         pv = c.CreateDisplayColorPrimvar(UsdGeom.Tokens.uniform)
         pv.Set(Vt.Vec3fArray.FromNumpy(np.asarray(colors, dtype=np.float32).reshape(-1, 3)))
@@ -443,12 +442,8 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
                 tip = c + scene.scale * 0.5 * scene.cam_directions[f]
                 line.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, c)),
                                                         Gf.Vec3f(*map(float, tip))]), tc)
-            lo = np.minimum(scene.cam_centres, scene.cam_centres
-                            + scene.scale * 0.5 * scene.cam_directions).min(0) - width
-            hi = np.maximum(scene.cam_centres, scene.cam_centres
-                            + scene.scale * 0.5 * scene.cam_directions).max(0) + width
-            line.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)),
-                                                    Gf.Vec3f(*map(float, hi))]))
+                line.GetExtentAttr().Set(UsdGeom.Boundable.ComputeExtentFromPlugins(line, tc),
+                                         tc)
 
     cards = 0
     if any(s for s in scene.sketches):

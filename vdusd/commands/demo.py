@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     lines += [f"  {k:10s} {v}" for k, v in written.items()]
     lines += ["Look at it:",
               f"  PXR_PLUGINPATH_NAME={vdusd.plugin_path()} usdview {f.shot}",
-              f"  ... usdview {f.folder / 'guides.usda'}   (Display > Purposes > Guide)",
+              f"  ... usdview {f.folder / 'guides.usdc'}   (Display > Purposes > Guide)",
               f"  vdusd inspect {f.shot}",
               "  (in usdview: play the timeline; switch /Character/Body's vdPose variant to see "
               "each key pose)"]

@@ -3,10 +3,11 @@ a key view (UsdGeomCamera + VdKeyView) in a new layer.
 
 The output layer holds ``<viewspace>`` (a VdViewSpace, default ``/Character/ViewSpace``),
 ``<viewspace>/KeyCameras`` (Scope), ``<viewspace>/KeyCameras/<name>`` (Camera) and
-``<viewspace>/<name>`` (VdKeyView). It has no sublayers and no ``over``s: with ``--stage``, the
-view space's ancestors are typeless ``def``s, so the layer composes over the character (put it
-above the character layer in a shot's subLayers); the character's prims keep their types and
-transforms, and the key camera's frame is the view space prim's world transform there.
+``<viewspace>/<name>`` (VdKeyView). It has no sublayers and no ``over``s: the view space's
+ancestors are typeless ``def``s, so the layer composes over the character (put it above the
+character layer in a shot's subLayers); the character's prims keep their types (a SkelRoot stays
+a SkelRoot) and transforms, and the key camera's frame is the view space prim's world transform
+there.
 """
 
 from __future__ import annotations
@@ -89,14 +90,13 @@ def run(args: argparse.Namespace) -> int:
         if target is None:
             meshes = [p for p in Usd.PrimRange(char.GetPseudoRoot()) if p.IsA(UsdGeom.Mesh)]
             target = str(meshes[0].GetPath()) if len(meshes) == 1 else None
-        if UsdGeom.StageHasAuthoredMetersPerUnit(char):
-            UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(char))
         UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(char))
+    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(char) if char is not None
+                                  else UsdGeom.LinearUnits.meters)
     for anc in reversed(vs_path.GetParentPath().GetPrefixes()):
-        if char is None:
-            UsdGeom.Xform.Define(stage, anc)
-        else:
-            stage.DefinePrim(anc)  # typeless def: the character layer gives the type
+        # typeless def, with or without --stage: the layer always composes over a character,
+        # whose layer gives the type (an Xform here would hide a SkelRoot)
+        stage.DefinePrim(anc)
     sketch = None
     if corr.image_file is not None:
         sketch = Path(os.path.relpath(corr.image_file, out.parent)).as_posix()
