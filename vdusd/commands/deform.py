@@ -65,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--propose-only", action="store_true",
                    help="with --auto-silhouette: only write the proposed pairs to --points")
     p.add_argument("-o", "--output", metavar="OUT.usda",
-                   help="output layer (default: STAGE_deform.usda beside the stage)")
+                   help="output layer (default: STAGE_deform.usdc beside the stage; .usda writes ASCII)")
     add_common(p)
     p.set_defaults(func=run)
 
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         raise VdError("sketch image does not exist", file=args.auto_silhouette)
     stage_path = Path(args.stage)
     out = Path(args.output) if args.output else stage_path.with_name(
-        f"{stage_path.stem}_deform.usda")
+        f"{stage_path.stem}_deform.usdc")
     if not args.propose_only:
         out = check_output_path(out)
         if out.suffix not in (".usda", ".usdc", ".usd"):
