@@ -65,7 +65,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--propose-only", action="store_true",
                    help="with --auto-silhouette: only write the proposed pairs to --points")
     p.add_argument("-o", "--output", metavar="OUT.usda",
-                   help="output layer (default: STAGE_deform.usdc beside the stage; .usda writes ASCII)")
+                   help="output layer (default: STAGE_deform.usdc beside the stage; a .usda "
+                   "name writes ASCII)")
     add_common(p)
     p.set_defaults(func=run)
 

@@ -38,6 +38,9 @@ def _file_of(prim: Usd.Prim, prop: str | None = None) -> str:
             if stack:
                 return stack[0].layer.identifier
     stack = prim.GetPrimStack()
+    defining = [s for s in stack if s.specifier == Sdf.SpecifierDef]
+    if defining:  # the layer that defines the prim, where its type comes from
+        return defining[0].layer.identifier
     return stack[0].layer.identifier if stack else prim.GetStage().GetRootLayer().identifier
 
 
