@@ -85,10 +85,9 @@ def write_pose_variant(
         write_variant_spec(layer, path, variant_set, name, pts, nrm)
 
 
-def write_variant_spec(layer: Sdf.Layer, path: Sdf.Path, variant_set: str, name: str,
-                       points: np.ndarray, normals: np.ndarray | None = None) -> None:
-    """Low-level: author the variant spec (points, extent, normals) into `layer` with Sdf."""
-    prim_spec = layer.GetPrimAtPath(path) or Sdf.CreatePrimInLayer(layer, path)
+def _fresh_variant(prim_spec: Sdf.PrimSpec, variant_set: str, name: str) -> Sdf.PrimSpec:
+    """The prim spec of an empty variant `name` of `variant_set` on `prim_spec` (the set is
+    created and listed when missing; an existing variant of that name is replaced)."""
     if variant_set not in prim_spec.variantSets:
         Sdf.VariantSetSpec(prim_spec, variant_set)
     names = prim_spec.variantSetNameList
@@ -97,7 +96,14 @@ def write_variant_spec(layer: Sdf.Layer, path: Sdf.Path, variant_set: str, name:
     vset = prim_spec.variantSets[variant_set]
     if name in vset.variants:
         vset.RemoveVariant(vset.variants[name])
-    vspec = Sdf.VariantSpec(vset, name).primSpec
+    return Sdf.VariantSpec(vset, name).primSpec
+
+
+def write_variant_spec(layer: Sdf.Layer, path: Sdf.Path, variant_set: str, name: str,
+                       points: np.ndarray, normals: np.ndarray | None = None) -> None:
+    """Low-level: author the variant spec (points, extent, normals) into `layer` with Sdf."""
+    prim_spec = layer.GetPrimAtPath(path) or Sdf.CreatePrimInLayer(layer, path)
+    vspec = _fresh_variant(prim_spec, variant_set, name)
     pa = Sdf.AttributeSpec(vspec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
     pa.default = Vt.Vec3fArray.FromNumpy(points)
     ea = Sdf.AttributeSpec(vspec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
@@ -178,15 +184,7 @@ def make_rest_variant(layer: Sdf.Layer, mesh_path: str | Sdf.Path,
     if spec is None:
         raise VdError("no prim spec for the mesh in this layer", file=layer.identifier,
                       prim=str(path))
-    if variant_set not in spec.variantSets:
-        Sdf.VariantSetSpec(spec, variant_set)
-    names = spec.variantSetNameList
-    if variant_set not in names.prependedItems and variant_set not in names.explicitItems:
-        names.prependedItems.append(variant_set)
-    vset = spec.variantSets[variant_set]
-    if name in vset.variants:
-        vset.RemoveVariant(vset.variants[name])
-    vspec = Sdf.VariantSpec(vset, name).primSpec
+    vspec = _fresh_variant(spec, variant_set, name)
     for attr_name in _POSED_ATTRS:
         src = spec.attributes.get(attr_name)
         if src is None:
