@@ -282,3 +282,19 @@ def test_fast_extents_equal_numpy(n: int, seed: int) -> None:
     expected = np.stack([np.stack([f.min(axis=0), f.max(axis=0)]) for f in p])
     assert np.array_equal(points_bounds(p[0]), expected[0])
     assert np.array_equal(chunk_bounds(p), expected)
+
+
+def test_outputs_get_normal_permissions(shot_dir: Path, tmp_path: Path) -> None:
+    """Atomic outputs are not left 0600 by the temporary file: umask applies to new files and an
+    existing file keeps its mode."""
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    old = os.umask(0o022)
+    try:
+        out = tmp_path / "perm.usdc"
+        bake(stage, VS, "/ShotCamera", out, frames=[1.0])
+        assert out.stat().st_mode & 0o777 == 0o644
+        out.chmod(0o640)
+        bake(stage, VS, "/ShotCamera", out, frames=[2.0])
+        assert out.stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(old)

@@ -34,8 +34,19 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
     fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    # mkstemp makes the file 0600; give the output the mode a plain open() would (or keep the
+    # mode of the file it replaces), so a shared pipeline can read it
+    try:
+        mode = out.stat().st_mode & 0o777
+    except FileNotFoundError:
+        mask = os.umask(0)
+        os.umask(mask)
+        mode = 0o666 & ~mask
+    os.chmod(tmp_path, mode)
     try:
         yield tmp_path
+        if tmp_path.exists():
+            os.chmod(tmp_path, mode)  # writers that recreate the file (Sdf CreateNew) reset it
         os.replace(tmp_path, out)
         _reload_open_layer(out)
     except BaseException:

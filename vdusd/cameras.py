@@ -344,6 +344,26 @@ def frustum_matrix(frustum: Gf.Frustum, image_size: tuple[int, int]) -> np.ndarr
     ])
 
 
+def check_usd_camera(cam: UsdGeom.Camera, time: Usd.TimeCode,
+                     image_size: tuple[int, int]) -> None:
+    """VdError (naming the layer, prim and value) unless the camera's apertures, its focal length
+    (perspective) and the image size are finite and > 0, so a projection exists."""
+    prim = cam.GetPrim()
+    file = prim.GetStage().GetRootLayer().identifier
+    values = {"horizontalAperture": cam.GetHorizontalApertureAttr().Get(time),
+              "verticalAperture": cam.GetVerticalApertureAttr().Get(time)}
+    if cam.GetProjectionAttr().Get(time) != UsdGeom.Tokens.orthographic:
+        values["focalLength"] = cam.GetFocalLengthAttr().Get(time)
+    for name, value in values.items():
+        if value is None or not np.isfinite(value) or value <= 0:
+            raise VdError(f"{name} {value!r} must be finite and > 0 (no projection exists)",
+                          file=file, prim=str(prim.GetPath()))
+    w, h = image_size
+    if not (np.isfinite(w) and np.isfinite(h) and w > 0 and h > 0):
+        raise VdError(f"image size {tuple(image_size)!r} must be positive", file=file,
+                      prim=str(prim.GetPath()))
+
+
 def camera_matrix_from_usd(
     camera: UsdGeom.Camera | Usd.Prim,
     time: Usd.TimeCode | float = Usd.TimeCode.Default(),
@@ -361,6 +381,7 @@ def camera_matrix_from_usd(
     cam = _as_camera(camera)
     if not isinstance(time, Usd.TimeCode):
         time = Usd.TimeCode(time)
+    check_usd_camera(cam, time, image_size)
     frustum = cam.GetCamera(time).frustum
     view = _gf_to_np(frustum.ComputeViewMatrix())  # world -> eye (row vectors)
     F = np.eye(4) if frame_xform is None else np.asarray(frame_xform, dtype=np.float64)
@@ -381,6 +402,7 @@ def project_with_usd_camera(
     cam = _as_camera(camera)
     if not isinstance(time, Usd.TimeCode):
         time = Usd.TimeCode(time)
+    check_usd_camera(cam, time, image_size)
     frustum = cam.GetCamera(time).frustum
     m = _gf_to_np(frustum.ComputeViewMatrix()) @ _gf_to_np(frustum.ComputeProjectionMatrix())
     X = _as_points(points_world, 3)

@@ -30,6 +30,7 @@ from vdusd.authoring.layers import (
     write_shot_layer,
     write_view_space,
 )
+from vdusd.authoring.reach_cone import humanoid_limits, write_joint_limits
 from vdusd.authoring.skeleton import pose_points
 from vdusd.errors import VdError
 from vdusd.eval.bake import BakeResult, bake
@@ -81,7 +82,10 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
                              max_key_views=3, alpha=2.0)
 
     def character(stage: Usd.Stage) -> str:
-        mesh_path, _ = write_figure(stage, fig)
+        mesh_path, skel_path = write_figure(stage, fig)
+        sk = fig.skeleton  # joint limits (reach cones) so `vdusd pose` on the demo is limited
+        write_joint_limits(stage.GetPrimAtPath(skel_path),
+                           humanoid_limits(sk.parents, sk.rest_local, sk.joints))
         return str(mesh_path)
 
     files = write_view_space(
@@ -92,8 +96,12 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
     stage = Usd.Stage.Open(str(files.shot))
     result = bake(stage, DEFAULT_VIEW_SPACE, "/ShotCamera", folder / "bake.usdc", weights=True,
                   quiet=quiet)
+    extras: dict[str, Path] = {"key poses": files.folder / "keyposes.usda"}
+    # the shot without the bake: a bake's time samples hide every pose variant, so this is
+    # where switching /Character/Body's vdPose variant shows each key pose
+    write_shot_layer(ShotFiles(files.folder, files.character, files.viewspace, files.camera,
+                               extras["key poses"]))
     write_shot_layer(files, ["./bake.usdc"])
-    extras: dict[str, Path] = {}
     if preview:
         from vdusd.guides import write_guides
         from vdusd.render.render_stage import render_frames

@@ -579,6 +579,10 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
         if binding.skeleton_path != str(spath):
             raise VdError(f"mesh is bound to {binding.skeleton_path}, not {spath}", file=file,
                           prim=mp)
+        if binding.skinning_method != "classicLinear":
+            raise VdError(f"skel:skinningMethod is {binding.skinning_method!r}; vdusd skins "
+                          "with 'classicLinear' only, so the pose variant would differ from "
+                          "UsdSkel's result", file=file, prim=mp)
         pts = _base_points(prim, variant_set)
         idx, w = binding.expanded(len(pts))
         dfm = LbsDeformer(pts, idx, w, skeleton.num_joints, binding.geom_bind,

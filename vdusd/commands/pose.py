@@ -27,8 +27,9 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from vdusd.atomic import check_output_path, export_layer
-from vdusd.cli import add_common, emit
+from vdusd.cli import add_common, emit, warn
 from vdusd.errors import VdError
+from vdusd.stage_io import open_stage
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,19 +56,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "sublayers the stage) instead of into the stage file")
     add_common(p)
     p.set_defaults(func=run)
-
-
-def _open_stage(path: str) -> Usd.Stage:
-    if not os.path.isfile(path):
-        raise VdError("no such file (expected a USD stage)", file=path)
-    try:
-        stage = Usd.Stage.Open(path)
-    except Exception as exc:  # pxr raises Tf.ErrorException
-        raise VdError(f"USD could not open it: {str(exc).splitlines()[-1].strip()}",
-                      file=path) from None
-    if stage is None:
-        raise VdError("USD could not open it", file=path)
-    return stage
 
 
 def parse_image_size(text: str) -> tuple[int, int]:
@@ -159,6 +147,54 @@ def _find_skeleton(stage: Usd.Stage, wanted: str | None, file: str) -> Usd.Prim:
     return found[0]
 
 
+def _copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
+    """Give a new pose layer the input stage's upAxis, metersPerUnit, defaultPrim, time range
+    and rates, so it opens (and validates) like the stage it sublayers."""
+    root = stage.GetRootLayer()
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
+    if stage.GetDefaultPrim():
+        layer.defaultPrim = stage.GetDefaultPrim().GetName()
+    if stage.HasAuthoredTimeCodeRange():
+        layer.startTimeCode, layer.endTimeCode = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    if root.HasTimeCodesPerSecond():
+        layer.timeCodesPerSecond = root.timeCodesPerSecond
+    if root.HasFramesPerSecond():
+        layer.framesPerSecond = root.framesPerSecond
+
+
+def _pose_warnings(stage: Usd.Stage, skeleton, skel_prim: Usd.Prim, meshes: list[str],
+                   P: np.ndarray, local: np.ndarray, targets: dict[int, list[float]],
+                   variant_set: str) -> list[str]:
+    """What would make the written pose look wrong or be hidden in a DCC."""
+    out = []
+    pos = skeleton.joint_positions(local)
+    behind = [skeleton.joints[j] for j in targets
+              if float(P[2] @ np.append(pos[j], 1.0)) <= 0 and abs(P[2, :3]).sum() > 0]
+    if behind:
+        out.append(f"joint(s) {', '.join(behind)} ended behind the camera: their pixel errors "
+                   "do not mean they line up")
+    rest, bind = skeleton.rest_world(), skeleton.bind_world
+    anim = UsdSkel.BindingAPI(skel_prim).GetAnimationSourceRel().GetForwardedTargets() \
+        if skel_prim.HasAPI(UsdSkel.BindingAPI) else []
+    if not anim and not np.allclose(rest, bind, atol=1e-6):
+        out.append("the skeleton's rest pose differs from its bind pose and no animation is "
+                   "bound: UsdSkel skins the mesh with the rest pose, so the pose variant's "
+                   "points are deformed again where they are displayed")
+    for mp in meshes:
+        attr = stage.GetPrimAtPath(mp).GetAttribute("points")
+        if attr.GetNumTimeSamples():
+            out.append(f"{mp}.points has time samples (a bake?) in the composed stage: they "
+                       "hide every pose variant while that layer is composed")
+        for spec in attr.GetPropertyStack(Usd.TimeCode.Default()):
+            if "{" not in str(spec.path) and spec.HasDefaultValue():
+                out.append(f"{mp}.points is authored outside the {variant_set!r} variant set "
+                           f"in {spec.layer.identifier}: a local opinion hides every pose "
+                           "variant (put the base pose in a 'rest' variant)")
+                break
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from vdusd.authoring.posing import bound_meshes, pose_from_targets, write_pose
     from vdusd.authoring.reach_cone import read_joint_limits
@@ -166,11 +202,16 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.cameras import camera_matrix_from_usd
 
     stage_file = str(Path(args.stage).absolute())
-    stage = _open_stage(stage_file)
+    stage = open_stage(stage_file)
     if not Sdf.Path.IsValidIdentifier(args.variant) or args.variant == "rest":
         raise VdError(f"--variant {args.variant!r} must be a valid identifier other than "
                       "'rest' (the base pose)", file=stage_file)
+    if not Sdf.Path.IsValidIdentifier(args.variant_set):
+        raise VdError(f"--variant-set {args.variant_set!r} is not a valid identifier",
+                      file=stage_file)
     out_path = check_output_path(args.output) if args.output else None
+    if out_path is not None and out_path.suffix not in (".usd", ".usda", ".usdc"):
+        raise VdError("-o must end in .usd, .usda or .usdc", file=str(out_path))
     if out_path is not None and out_path == Path(stage_file):
         raise VdError("-o names the input stage; omit -o to write into it", file=str(out_path))
     targets, size, skel_hint = load_targets(args.targets)
@@ -199,7 +240,14 @@ def run(args: argparse.Namespace) -> int:
     meshes = args.mesh if args.mesh else bound_meshes(stage, skel_path)
     if not meshes:
         raise VdError("no mesh is bound to the skeleton", file=stage_file, prim=skel_path)
+    root_only = all(skeleton.parents[j] < 0 for j in resolved)
+    if root_only:
+        raise VdError("every target is on the root joint, which IK does not move (it has no "
+                      "translation); give targets on other joints", file=args.targets)
     result = pose_from_targets(skeleton, P, resolved, limits=limits)
+    for warning in _pose_warnings(stage, skeleton, skel_prim, meshes, P, result.local,
+                                  resolved, args.variant_set):
+        warn(warning)
 
     if out_path is None:
         info = write_pose(stage, skel_path, args.variant, result.local, mesh_paths=meshes,
@@ -216,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
         rel = os.path.relpath(stage_file, out_path.parent)
         final.subLayerPaths.clear()
         final.subLayerPaths.append(Path(rel).as_posix())
+        _copy_stage_metadata(stage, final)
         written = export_layer(final, out_path, comment="vdusd pose")
     anim = str(info["animation"])
     summary = {
