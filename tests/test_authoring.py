@@ -171,8 +171,7 @@ def test_augmentation_is_one_call_and_leaves_the_rest_untouched(shot_dir: Path) 
              for k, f in (("vs", "viewspace.usda"), ("ch", "character.usdc"))}
     for key in before:
         changed = {p for p, v in before[key].items() if after[key].get(p) != v}
-        # the only prior opinion that changes is the key view's camera (now the nearest sample's)
-        assert changed <= {f"{VS}/Front.vd:camera"}, changed
+        assert changed == set(), changed  # every prior opinion is untouched
     stage = _open(shot_dir)
     q = ViewSpaceQuery(stage.GetPrimAtPath(VS))
     front = [i for i in range(len(q.data.sample_key)) if q.data.sample_key[i] == 0]

@@ -13,7 +13,7 @@ import pytest
 from conftest import AXES, REPO, axis_samples, box_mesh, run_fresh
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from vdusd.authoring.layers import KeySample, ShotFiles, write_shot_layer, write_view_space
 from vdusd.authoring.viewspace import look_at_matrix
@@ -298,3 +298,48 @@ def test_outputs_get_normal_permissions(shot_dir: Path, tmp_path: Path) -> None:
         assert out.stat().st_mode & 0o777 == 0o640
     finally:
         os.umask(old)
+
+
+def _naive_vertex_normals(points: np.ndarray, counts: np.ndarray, indices: np.ndarray
+                          ) -> np.ndarray:
+    """Area-weighted vertex normals by a plain loop over polygons (fan triangles)."""
+    out = np.zeros((len(points), 3))
+    start = 0
+    for c in counts:
+        face = indices[start:start + c]
+        for k in range(1, c - 1):
+            a, b, d = points[face[0]], points[face[k]], points[face[k + 1]]
+            n = np.cross(b - a, d - a)
+            for v in (face[0], face[k], face[k + 1]):
+                out[v] += n
+        start += c
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def test_bake_recomputes_indexed_primvars_normals(tmp_path: Path) -> None:
+    """DCC exporters write primvars:normals (often indexed); the bake rewrites it per frame and
+    blocks the indices, so the composed normals follow the baked points."""
+    mesh = box_mesh(2)
+    mesh.write_normals = False
+    files = write_view_space(tmp_path, axis_samples(mesh), mesh=mesh)
+    stage = Usd.Stage.Open(str(files.shot))
+    prim = stage.GetPrimAtPath(MESH)
+    pv = UsdGeom.PrimvarsAPI(prim).CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray,
+                                                 UsdGeom.Tokens.vertex)
+    pv.Set([(0, 1, 0)])
+    pv.SetIndices(Vt.IntArray([0] * len(mesh.points)))
+    _camera(stage, "/Cam", np.array([[3.0, 1.0, 2.0], [-2.0, 2.0, 3.0]]), np.zeros((2, 3)),
+            [1.0, 2.0])
+    out = tmp_path / "n.usdc"
+    bake(stage, VS, "/Cam", out)
+    root = Sdf.Layer.CreateAnonymous(".usda")
+    root.subLayerPaths = [str(out), str(files.shot)]
+    composed = Usd.Stage.Open(root)
+    m = UsdGeom.Mesh(composed.GetPrimAtPath(MESH))
+    got_pv = UsdGeom.PrimvarsAPI(m).GetPrimvar("normals")
+    for t in (1.0, 2.0):
+        pts = np.asarray(m.GetPointsAttr().Get(t), dtype=np.float64)
+        assert not got_pv.IsIndexed()
+        got = np.asarray(got_pv.ComputeFlattened(t))
+        want = _naive_vertex_normals(pts, mesh.face_vertex_counts, mesh.face_vertex_indices)
+        np.testing.assert_allclose(got, want, atol=1e-5)

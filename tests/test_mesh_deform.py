@@ -128,6 +128,41 @@ def test_radial_decay_localises_the_deformation(figure, lattice) -> None:
     assert np.linalg.norm(free.points - q, axis=1)[d >= r].max() > 1e-4
 
 
+@pytest.mark.parametrize("radius", [0.05, 0.08])
+def test_radial_decay_over_several_rounds_never_moves_points_beyond_r_max(
+        figure, lattice, radius) -> None:
+    # damped solves fall short of their targets, so every one of the rounds moves the mesh;
+    # the decay must stay anchored at the input points' original positions all the while
+    q = figure.points.astype(np.float64)
+    P = _camera()
+    q_true = q + _bump(q)
+    head = np.flatnonzero(q[:, 1] > 1.5)
+    idx = np.random.default_rng(12).choice(head, size=12, replace=False)
+    pairs = md.PointPairs(idx, project(P, q_true[idx]))
+    res = md.view_dependent_deform(q, lattice, P, pairs, radius=radius, damping=0.05,
+                                   iterations=5, tolerance_px=0.0)
+    assert res.iterations == 5
+    d = np.linalg.norm(q[:, None] - q[idx][None], axis=2).min(axis=1)
+    beyond = d >= radius
+    moved = np.linalg.norm(res.points - q, axis=1)
+    assert beyond.sum() > 0.5 * len(q) and moved[~beyond].max() > 1e-3
+    assert np.all(moved[beyond] == 0.0), moved[beyond].max()
+    # the weights of eq. 3.11 at the original positions
+    expected = np.zeros(len(q))
+    inside = d < radius
+    expected[inside] = (1.0 - (d[inside] / radius) ** 2) ** 2
+    np.testing.assert_allclose(res.weights, expected, atol=1e-12)
+    assert res.rms_after_px < 0.5 < res.rms_before_px
+    # an outer loop of single rounds anchored at the same origin behaves the same
+    p = q.copy()
+    for _ in range(5):
+        p = md.view_dependent_deform(p, lattice, P, pairs, radius=radius, damping=0.05,
+                                     decay_origin=q).points
+    assert np.all(p[beyond] == q[beyond])
+    with pytest.raises(VdError, match="decay origin"):
+        md.view_dependent_deform(q, lattice, P, pairs, radius=radius, decay_origin=q[:5])
+
+
 def test_bad_pairs_raise(figure, lattice) -> None:
     q = figure.points.astype(np.float64)
     P = _camera()
@@ -344,6 +379,10 @@ def test_cli_end_to_end(tmp_path, figure, capsys) -> None:
     ({"extra": ["--radius", "-1"]}, "radius"),
     ({"extra": ["--image-size", "640by480"]}, "image-size"),
     ({"variant": "bad name"}, "not a valid identifier"),
+    ({"variant": "rest"}, "'rest' (the base pose)"),
+    # the points file says 640x480: a different --image-size must not silently win
+    ({"extra": ["--image-size", "320x240"]}, "differs from the points file's image_size"),
+    ({"extra": ["--image-size", "640x481"]}, "640x480"),
     ({"out_is_input": True}, "overwrite the input"),
 ])
 def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, figure, capsys, change,
@@ -366,6 +405,55 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, figure, capsys, chan
     assert _sha(path) == before
     leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
     assert leftovers == []
+
+
+def test_deform_key_pose_refuses_rest_and_a_conflicting_image_size(tmp_path, figure) -> None:
+    path, _ = _character(tmp_path, figure)
+    stage = Usd.Stage.Open(str(path))
+    pairs = md.PointPairs([1], [[300.0, 200.0]], image_size=IMAGE)
+    with pytest.raises(VdError, match="reserved for the base pose"):
+        md.deform_key_pose(stage, "/KeyCam", "rest", pairs=pairs)
+    with pytest.raises(VdError, match="differs from the points file") as exc:
+        md.deform_key_pose(stage, "/KeyCam", "key", pairs=pairs, image_size=(1280, 720),
+                           pairs_file="pts.json")
+    assert "pts.json" in str(exc.value) and "1280x720" in str(exc.value)
+    # agreeing sizes are fine
+    d = md.deform_key_pose(stage, "/KeyCam", "key", pairs=pairs, image_size=IMAGE)
+    assert d.image_size == IMAGE
+
+
+def test_stored_lattice_is_re_embedded_at_the_rest_pose(tmp_path, figure) -> None:
+    # a lattice stored without its embedding primvars, a far-off pose variant selected: the
+    # re-embedding must use the rest points (the pose's points lie largely outside the lattice)
+    path, _ = _character(tmp_path, figure)
+    stage = Usd.Stage.Open(str(path))
+    rest = figure.points.astype(np.float64)
+    top = rest + np.array([0.0, 0.9, 0.0])
+    write_pose_variant(stage, "/Character/Body", "top", top)
+    L = lattice_for_mesh(rest, figure.triangles, figure.skeleton, target_cells=1500)
+    from vdusd.authoring.lattice import PV_BARY, PV_CELL, write_lattice
+
+    write_lattice(stage, "/Character/Body", L)
+    body = stage.GetPrimAtPath("/Character/Body")
+    for name in (PV_CELL, PV_BARY):
+        UsdGeom.PrimvarsAPI(body).GetPrimvar(name).GetAttr().Block()
+    body.GetVariantSets().GetVariantSet("vdPose").SetVariantSelection("top")
+    assert np.allclose(UsdGeom.Mesh(body).GetPointsAttr().Get(), top, atol=1e-5)
+    lat, built = md.mesh_lattice(body, md.rest_points(body, "vdPose"), figure.triangles)
+    assert not built
+    assert np.array_equal(lat.cell, L.cell)
+    np.testing.assert_allclose(lat.bary, L.bary, atol=2e-6)
+    np.testing.assert_allclose(lat.interpolate(lat.points), rest, atol=1e-5)
+    # and the deformation of the selected pose works with it
+    P = camera_matrix_from_usd(stage.GetPrimAtPath("/KeyCam"), image_size=IMAGE,
+                               frame_xform=np.array(UsdGeom.Xformable(body)
+                                                    .ComputeLocalToWorldTransform(0))
+                               .reshape(4, 4))
+    idx = np.random.default_rng(13).choice(np.flatnonzero(top[:, 1] > 2.0), 15, replace=False)
+    sketch = project(P, top[idx] + _bump(top[idx] - [0.0, 0.9, 0.0]))
+    d = md.deform_key_pose(stage, "/KeyCam", "top", pairs=md.PointPairs(idx, sketch),
+                           image_size=IMAGE)
+    assert not d.lattice_built and d.rms_after_px < 0.5 < d.rms_before_px
 
 
 def test_cli_with_a_key_view_finds_mesh_and_camera(tmp_path, figure, capsys) -> None:

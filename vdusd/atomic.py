@@ -31,7 +31,11 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside `path` with the same extension; on success rename it onto
     `path` (atomic on POSIX), on any exception delete it and leave `path` untouched."""
     out = check_output_path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent)
+    except OSError as exc:
+        raise VdError(f"cannot create a file in the output folder: {exc.strerror}",
+                      file=str(out)) from None
     os.close(fd)
     tmp_path = Path(tmp)
     # mkstemp makes the file 0600; give the output the mode a plain open() would (or keep the

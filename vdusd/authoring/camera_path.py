@@ -5,7 +5,8 @@ look-at point l, the distance d (the camera centre is l − d·v), the focal len
 time. Read from a camera, d is the distance from the camera centre to the view space's reference
 look-at point and l = C + d·v (see vdusd.eval.blend). Converted back to a camera, the camera is
 placed at l − d·v looking along v with +Y as up: a path carries no roll, so a rolled camera comes
-back unrolled (its centre, direction and focal length are reproduced).
+back unrolled (its centre, direction and focal length are reproduced); the path's sampling time
+goes to the camera's custom ``vd:samplingTime`` attribute, which the evaluator reads.
 """
 
 from __future__ import annotations
@@ -77,6 +78,8 @@ def camera_from_camera_path(stage: Usd.Stage, path: str | Sdf.Path, camera: str 
     cam.CreateVerticalApertureAttr(float(vertical_aperture))
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 1000.0))
     op = cam.MakeMatrixXform()
+    st_attr = cam.GetPrim().CreateAttribute("vd:samplingTime", Sdf.ValueTypeNames.Double,
+                                            custom=True)
     parent = cam.GetPrim().GetParent()
     cache = UsdGeom.XformCache()
     for i, t in enumerate(tlist or [None]):
@@ -89,4 +92,5 @@ def camera_from_camera_path(stage: Usd.Stage, path: str | Sdf.Path, camera: str 
         m = local_in_frame @ frame @ np.linalg.inv(par)
         op.Set(Gf.Matrix4d(m.tolist()), tc)
         cam.GetFocalLengthAttr().Set(float(s.focals[i]), tc)
+        st_attr.Set(float(s.sampling_times[i]), tc)
     return cam

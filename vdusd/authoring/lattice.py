@@ -718,11 +718,37 @@ def write_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path, lattice: Lattice,
     return tet
 
 
-def read_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path) -> Lattice | None:
+def _bind_space_rest_points(prim: Usd.Prim, variant_set: str | None) -> np.ndarray:
+    """(N, 3) float64: the mesh's base points (:func:`vdusd.authoring.posing._base_points`,
+    independent of the selected pose variant) times its geomBindTransform when authored —
+    the points a lattice built by :func:`lattice_for_mesh` embeds."""
+    from pxr import UsdSkel
+
+    from vdusd.authoring.poses import DEFAULT_VARIANT_SET
+    from vdusd.authoring.posing import _base_points
+
+    if variant_set is None:
+        attr = prim.GetAttribute("vd:poseVariantSet")
+        value = attr.Get() if attr else None
+        variant_set = str(value) if value else DEFAULT_VARIANT_SET
+    pts = _base_points(prim, variant_set)
+    gb_attr = UsdSkel.BindingAPI(prim).GetGeomBindTransformAttr()
+    gb = gb_attr.Get() if gb_attr and gb_attr.HasAuthoredValue() else None
+    if gb is not None:
+        g = np.array(gb, dtype=np.float64).reshape(4, 4)
+        pts = pts @ g[:3, :3] + g[3, :3]
+    return pts
+
+
+def read_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path, *,
+                 variant_set: str | None = None) -> Lattice | None:
     """Read the lattice of the Mesh at `mesh_path` written by :func:`write_lattice`; None when
     the mesh has no ``vd:lattice`` relationship. A TetMesh without embedding primvars on the
-    mesh is embedded with :func:`embed_points` on the mesh's current points. Raises VdError
-    (file, prim, value) on inconsistent data."""
+    mesh is embedded with :func:`embed_points` on the mesh's base (rest) points — authored
+    outside the pose variant set `variant_set` (default: the mesh's ``vd:poseVariantSet``,
+    else ``vdPose``) or in its ``rest`` variant, whatever variant is selected — in bind space
+    (times the UsdSkel geomBindTransform when one is authored), where the lattice lives.
+    Raises VdError (file, prim, value) on inconsistent data."""
     file = _file(stage)
     mp = Sdf.Path(str(mesh_path))
     prim = stage.GetPrimAtPath(mp)
@@ -783,7 +809,8 @@ def read_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path) -> Lattice | None:
             raise VdError(f"{PV_CELL} value out of range 0..{len(tets) - 1}", file=file,
                           prim=str(mp))
     else:
-        cell, bary, _inside = embed_points(points, tets, np.array(mesh_pts, dtype=np.float64))
+        cell, bary, _inside = embed_points(points, tets, _bind_space_rest_points(prim,
+                                                                                 variant_set))
     try:
         return Lattice(points, tets, bone, joints, weights, cell, bary)
     except VdError as exc:

@@ -347,11 +347,6 @@ def add_key_sample(shot: ShotAuthoring, sample: KeySample, *,
         sp = add_pose_sample(stage, kv_path, distance=sample.distance,
                              focal_length=sample.focal_length, pose=sample.pose_name,
                              sampling_time=sample.sampling_time, camera_path=cam_path)
-        kv = KeyView(stage.GetPrimAtPath(kv_path))
-        first = kv.GetPoseSamples()[0]
-        first_cam = first.GetCameraRel().GetTargets()
-        if first_cam:
-            kv.GetCameraRel().SetTargets(first_cam)
     return str(kv_path), str(sp.GetPath())
 
 

@@ -15,6 +15,9 @@ is achieved:
 With a radius r_max the effect is localised by the radial decay of eq. 3.11: a mesh point
 moves by ``w · (B ΔS)`` with ``w`` the largest decay weight over the moved input points (1 at
 a moved point, 0 beyond r_max from all of them), so points outside every radius stay put.
+Distances are measured at the positions before the first round (the input points' original
+positions), in every round: measured at the moved positions, the decay's support would creep
+outwards round after round.
 
 Frames and units: mesh points, targets, ΔS and r_max are in the frame P maps from (normally
 the mesh's local frame, see :func:`key_camera_matrix`), in its units; pixels have their origin
@@ -288,6 +291,7 @@ def view_dependent_deform(
     tolerance_px: float = 1e-3,
     clamp_weight: float = 1e6,
     damping: float = 0.0,
+    decay_origin: np.ndarray | None = None,
 ) -> DeformResult:
     """Algorithm 3.2 on the posed mesh `points` (N, 3) in P's frame.
 
@@ -301,11 +305,21 @@ def view_dependent_deform(
     vertices can satisfy), the default 1e6 makes clamps practically hard constraints (they
     move by about 1e-6 of the conflict) and the moves give way; 1 treats both alike.
     damping: λ of damped least squares in the DFFD solve
-    (:func:`vdusd.authoring.dffd.solve_dffd`; 0 = plain pseudoinverse)."""
+    (:func:`vdusd.authoring.dffd.solve_dffd`; 0 = plain pseudoinverse).
+    decay_origin: (N, 3) positions at which the radial decay is measured — its centres (the
+    moved input points) and every point's distance to them — in every iteration (default:
+    `points`, the positions before the first iteration). Measuring at fixed positions and not
+    at the moved ones of the previous iteration means that a point farther than r_max from
+    every input point never moves, however many iterations run; an outer loop that calls this
+    once per round passes the positions before its first round."""
     q0 = np.asarray(points, dtype=np.float64)
     if q0.ndim != 2 or q0.shape[1] != 3 or not np.all(np.isfinite(q0)):
         raise VdError(f"mesh points have shape {q0.shape}, expected finite (N, 3)")
     n = len(q0)
+    origin = q0 if decay_origin is None else np.asarray(decay_origin, dtype=np.float64)
+    if origin.shape != q0.shape or not np.all(np.isfinite(origin)):
+        raise VdError(f"radial decay origin has shape {origin.shape}, expected finite "
+                      f"{q0.shape}")
     B_all = lattice.barycentric_matrix() if isinstance(lattice, Lattice) else sp.csr_matrix(
         lattice)
     if B_all.shape[0] != n:
@@ -337,8 +351,9 @@ def view_dependent_deform(
         dq[m:] = q0[pairs.clamp] - q[pairs.clamp]
         solution = solve_dffd(B_in, dq, row_weights=row_w, method=method, damping=damping)  # step 3
         if r is not None:
+            # eq. 3.11 at the original positions: centres and distances do not drift
             moved = np.linalg.norm(dq[:m], axis=1) > 0
-            weights = radial_decay_weights(q, current[moved], r)
+            weights = radial_decay_weights(origin, origin[pairs.indices[moved]], r)
             weights[rows] = 1.0
         q = apply_dffd(q, B_all, solution.delta_s, weights)
         total_ds += solution.delta_s
@@ -487,16 +502,14 @@ def _points_with_selection(prim: Usd.Prim, variant_set: str, selection: str | No
 
 
 def rest_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
-    """The mesh's rest (bind) points (N, 3): its points outside every pose variant, else those
-    of its ``rest`` variant, else the composed points."""
-    from vdusd.authoring.poses import REST_VARIANT, pose_variant_names, read_pose_variants
+    """The mesh's rest (bind) points (N, 3) float64 in its local frame: its points authored
+    outside the pose variant set `variant_set`, else those of its ``rest`` variant, else the
+    composed points — whatever variant is selected (the base points `vdusd pose` skins,
+    :func:`vdusd.authoring.posing._base_points`)."""
+    from vdusd.authoring.posing import _base_points
 
-    pts = _points_with_selection(prim, variant_set, _NO_VARIANT)
-    if pts is None and REST_VARIANT in pose_variant_names(prim, variant_set):
-        pts = read_pose_variants(prim, [REST_VARIANT], variant_set)[1][0].astype(np.float64)
-    if pts is None:
-        pts = _points_with_selection(prim, variant_set, None)
-    if pts is None:
+    pts = _base_points(prim, variant_set)
+    if pts.ndim != 2 or pts.shape[0] == 0:
         raise VdError("mesh has no points", file=_stage_file(prim.GetStage()),
                       prim=str(prim.GetPath()))
     return pts
@@ -512,7 +525,7 @@ def mesh_lattice(prim: Usd.Prim, rest: np.ndarray, triangles: np.ndarray, *,
     from vdusd.authoring.skeleton import read_skin_binding
 
     stage = prim.GetStage()
-    lat = read_lattice(stage, prim.GetPath())
+    lat = read_lattice(stage, prim.GetPath(), variant_set=_variant_set_of(prim))
     if lat is not None:
         if lat.num_points != len(rest):
             raise VdError(f"the stored lattice embeds {lat.num_points} points, the mesh has "
@@ -585,7 +598,7 @@ def deform_key_pose(
     Algorithm 3.2 (default 5; without a sketch they stop once the input points are within
     1e-3 px of their sketch points, which with damping takes 2–4 rounds). Nothing is written;
     see :func:`write_key_pose_deformation`."""
-    from vdusd.authoring.poses import pose_variant_names, read_pose_variants
+    from vdusd.authoring.poses import REST_VARIANT, pose_variant_names, read_pose_variants
     from vdusd.render.raster import triangulate
 
     file = _stage_file(stage)
@@ -595,6 +608,14 @@ def deform_key_pose(
     if not Sdf.Path.IsValidIdentifier(variant):
         raise VdError(f"pose variant name {variant!r} is not a valid identifier", file=file,
                       prim=mp)
+    if variant == REST_VARIANT:
+        raise VdError(f"pose variant name {variant!r} is reserved for the base pose", file=file,
+                      prim=mp)
+    if (image_size is not None and pairs is not None and pairs.image_size is not None
+            and tuple(image_size) != tuple(pairs.image_size)):
+        raise VdError(f"image size {image_size[0]}x{image_size[1]} differs from the points "
+                      f"file's image_size {pairs.image_size[0]}x{pairs.image_size[1]}",
+                      file=pairs_file)
     mesh = UsdGeom.Mesh(prim)
     counts = mesh.GetFaceVertexCountsAttr().Get()
     indices = mesh.GetFaceVertexIndicesAttr().Get()
@@ -663,7 +684,8 @@ def deform_key_pose(
                               "outline (is the sketch seen through this camera?)",
                               file=str(sketch))
             res = view_dependent_deform(q, B_all, P, used, radius=r, method=method,
-                                        damping=damping, clamp_weight=clamp_weight)
+                                        damping=damping, clamp_weight=clamp_weight,
+                                        decay_origin=q0)
             q = res.points
     assert used is not None
     rms_before = reprojection_rms(P, q0[used.indices], used.pixels)

@@ -46,7 +46,8 @@ def unit_direction(direction: Sequence[float], *, file: str, prim: str) -> np.nd
     """`direction` as a unit float64 3-vector; VdError when zero-length or not finite."""
     v = np.asarray(direction, dtype=np.float64).reshape(-1)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise VdError(f"view direction {np.asarray(direction).tolist()} is not a finite 3-vector",
+        raise VdError(f"view direction {np.asarray(direction, dtype=float).tolist()} is not a "
+                      "finite 3-vector",
                       file=file, prim=prim)
     n = float(np.linalg.norm(v))
     if n < 1e-12:

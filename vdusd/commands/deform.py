@@ -37,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", required=True, metavar="PRIM",
                    help="key camera: a UsdGeomCamera or a VdKeyView prim path")
     p.add_argument("--variant", required=True, metavar="NAME",
-                   help="key pose variant to deform (created from the rest pose if missing)")
+                   help="key pose variant to deform (created from the rest pose if missing; "
+                   "not 'rest', the base pose)")
     p.add_argument("--points", metavar="POINTS.json",
                    help="points file pairing mesh point indices with sketch pixels (with "
                    "--auto-silhouette: written with the proposed pairs when it does not exist)")
@@ -47,7 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--auto-silhouette", metavar="SKETCH.png",
                    help="propose pairs from the sketch's outline and the mesh's silhouette")
     p.add_argument("--image-size", metavar="WxH",
-                   help="sketch size in pixels (default: key view, points file or sketch)")
+                   help="sketch size in pixels (default: key view, points file or sketch; "
+                   "must agree with each of them that gives one)")
     p.add_argument("--mesh", metavar="PRIM",
                    help="mesh to deform (default: the view space target or the only mesh)")
     p.add_argument("--iterations", type=int, metavar="N",
@@ -90,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
     )
 
     size = _image_size(args.image_size)
+    if args.variant == "rest":
+        raise VdError(f"--variant {args.variant!r} must be a valid identifier other than "
+                      "'rest' (the base pose)", file=args.stage)
     if args.radius is not None and not (args.radius > 0 and args.radius < float("inf")):
         raise VdError(f"--radius {args.radius} is not a positive number")
     if args.damping < 0 or args.damping != args.damping:

@@ -1,12 +1,13 @@
 """Bake a view-dependent animation: a camera's time samples -> a layer of blended points.
 
 The bake layer holds an ``over`` of the driven mesh with time-sampled ``points`` and ``extent``
-(and recomputed ``normals`` when the mesh has authored normals), timeCodesPerSecond /
-framesPerSecond / start and end time codes, and provenance in ``customLayerData['vdusd']``. It
-composes as the strongest sublayer over the authoring layers and changes nothing else. With
-``weights=True`` the mesh also gets ``vd:keyViewNames`` / ``vd:keyWeights`` and
-``vd:poseNames`` / ``vd:poseWeights`` (custom attributes, weights time-sampled), so a TD can see
-why a frame looks as it does. The layer is written to a temporary file and renamed into place.
+(and recomputed ``normals`` or ``primvars:normals``, whichever the mesh authors),
+timeCodesPerSecond / framesPerSecond / start and end time codes, and provenance in
+``customLayerData['vdusd']``. It composes as the strongest sublayer over the authoring layers
+and changes nothing else. With ``weights=True`` the mesh also gets ``vd:keyViewNames`` /
+``vd:keyWeights`` and ``vd:poseNames`` / ``vd:poseWeights`` (custom attributes, weights
+time-sampled), so a TD can see why a frame looks as it does. The layer is written to a
+temporary file and renamed into place.
 """
 
 from __future__ import annotations
@@ -70,6 +71,12 @@ def choose_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim,
     found = default_frames(stage, camera, frame_prim)
     if found:
         return list(found), warnings
+    samples = default_frames(stage, camera, frame_prim, clip=False)
+    if samples:
+        lo, hi = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+        warnings.append(f"the camera's time samples ({samples[0]:g}..{samples[-1]:g}) all lie "
+                        f"outside the stage's range {lo:g}:{hi:g}; baking them anyway")
+        return list(samples), warnings
     warnings.append(f"camera {camera.GetPath()} has no time samples and no --frames was given: "
                     "baking the single frame at the default time")
     return [Usd.TimeCode.Default()], warnings
@@ -109,11 +116,18 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
     if not vs_prim:
         raise VdError("no prim at the view space path (expected a VdViewSpace)",
                       file=stage.GetRootLayer().identifier, prim=str(view_space))
+    for layer in stage.GetUsedLayers():
+        if not layer.anonymous and layer.realPath and Path(layer.realPath).absolute() == out_path:
+            raise VdError("the output is a layer of the input stage (expected a new file, or a "
+                          "bake layer no other opinion comes from)", file=str(out_path))
     query = ViewSpaceQuery(vs_prim)
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
     cam = sample_camera(cam_prim, vs_prim, times)
     data = query.data
+    if data.num_key_views == 1:
+        warnings.append(f"view space {query.prim.GetPath()} has a single key view: every frame "
+                        "gets its pose (distance and focal samples still blend)")
     evaluator = Evaluator(data)
 
     dist = np.linalg.norm(data.reference_look_at - cam.centers, axis=1)
@@ -128,13 +142,7 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
     eval_seconds = _time.perf_counter() - t_eval
 
     mesh = query.mesh
-    normals_attr = mesh.GetNormalsAttr()
-    normals = None
-    if normals_attr.HasAuthoredValue():
-        normals = VertexNormals(np.asarray(mesh.GetFaceVertexCountsAttr().Get()),
-                                np.asarray(mesh.GetFaceVertexIndicesAttr().Get()),
-                                data.num_points, mesh.GetNormalsInterpolation())
-
+    normals = _normals_to_recompute(mesh, data.num_points)
     with atomic_output(out_path) as tmp:
         tmp.unlink()  # Sdf creates the file itself; the name stays reserved in this folder
         layer = Sdf.Layer.CreateNew(str(tmp))
@@ -150,9 +158,35 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
                       _time.perf_counter() - t0, eval_seconds)
 
 
+@dataclass
+class _NormalsTarget:
+    """Which normals attribute the bake rewrites, and how."""
+
+    name: str  # "normals" or "primvars:normals"
+    computer: VertexNormals
+    block_indices: bool  # an indexed primvar: its indices are blocked, values written flat
+
+
+def _normals_to_recompute(mesh: UsdGeom.Mesh, num_points: int) -> _NormalsTarget | None:
+    """The mesh's authored normals to recompute per frame: ``primvars:normals`` when authored
+    (UsdGeom prefers it over ``normals``; DCC exporters write it), else ``normals``; None when
+    neither is authored."""
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get())
+    pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
+    if pv and pv.HasAuthoredValue():
+        return _NormalsTarget("primvars:normals",
+                              VertexNormals(counts, indices, num_points, pv.GetInterpolation()),
+                              pv.IsIndexed())
+    if mesh.GetNormalsAttr().HasAuthoredValue():
+        return _NormalsTarget("normals", VertexNormals(counts, indices, num_points,
+                                                       mesh.GetNormalsInterpolation()), False)
+    return None
+
+
 def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: CameraSamples,
                 times: list, evaluator: Evaluator, pose_w: np.ndarray, key_w: np.ndarray,
-                normals: VertexNormals | None, weights: bool, quiet: bool,
+                normals: _NormalsTarget | None, weights: bool, quiet: bool,
                 out_path: Path) -> None:
     """Author the bake's metadata, mesh over and per-frame samples into `layer`."""
     data = query.data
@@ -174,8 +208,11 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
     spec.specifier = Sdf.SpecifierOver
     pts_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
     ext_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
-    nrm_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.normals,
+    nrm_spec = Sdf.AttributeSpec(spec, normals.name,
                                  Sdf.ValueTypeNames.Normal3fArray) if normals else None
+    if normals is not None and normals.block_indices:
+        idx_spec = Sdf.AttributeSpec(spec, f"{normals.name}:indices", Sdf.ValueTypeNames.IntArray)
+        idx_spec.default = Sdf.ValueBlock()
     if weights:
         kn = Sdf.AttributeSpec(spec, "vd:keyViewNames", Sdf.ValueTypeNames.TokenArray,
                                Sdf.VariabilityUniform)
@@ -210,7 +247,7 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
             vals = [(pts_spec, Vt.Vec3fArray.FromNumpy(pts)),
                     (ext_spec, Vt.Vec3fArray.FromNumpy(bounds[j]))]
             if nrm_spec is not None:
-                vals.append((nrm_spec, Vt.Vec3fArray.FromNumpy(normals.compute(pts))))
+                vals.append((nrm_spec, Vt.Vec3fArray.FromNumpy(normals.computer.compute(pts))))
             if weights:
                 vals.append((kw_spec, Vt.FloatArray.FromNumpy(key_w[i].astype(np.float32))))
                 vals.append((pw_spec, Vt.FloatArray.FromNumpy(w.astype(np.float32))))

@@ -20,6 +20,8 @@ from pxr import Sdf, Usd, UsdGeom
 from vdusd.errors import VdError
 
 SAMPLING_TIME_ATTR = "vd:samplingTime"
+MAX_FRAMES = 1_000_000
+"""More frames than this in one bake is taken for a typo (e.g. --frames 1:1e12)."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,8 @@ def parse_frames(text: str) -> list[float]:
     if not all(np.isfinite(parts)) or step <= 0 or b < a:
         raise VdError(f"--frames {text!r}: expected A <= B and STEP > 0")
     n = int(np.floor((b - a) / step + 1e-9)) + 1
+    if n > MAX_FRAMES:
+        raise VdError(f"--frames {text!r} gives {n} frames (more than {MAX_FRAMES})")
     return [a + i * step for i in range(n)]
 
 
@@ -79,11 +83,14 @@ def _xform_samples(prim: Usd.Prim) -> set[float]:
     return out
 
 
-def default_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim) -> list[float]:
+def default_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim, *,
+                   clip: bool = True) -> list[float]:
     """The union of the time samples of the camera's transform (its own xform ops and its
     ancestors'), its focal length (or a VdCameraPath's attributes), its vd:samplingTime and the
-    view space frame's transform, clipped to the stage's start/end when those are authored.
-    Empty when nothing is animated."""
+    view space frame's transform, plus every whole frame between the first and the last of them
+    (a camera keyed at frames 1 and 25 moves on every frame in between, and a bake of the keys
+    alone would make USD interpolate points linearly between two poses), clipped to the stage's
+    start/end when those are authored (and `clip`). Empty when nothing is animated."""
     times = _xform_samples(camera) | _xform_samples(frame_prim)
     if camera.IsA(UsdGeom.Camera):
         times.update(UsdGeom.Camera(camera).GetFocalLengthAttr().GetTimeSamples())
@@ -96,7 +103,13 @@ def default_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim) -> 
     if st:
         times.update(st.GetTimeSamples())
     out = sorted(times)
-    if stage.HasAuthoredTimeCodeRange():
+    if len(out) > 1:
+        whole = np.arange(np.ceil(out[0]), np.floor(out[-1]) + 1.0)
+        if len(whole) > MAX_FRAMES:
+            raise VdError(f"the camera's samples span {len(whole)} frames (more than "
+                          f"{MAX_FRAMES}); give --frames", prim=str(camera.GetPath()))
+        out = sorted(set(out) | {float(f) for f in whole})
+    if clip and stage.HasAuthoredTimeCodeRange():
         lo, hi = stage.GetStartTimeCode(), stage.GetEndTimeCode()
         out = [t for t in out if lo - 1e-9 <= t <= hi + 1e-9]
     return out
@@ -124,6 +137,9 @@ def sample_camera(camera: Usd.Prim, frame_prim: Usd.Prim, times: Iterable[float 
             v = np.asarray(camera.GetAttribute("vd:direction").Get(tc), dtype=np.float64)
             la = np.asarray(camera.GetAttribute("vd:lookAt").Get(tc), dtype=np.float64)
             d = float(camera.GetAttribute("vd:distance").Get(tc))
+            if not np.isfinite(d) or d <= 0:
+                raise VdError(f"vd:distance {d!r} at time {tc.GetValue()} must be finite and > 0",
+                              prim=str(camera.GetPath()))
             nv = np.linalg.norm(v)
             if not np.isfinite(nv) or nv < 1e-12:
                 raise VdError(f"vd:direction {v.tolist()} at time {tc.GetValue()} is not a "
@@ -134,6 +150,9 @@ def sample_camera(camera: Usd.Prim, frame_prim: Usd.Prim, times: Iterable[float 
             focals[i] = float(camera.GetAttribute("vd:focalLength").Get(tc))
         else:
             world = np.asarray(cache.GetLocalToWorldTransform(camera), dtype=np.float64)
+            if abs(np.linalg.det(frame[:3, :3])) < 1e-12:
+                raise VdError(f"the view space's world transform is singular at time "
+                              f"{tc.GetValue():g} (a zero scale?)", prim=str(frame_prim.GetPath()))
             rel = world @ np.linalg.inv(frame)
             centers[i] = rel[3, :3]
             fwd = -rel[2, :3]

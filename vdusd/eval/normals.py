@@ -23,12 +23,17 @@ def fan_triangles(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarra
 class VertexNormals:
     """Area-weighted smooth normals for a fixed topology; ``compute(points)`` per frame.
 
-    `interpolation` 'vertex' gives (N,3); 'faceVarying' gives one normal per face-vertex (the
-    vertex normal of its point), matching the mesh's authored normals layout."""
+    `interpolation` 'vertex' or 'varying' gives (N,3); 'faceVarying' gives one normal per
+    face-vertex (the vertex normal of its point); 'uniform' one per face (the area-weighted
+    normal of the polygon) — matching the layout of the mesh's authored normals."""
 
     def __init__(self, face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray,
                  num_points: int, interpolation: str = "vertex") -> None:
-        self.tris, _ = fan_triangles(face_vertex_counts, face_vertex_indices)
+        if interpolation not in ("vertex", "varying", "faceVarying", "uniform"):
+            raise ValueError(f"normals interpolation {interpolation!r} is not supported")
+        self.tris, tri_face = fan_triangles(face_vertex_counts, face_vertex_indices)
+        self.num_faces = len(np.asarray(face_vertex_counts))
+        self._tri_face = tri_face
         self.n = int(num_points)
         self.interpolation = interpolation
         self.fvi = np.asarray(face_vertex_indices, dtype=np.int64)
@@ -48,7 +53,13 @@ class VertexNormals:
         fn[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
         fn[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
         fn[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        out = np.asarray(self._incidence @ fn, dtype=np.float32)
+        if self.interpolation == "uniform":
+            out = np.empty((self.num_faces, 3), dtype=np.float32)
+            for axis in range(3):
+                out[:, axis] = np.bincount(self._tri_face, weights=fn[:, axis],
+                                           minlength=self.num_faces)
+        else:
+            out = np.asarray(self._incidence @ fn, dtype=np.float32)
         norm = np.sqrt(np.einsum("ij,ij->i", out, out))
         ok = norm > 1e-30
         out[ok] /= norm[ok, None]

@@ -83,7 +83,7 @@ class ViewSpaceQuery:
         api = ViewDependentAPI(mesh)
         self.variant_set = (api.GetPoseVariantSetAttr().Get() if api else None) \
             or DEFAULT_VARIANT_SET
-        self.settings = self._read_settings(vs, here)
+        self.settings = self._read_settings(vs)
         shared = vs.GetLookAtAttr().Get() if vs.GetLookAtAttr().HasAuthoredValue() else None
 
         directions, look_ats, key_names, key_paths, key_cameras = [], [], [], [], []
@@ -95,8 +95,8 @@ class ViewSpaceQuery:
             dv = np.asarray(d, dtype=np.float64) if d is not None else np.full(3, np.nan)
             n = float(np.linalg.norm(dv)) if np.all(np.isfinite(dv)) else float("nan")
             if not np.isfinite(n) or n < 1e-12:
-                raise VdError(f"vd:direction {list(dv)} must be a finite non-zero unit vector",
-                              **kh)
+                raise VdError(f"vd:direction {dv.tolist()} must be a finite non-zero unit "
+                              "vector", **kh)
             la_attr = kv.GetLookAtAttr()
             la = la_attr.Get() if (la_attr.HasAuthoredValue() or shared is None) else shared
             la = np.asarray(la, dtype=np.float64)
@@ -153,6 +153,13 @@ class ViewSpaceQuery:
                               file=_file_of(stage.GetPrimAtPath(info.path), "vd:pose"),
                               prim=info.path)
         names, poses = read_pose_variants(mesh, pose_names, self.variant_set)
+        bad = ~np.isfinite(poses).all(axis=(1, 2))
+        if bad.any():
+            k = int(np.argmax(bad))
+            point = int(np.argmax(~np.isfinite(poses[k]).all(axis=1)))
+            raise VdError(f"pose variant {names[k]!r} point {point} is "
+                          f"{poses[k, point].tolist()}, expected finite numbers",
+                          file=_file_of(mesh), prim=str(mesh.GetPath()))
         index = {n: i for i, n in enumerate(names)}
         la_arr = np.asarray(look_ats, dtype=np.float64)
         ref = np.asarray(shared, dtype=np.float64) if shared is not None else la_arr.mean(axis=0)
@@ -175,25 +182,32 @@ class ViewSpaceQuery:
         )
 
     @staticmethod
-    def _read_settings(vs: ViewSpace, here: dict) -> BlendSettings:
+    def _read_settings(vs: ViewSpace) -> BlendSettings:
+        prim = vs.GetPrim()
+
+        def here(name: str) -> dict[str, str]:
+            return {"file": _file_of(prim, name), "prim": str(prim.GetPath())}
+
         sel = vs.GetSelectionAttr().Get()
         met = vs.GetMetricAttr().Get()
         if sel not in SELECTIONS:
-            raise VdError(f"vd:selection {sel!r} is not one of {SELECTIONS}", **here)
+            raise VdError(f"vd:selection {sel!r} is not one of {SELECTIONS}",
+                          **here("vd:selection"))
         if met not in METRICS:
-            raise VdError(f"vd:metric {met!r} is not one of {METRICS}", **here)
+            raise VdError(f"vd:metric {met!r} is not one of {METRICS}", **here("vd:metric"))
         thr = float(vs.GetThresholdAttr().Get())
         alpha = float(vs.GetAlphaAttr().Get())
         eps = float(vs.GetEpsilonAttr().Get())
         r = int(vs.GetMaxKeyViewsAttr().Get())
         if not np.isfinite(thr) or thr <= 0:
-            raise VdError(f"vd:threshold {thr} must be finite and > 0", **here)
+            raise VdError(f"vd:threshold {thr} must be finite and > 0", **here("vd:threshold"))
         if not np.isfinite(alpha) or alpha < 1:
-            raise VdError(f"vd:alpha {alpha} must be >= 1 (book equation 3.14)", **here)
+            raise VdError(f"vd:alpha {alpha} must be >= 1 (book equation 3.14)",
+                          **here("vd:alpha"))
         if not np.isfinite(eps) or eps <= 0:
-            raise VdError(f"vd:epsilon {eps} must be finite and > 0", **here)
+            raise VdError(f"vd:epsilon {eps} must be finite and > 0", **here("vd:epsilon"))
         if r < 1:
-            raise VdError(f"vd:maxKeyViews {r} must be >= 1", **here)
+            raise VdError(f"vd:maxKeyViews {r} must be >= 1", **here("vd:maxKeyViews"))
         return BlendSettings(selection=sel, metric=met, threshold=thr, max_key_views=r,
                              alpha=alpha, epsilon=eps,
                              use_sampling_order=bool(vs.GetUseSamplingOrderAttr().Get()))
