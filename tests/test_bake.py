@@ -343,3 +343,59 @@ def test_bake_recomputes_indexed_primvars_normals(tmp_path: Path) -> None:
         got = np.asarray(got_pv.ComputeFlattened(t))
         want = _naive_vertex_normals(pts, mesh.face_vertex_counts, mesh.face_vertex_indices)
         np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_cli_refuses_to_overwrite_an_input_layer(shot_dir: Path) -> None:
+    before = (shot_dir / "camera.usdc").read_bytes()
+    proc = _cli("bake", str(shot_dir / "shot.usda"), "--camera", "/ShotCamera", "-o",
+                str(shot_dir / "camera.usdc"))
+    assert proc.returncode == 2 and "layer of the input stage" in proc.stderr
+    assert (shot_dir / "camera.usdc").read_bytes() == before
+
+
+def test_sparse_keys_bake_every_frame_between(shot_dir: Path, tmp_path: Path) -> None:
+    """A camera keyed at frames 1 and 13 moves on every frame between: all 13 are baked, and at
+    frame 7 (rotated 90 degrees, on the Right key view) the pose is that key pose exactly."""
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    xf = UsdGeom.Xform.Define(stage, "/Rig")
+    rot = xf.AddRotateYOp()
+    rot.Set(0.0, Usd.TimeCode(1))
+    rot.Set(180.0, Usd.TimeCode(13))
+    cam = UsdGeom.Camera.Define(stage, "/Rig/Cam")
+    cam.MakeMatrixXform().Set(look_at_matrix(np.array([0.0, 0.0, 4.0]), np.array([0, 0, -1.0])))
+    res = bake(stage, VS, "/Rig/Cam", tmp_path / "sparse.usdc")
+    assert list(res.frames) == [float(f) for f in range(1, 14)]
+    np.testing.assert_allclose(_baked_points(tmp_path / "sparse.usdc", 7.0),
+                               axis_samples(box_mesh())[3].points, atol=1e-5)
+
+
+def test_cli_bake_into_shot_and_json_default_time(shot_dir: Path, tmp_path: Path) -> None:
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    still = UsdGeom.Camera.Define(stage, "/Still")
+    still.MakeMatrixXform().Set(look_at_matrix(np.array([0.0, 0.0, 4.0]),
+                                               np.array([0, 0, -1.0])))
+    stage.GetRootLayer().Export(str(shot_dir / "still.usda"))
+    proc = _cli("bake", str(shot_dir / "still.usda"), "--camera", "/Still", "-o",
+                str(shot_dir / "bake.usdc"), "--into", str(shot_dir / "still.usda"), "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)  # strict JSON: no NaN for the default time
+    assert summary["first"] is None and summary["frames"] == 1
+    layer = Sdf.Layer.FindOrOpen(str(shot_dir / "still.usda"))
+    layer.Reload()
+    assert layer.subLayerPaths[0] == "./bake.usdc"
+    composed = Usd.Stage.Open(str(shot_dir / "still.usda"))
+    pts = np.asarray(UsdGeom.Mesh(composed.GetPrimAtPath(MESH)).GetPointsAttr().Get())
+    np.testing.assert_allclose(pts, axis_samples(box_mesh())[0].points, atol=1e-6)
+
+
+def test_nan_pose_variant_is_rejected(shot_dir: Path, tmp_path: Path) -> None:
+    from vdusd.authoring.poses import write_variant_spec
+
+    ch = Sdf.Layer.FindOrOpen(str(shot_dir / "character.usdc"))
+    bad = box_mesh().points.copy()
+    bad[3] = np.nan
+    write_variant_spec(ch, Sdf.Path(MESH), "vdPose", "poseTop", bad)
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    with pytest.raises(VdError, match=r"'poseTop' point 3 is \[nan, nan, nan\]"):
+        bake(stage, VS, "/ShotCamera", tmp_path / "x.usdc")
+    assert not (tmp_path / "x.usdc").exists()

@@ -319,3 +319,64 @@ def test_read_lattice_without_lattice_and_with_bad_embedding(tmp_path) -> None:
     UsdGeom.PrimvarsAPI(mesh.GetPrim()).RemovePrimvar(lat.PV_CELL)
     back = lat.read_lattice(stage, "/Arm")
     np.testing.assert_allclose(back.interpolate(back.points), pts, atol=1e-5)
+
+
+@pytest.mark.parametrize("base", ["rest_variant", "outside_variants"])
+def test_read_lattice_re_embeds_the_base_points_whatever_variant_is_selected(base) -> None:
+    from vdusd.authoring.poses import make_rest_variant, write_pose_variant
+
+    pts, _faces, L = _arm()
+    stage = Usd.Stage.CreateInMemory()
+    mesh = UsdGeom.Mesh.Define(stage, "/Arm")
+    mesh.CreatePointsAttr(pts.astype(np.float32))
+    if base == "rest_variant":
+        make_rest_variant(stage.GetRootLayer(), "/Arm")
+    # the pose lifts the arm by more than its thickness: most posed points are outside L
+    top = pts + np.array([0.0, 0.3, 0.0])
+    write_pose_variant(stage, "/Arm", "top", top)
+    lat.write_lattice(stage, "/Arm", L)
+    prim = mesh.GetPrim()
+    for name in (lat.PV_CELL, lat.PV_BARY):
+        UsdGeom.PrimvarsAPI(prim).GetPrimvar(name).GetAttr().Block()
+    prim.GetVariantSets().GetVariantSet("vdPose").SetVariantSelection("top")
+    if base == "rest_variant":  # the selected variant is what the mesh shows
+        np.testing.assert_allclose(mesh.GetPointsAttr().Get(), top, atol=1e-6)
+        _, _, inside = lat.embed_points(L.points, L.tets, top)
+        assert inside.mean() < 0.6
+    back = lat.read_lattice(stage, "/Arm")
+    assert back is not None
+    assert back.bary.min() > -1e-6  # every base point is inside its cell
+    np.testing.assert_allclose(back.interpolate(back.points), pts, atol=1e-5)
+    # the same embedding with any selection
+    prim.GetVariantSets().GetVariantSet("vdPose").ClearVariantSelection()
+    again = lat.read_lattice(stage, "/Arm")
+    np.testing.assert_allclose(again.interpolate(again.points), pts, atol=1e-5)
+
+
+def test_read_lattice_re_embeds_in_bind_space() -> None:
+    # a lattice built by lattice_for_mesh lives in bind space (points times geomBindTransform)
+    from pxr import UsdSkel
+
+    from vdusd.authoring.skeleton import SkinBinding
+
+    pts, faces, _ = _arm()
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix().T
+    G[3, :3] = [0.4, -0.2, 0.1]
+    binding = SkinBinding("/Arm", "/Skel", np.zeros((len(pts), 1), np.int32),
+                          np.ones((len(pts), 1), np.float32), "vertex", 1, G, "classicLinear")
+    L = lat.lattice_for_mesh(pts, faces, None, binding, target_cells=800)
+    bind_pts = pts @ G[:3, :3] + G[3, :3]
+    np.testing.assert_allclose(L.interpolate(L.points), bind_pts, atol=1e-5)
+    stage = Usd.Stage.CreateInMemory()
+    mesh = UsdGeom.Mesh.Define(stage, "/Arm")
+    mesh.CreatePointsAttr(pts.astype(np.float32))
+    UsdSkel.BindingAPI.Apply(mesh.GetPrim()).CreateGeomBindTransformAttr(Gf.Matrix4d(G))
+    lat.write_lattice(stage, "/Arm", L)
+    UsdGeom.PrimvarsAPI(mesh.GetPrim()).RemovePrimvar(lat.PV_CELL)
+    back = lat.read_lattice(stage, "/Arm")
+    # the bind-space points, each inside its cell (a point on a shared face may pick the
+    # other cell than the Kuhn location did)
+    assert back.bary.min() > -1e-6
+    np.testing.assert_allclose(back.interpolate(back.points), bind_pts, atol=1e-5)
+    assert np.mean(back.cell == L.cell) > 0.9

@@ -441,8 +441,7 @@ def test_stored_lattice_is_re_embedded_at_the_rest_pose(tmp_path, figure) -> Non
     assert np.allclose(UsdGeom.Mesh(body).GetPointsAttr().Get(), top, atol=1e-5)
     lat, built = md.mesh_lattice(body, md.rest_points(body, "vdPose"), figure.triangles)
     assert not built
-    assert np.array_equal(lat.cell, L.cell)
-    np.testing.assert_allclose(lat.bary, L.bary, atol=2e-6)
+    assert lat.bary.min() > -1e-6  # every rest point inside its cell
     np.testing.assert_allclose(lat.interpolate(lat.points), rest, atol=1e-5)
     # and the deformation of the selected pose works with it
     P = camera_matrix_from_usd(stage.GetPrimAtPath("/KeyCam"), image_size=IMAGE,

@@ -82,6 +82,9 @@ def test_schema_docs_defaults_and_tokens() -> None:
     proj = kv.GetSchemaAttributeSpec("vd:projection").GetInfo("allowedTokens")
     assert list(proj) == ["perspective", "affine", "weakPerspective", "scaledOrthographic",
                           "orthographic"]
+    # the whole doc reaches the registry (usdGenSchema alone keeps only the first sentence)
+    assert "'kNearest': the vd:maxKeyViews nearest key views" in \
+        vs.GetPropertyDocumentation("vd:selection")
     for t in TYPES:
         d = reg.FindConcretePrimDefinition(t)
         assert d.GetDocumentation(), t

@@ -154,6 +154,51 @@ def test_auto_silhouette_deformation_matches_a_known_bulge(tmp_path) -> None:
     assert after < 0.6
 
 
+def test_auto_silhouette_rounds_keep_the_radial_decay_at_the_original_points(
+        tmp_path, monkeypatch) -> None:
+    # every round re-proposes pairs and deforms again; points farther than r_max from all
+    # input points of all rounds (at their positions before the first round) must not move
+    from vdusd.authoring import mesh_deform as md
+
+    pts, faces = _sphere(subdiv=4)
+    path = tmp_path / "ball.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    mesh = UsdGeom.Mesh.Define(stage, "/Ball")
+    mesh.CreatePointsAttr(pts.astype(np.float32))
+    mesh.CreateFaceVertexCountsAttr(np.full(len(faces), 3, np.int32))
+    mesh.CreateFaceVertexIndicesAttr(faces.reshape(-1).astype(np.int32))
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateVerticalApertureAttr(27.0)
+    cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 5.0))
+    make_rest_variant(stage.GetRootLayer(), "/Ball")
+    stage.GetRootLayer().Save()
+    P = camera_matrix_from_usd(cam.GetPrim(), image_size=(W, H))
+    mask = sil.mesh_silhouette(pts * np.array([1.15, 1.0, 1.0]), faces, P, (W, H)).mask
+    sketch = tmp_path / "wide.png"
+    _write_png(sketch, np.where(mask, 0, 255).astype(np.uint8))
+    seen: list[np.ndarray] = []
+    real = md.view_dependent_deform
+
+    def spy(points, lattice, P_, pairs, **kw):
+        seen.append(pairs.indices.copy())
+        return real(points, lattice, P_, pairs, **kw)
+
+    monkeypatch.setattr(md, "view_dependent_deform", spy)
+    r = 0.25
+    d = md.deform_key_pose(Usd.Stage.Open(str(path)), "/Cam", "wide", sketch=sketch,
+                           radius=r, iterations=4, damping=0.05, target_cells=1500)
+    assert len(seen) == 4
+    centres = pts[np.unique(np.concatenate(seen))]
+    dist = np.linalg.norm(pts[:, None] - centres[None], axis=2).min(axis=1)
+    moved = np.linalg.norm(d.points_after - d.points_before, axis=1)
+    beyond = dist >= r
+    assert beyond.sum() > 0.2 * len(pts) and moved.max() > 0.05
+    assert np.all(moved[beyond] == 0.0), moved[beyond].max()
+    assert d.silhouette_px[1] < d.silhouette_px[0]
+
+
 def test_cli_auto_silhouette_writes_editable_points(tmp_path, capsys) -> None:
     pts, faces = _sphere(subdiv=4)
     path = tmp_path / "ball.usda"

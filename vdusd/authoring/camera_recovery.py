@@ -20,6 +20,12 @@ camera as K (fx, fy, skew, cx, cy), rotation vector and translation; the affine 
 8 free entries; weak-perspective, scaled-orthographic and orthographic cameras as axis scales
 (two, one, none), a rotation vector and the two pixel offsets.
 
+A UsdGeomCamera cannot hold skew, so for the projective model the 11-DOF refinement is followed
+by a second one of a zero-skew (10-DOF: fx, fy, cx, cy, rotation, translation) camera started
+from it; that camera is the estimate's ``P`` (what is written as the key camera and its
+vd:cameraMatrix, so the two agree), the 11-DOF camera is kept as ``P_11dof`` with its RMS
+``rms_px_11dof``.
+
 Robustness (§3.4): nearly coplanar 3D points produce a warning (the solution is then unique
 only up to a flip about the plane) and both flips are refined, the better kept; a projective
 camera that ends up with points behind it is replaced by its reflection through the points'
@@ -70,6 +76,12 @@ _ALIASES = {"perspective": "projective", "weakPerspective": "weak-perspective",
 COPLANAR_WARNING_RATIO = 0.05
 #: Below this σ3/σ1 the points are coplanar: projective and affine cameras are undetermined.
 COPLANAR_ERROR_RATIO = 1e-7
+#: A refined reprojection RMS above this fraction of the image diagonal gives a warning naming
+#: the worst points (a mis-click: rerun with RANSAC). 0.5 % is 11 px on a 1920×1080 sketch.
+RMS_WARNING_FRACTION = 0.005
+#: The zero-skew perspective camera written for the projective model (10 DOF); used by
+#: ``refine`` only, not a CLI model.
+ZERO_SKEW_PROJECTIVE = CameraModel("projective-zero-skew", "perspective", 10, 6)
 
 
 def get_model(name: str) -> CameraModel:
@@ -304,6 +316,20 @@ def _pack(P: np.ndarray, model: CameraModel, scale: float | None
           ) -> tuple[np.ndarray, object]:
     """Parameter vector of P for ``model`` and a vectorised builder params (m, p) -> P
     (m, 3, 4) whose output satisfies the model's constraints exactly."""
+    if model.name == ZERO_SKEW_PROJECTIVE.name:
+        d = cameras.decompose(P)
+        R0 = d.R
+        K = d.K
+        theta = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], 0, 0, 0, *d.t])
+
+        def build_zero_skew(th):
+            m = len(th)
+            Km = np.zeros((m, 3, 3))
+            Km[:, 0, 0], Km[:, 1, 1] = th[:, 0], th[:, 1]
+            Km[:, 0, 2], Km[:, 1, 2], Km[:, 2, 2] = th[:, 2], th[:, 3], 1.0
+            Rt = np.concatenate([_rotations(th[:, 4:7], R0), th[:, 7:10, None]], axis=2)
+            return Km @ Rt
+        return theta, build_zero_skew
     if model.name == "projective":
         d = cameras.decompose(P)
         R0 = d.R
@@ -419,13 +445,17 @@ class CameraEstimate:
 
     model:          the CameraModel used.
     P:              3×4 camera matrix after refinement (canonical scale, see
-                    vdusd.cameras.normalize_matrix).
+                    vdusd.cameras.normalize_matrix); for the projective model the zero-skew
+                    (10-DOF) camera refined from the 11-DOF one, which a UsdGeomCamera
+                    reproduces exactly (what is written).
     P_linear:       the linear estimate refinement started from.
-    residuals_px:   per-point reprojection error (n,) of every input point.
+    residuals_px:   per-point reprojection error (n,) of every input point, through P.
     inliers:        boolean mask (n,) of the points used (all unless RANSAC rejected some).
-    rms_px:         root mean square of the x and y pixel residuals over the inliers,
+    rms_px:         root mean square of the x and y pixel residuals of P over the inliers,
                     sqrt(Σ|r_i|² / 2n) (Hartley & Zisserman's convention, the one the ML floor
                     σ·sqrt(1 − k/2n) refers to; the RMS of the 2D distances is √2 larger).
+    P_11dof:        projective model only: the full 11-DOF (skewed) refined camera, else None.
+    rms_px_11dof:   its RMS over the inliers (≤ rms_px), else None.
     decomposition:  vdusd.cameras.CameraDecomposition of P.
     view_direction: unit v (eq. 3.12), camera centre -> look-at.
     center:         finite camera centre or None (affine family, centre at infinity).
@@ -451,6 +481,8 @@ class CameraEstimate:
     flipped: bool = False
     rejected: list[int] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    P_11dof: np.ndarray | None = None
+    rms_px_11dof: float | None = None
 
 
 def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
@@ -463,8 +495,9 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
                       "expected points spread over the character", file=where)
     planar = ratio < COPLANAR_WARNING_RATIO
     if ratio <= COPLANAR_ERROR_RATIO and model.name in ("projective", "affine"):
-        raise VdError(f"the 3D points are coplanar (thickness ratio {ratio:.2g}): a {model.name} "
-                      "camera is not determined; add points off the plane or use "
+        raise VdError(f"the 3D points are coplanar (thickness ratio {ratio:.2g}): "
+                      f"{_article(model.name)} {model.name} camera is not determined; add points "
+                      "off the plane or use "
                       "--model scaled-orthographic", file=where)
     if planar:
         warnings.append(f"the 3D points are nearly coplanar (thickness ratio {ratio:.3f} < "
@@ -515,6 +548,28 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
         warnings.append("the linear camera was behind the points; its reflection through their "
                         "plane was used (book 3.4)")
     return P, P_lin, flip
+
+
+def _article(word: str) -> str:
+    """'an' before a vowel, else 'a'."""
+    return "an" if word[:1].lower() in "aeiou" else "a"
+
+
+def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The zero-skew perspective camera minimising the reprojection error of (X, x), refined
+    (10 DOF) from finite camera P with its skew set to zero; that start is kept when the
+    refinement fails or puts a point behind the camera."""
+    d = cameras.decompose(P)
+    K0 = d.K.copy()
+    K0[0, 1] = 0.0
+    start = cameras.compose(K0, d.R, d.t)
+    try:
+        Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE)
+    except (ValueError, np.linalg.LinAlgError):
+        return cameras.normalize_matrix(start)
+    if not np.all(np.isfinite(Q)) or not np.all(cameras.depths(Q, X) > 0):
+        return cameras.normalize_matrix(start)
+    return cameras.normalize_matrix(Q)
 
 
 def _ransac(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
@@ -568,6 +623,7 @@ def recover_camera(
     ransac_threshold_px: float | None = None,
     seed: int = 0,
     source: str | None = None,
+    names: Sequence[str] | None = None,
 ) -> CameraEstimate:
     """Recover a camera of ``model`` from frame points (n, 3) and their pixels (n, 2).
 
@@ -576,10 +632,17 @@ def recover_camera(
     scale:                pixels per frame unit, required by the orthographic model.
     ransac:               reject mis-clicked points by RANSAC (MSAC on minimal samples),
                           threshold ``ransac_threshold_px`` (default 1% of the image diagonal,
-                          or 10 px without image size), then refit on the inliers.
+                          or 10 px without image size; must be finite and > 0), then refit
+                          on the inliers.
     source:               file name for error messages.
+    names:                point names for warnings (default "point <i>").
+
+    The projective model's P is the zero-skew camera refined from the 11-DOF one (see
+    CameraEstimate). When the image size is known and the refined RMS exceeds
+    RMS_WARNING_FRACTION of the image diagonal, a warning names the worst points.
     Raises VdError for too few points (naming the minimum), collinear or (for projective and
-    affine) coplanar points, a missing orthographic scale, or no camera in front."""
+    affine) coplanar points, a missing orthographic scale, a bad RANSAC threshold, or no
+    camera in front."""
     m = get_model(model) if isinstance(model, str) else model
     X = np.asarray(points3d, dtype=np.float64)
     x = np.asarray(pixels, dtype=np.float64)
@@ -596,6 +659,11 @@ def recover_camera(
         raise VdError(f"the orthographic camera needs its scale (pixels per unit > 0), got "
                       f"{scale!r}; set image.pixels_per_unit or use scaled-orthographic",
                       file=source)
+    if ransac_threshold_px is not None and not (
+            isinstance(ransac_threshold_px, (int, float, np.floating, np.integer))
+            and math.isfinite(float(ransac_threshold_px)) and float(ransac_threshold_px) > 0):
+        raise VdError(f"the RANSAC threshold {ransac_threshold_px!r} px must be a finite number "
+                      "> 0", file=source)
     warnings: list[str] = []
     inliers = np.ones(n, dtype=bool)
     if ransac:
@@ -619,20 +687,44 @@ def recover_camera(
             inliers = new
     P, P_lin, flipped = _fit(X[inliers], x[inliers], m, scale, warnings, source)
     P = cameras.normalize_matrix(P)
+    P11 = rms11 = None
+    if m.name == "projective":
+        P11 = P
+        rms11 = rms_px(reprojection_residuals(P11, X[inliers], x[inliers]))
+        P = _zero_skew(P11, X[inliers], x[inliers])
     res = reprojection_residuals(P, X, x)
     rms = rms_px(res[inliers])
+    if image_size is not None:
+        limit = RMS_WARNING_FRACTION * float(np.hypot(*image_size))
+        if rms > limit:
+            warnings.append(_rms_warning(rms, limit, res, inliers, names, ransac))
     dec = cameras.decompose(P)
     look, dist = cameras.look_at_point(P, X[inliers], image_size)
     return CameraEstimate(
         model=m, P=P, P_linear=P_lin, residuals_px=res, inliers=inliers, rms_px=rms,
         decomposition=dec, view_direction=dec.view_direction, center=dec.center,
         look_at=look, distance=dist, flipped=flipped,
-        rejected=[int(i) for i in np.flatnonzero(~inliers)], warnings=warnings)
+        rejected=[int(i) for i in np.flatnonzero(~inliers)], warnings=warnings,
+        P_11dof=P11, rms_px_11dof=rms11)
+
+
+def _rms_warning(rms: float, limit: float, res: np.ndarray, inliers: np.ndarray,
+                 names: Sequence[str] | None, ransac: bool, worst: int = 3) -> str:
+    """One line: the RMS is too large for a sketch; the `worst` points with their errors."""
+    idx = np.flatnonzero(inliers)
+    idx = idx[np.argsort(-res[idx], kind="stable")][:worst]
+    pts = ", ".join(f"{int(i)} ({names[i] if names is not None else f'point {int(i)}'}) "
+                    f"{float(res[i]):.1f} px" for i in idx)
+    advice = ("check these correspondences (or lower --ransac-threshold)" if ransac
+              else "a mis-clicked point? rerun with --ransac to reject it")
+    return (f"reprojection RMS {rms:.3g} px exceeds {100 * RMS_WARNING_FRACTION:g}% of the "
+            f"image diagonal ({limit:.3g} px); worst points: {pts}; {advice}")
 
 
 def ml_floor(sigma: float, model: CameraModel | str, n: int) -> float:
     """Expected RMS reprojection error of the maximum-likelihood estimate under isotropic
-    Gaussian pixel noise σ: σ·sqrt(1 − k/(2n)), k the model's degrees of freedom."""
+    Gaussian pixel noise σ: σ·sqrt(1 − k/(2n)), k the model's degrees of freedom (11 for
+    "projective", the 11-DOF camera; pass ZERO_SKEW_PROJECTIVE for the written 10-DOF one)."""
     m = get_model(model) if isinstance(model, str) else model
     return float(sigma * math.sqrt(max(0.0, 1.0 - m.dof / (2.0 * n))))
 
@@ -685,6 +777,8 @@ def write_key_view(
     d = estimate.decomposition
     info = {"model": estimate.model.name, "rmsPx": estimate.rms_px,
             "flipped": estimate.flipped}
+    if estimate.rms_px_11dof is not None:
+        info["rmsPx11Dof"] = float(estimate.rms_px_11dof)
     if estimate.distance is not None:
         info["distance"] = float(estimate.distance)
     if d.focal_px is not None:

@@ -50,7 +50,35 @@ def generate(plugin_dir: Path) -> dict[str, str]:
             for old, new in _PLACEHOLDERS.items():
                 text = text.replace(old, new)
             out[name] = text
+    out["generatedSchema.usda"] = _full_docs(out["generatedSchema.usda"],
+                                             plugin_dir / "schema.usda")
     return out
+
+
+def _full_docs(generated: str, schema: Path) -> str:
+    """usdGenSchema keeps only the first sentence of each doc (as customData userDocBrief), which
+    is all usdview and the schema registry show; put the whole doc of every class and property
+    of schema.usda there instead, whitespace folded, so TDs see what each token means."""
+    from pxr import Sdf
+
+    src = Sdf.Layer.FindOrOpen(str(schema))
+    gen = Sdf.Layer.CreateAnonymous(".usda")
+    gen.ImportFromString(generated)
+    for prim in gen.rootPrims:
+        src_prim = src.GetPrimAtPath(prim.path)
+        if src_prim is None:
+            continue
+        if src_prim.documentation:
+            data = dict(prim.customData)
+            data["userDocBrief"] = " ".join(src_prim.documentation.split())
+            prim.customData = data
+        for prop in prim.properties:
+            src_prop = src_prim.properties.get(prop.name)
+            if src_prop is not None and src_prop.documentation:
+                data = dict(prop.customData)
+                data["userDocBrief"] = " ".join(src_prop.documentation.split())
+                prop.customData = data
+    return gen.ExportToString()
 
 
 def check(plugin_dir: Path) -> list[str]:
