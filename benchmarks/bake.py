@@ -12,7 +12,9 @@ Targets: (a) >= 1000 frames/s, (b) <= 1.25, (c) <= 1.0.
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -66,6 +68,7 @@ def main() -> None:
                          key_view=f"K{k}" if s == 0 else None)
                for k, d in enumerate(DIRECTIONS) for s in range(2)]
     tmp = Path(tempfile.mkdtemp(prefix="vdusd-bench-"))
+    atexit.register(shutil.rmtree, tmp, True)
     mesh = MeshData(fig.points, fig.face_vertex_counts, fig.face_vertex_indices,
                     write_normals=False)
     f0, f1 = 1, args.frames

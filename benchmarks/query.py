@@ -10,6 +10,8 @@ pose) and with the floor of reading the same 32 arrays from a plain crate layer 
 from __future__ import annotations
 
 import argparse
+import atexit
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -51,6 +53,7 @@ def main() -> None:
         samples.append(KeySample(f"pose{i}", base + np.float32(0.01 * i), d, 4.0,
                                  key_view=f"K{i}"))
     tmp = Path(tempfile.mkdtemp(prefix="vdusd-query-"))
+    atexit.register(shutil.rmtree, tmp, True)
     files = write_view_space(tmp, samples, mesh=mesh)
     stage = Usd.Stage.Open(str(files.shot))
     vs = stage.GetPrimAtPath("/Character/ViewSpace")

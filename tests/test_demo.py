@@ -57,15 +57,23 @@ print(len(a), float(np.abs(a - b).max()))
 
 
 def test_demo_key_cameras_reproduce_key_poses(demo: Path, tmp_path: Path) -> None:
+    """Ground truth independent of the stage: the figure skinned into each demo key pose."""
+    from vdusd.authoring.figure import build_figure, demo_key_poses
+    from vdusd.authoring.skeleton import pose_points
+
+    fig = build_figure("default")
+    local = demo_key_poses(fig.skeleton)
+    truth = {name: pose_points(fig.skeleton, fig.points, fig.joint_indices, fig.joint_weights,
+                               m) for name, m in local.items()}
     stage = Usd.Stage.Open(str(demo / "shot.usda"))
     q = ViewSpaceQuery(stage.GetPrimAtPath(VS))
+    assert sorted(info.pose for info in q.samples) == sorted(truth)
     for info in q.samples:
         res = bake(stage, VS, info.camera, tmp_path / "k.usda", frames=[1.0])
         layer = Sdf.Layer.FindOrOpen(str(tmp_path / "k.usda"))
         layer.Reload()
         pts = np.asarray(layer.QueryTimeSample(Sdf.Path("/Character/Body.points"), 1.0))
-        expected = q.data.poses[q.data.pose_names.index(info.pose)]
-        np.testing.assert_allclose(pts, expected, atol=1e-6, err_msg=info.path)
+        np.testing.assert_allclose(pts, truth[info.pose], atol=1e-5, err_msg=info.path)
         assert res.pose_weights.max() == 1.0
 
 

@@ -175,8 +175,10 @@ def test_auto_silhouette_rounds_keep_the_radial_decay_at_the_original_points(
     make_rest_variant(stage.GetRootLayer(), "/Ball")
     stage.GetRootLayer().Save()
     P = camera_matrix_from_usd(cam.GetPrim(), image_size=(W, H))
-    mask = sil.mesh_silhouette(pts * np.array([1.15, 1.0, 1.0]), faces, P, (W, H)).mask
-    sketch = tmp_path / "wide.png"
+    # a narrower ball: the moved points (and, measured at moved positions, the decay's
+    # centres) come closer to the points just beyond r_max
+    mask = sil.mesh_silhouette(pts * np.array([0.85, 1.0, 1.0]), faces, P, (W, H)).mask
+    sketch = tmp_path / "narrow.png"
     _write_png(sketch, np.where(mask, 0, 255).astype(np.uint8))
     seen: list[np.ndarray] = []
     real = md.view_dependent_deform
@@ -187,7 +189,7 @@ def test_auto_silhouette_rounds_keep_the_radial_decay_at_the_original_points(
 
     monkeypatch.setattr(md, "view_dependent_deform", spy)
     r = 0.25
-    d = md.deform_key_pose(Usd.Stage.Open(str(path)), "/Cam", "wide", sketch=sketch,
+    d = md.deform_key_pose(Usd.Stage.Open(str(path)), "/Cam", "narrow", sketch=sketch,
                            radius=r, iterations=4, damping=0.05, target_cells=1500)
     assert len(seen) == 4
     centres = pts[np.unique(np.concatenate(seen))]

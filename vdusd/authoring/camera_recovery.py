@@ -79,6 +79,9 @@ COPLANAR_ERROR_RATIO = 1e-7
 #: A refined reprojection RMS above this fraction of the image diagonal gives a warning naming
 #: the worst points (a mis-click: rerun with RANSAC). 0.5 % is 11 px on a 1920×1080 sketch.
 RMS_WARNING_FRACTION = 0.005
+#: So does a single point whose reprojection error exceeds this fraction of the diagonal
+#: (2 %, 44 px on 1920×1080): one mis-click among many points raises the RMS only a little.
+POINT_WARNING_FRACTION = 0.02
 #: The zero-skew perspective camera written for the projective model (10 DOF); used by
 #: ``refine`` only, not a CLI model.
 ZERO_SKEW_PROJECTIVE = CameraModel("projective-zero-skew", "perspective", 10, 6)
@@ -695,9 +698,10 @@ def recover_camera(
     res = reprojection_residuals(P, X, x)
     rms = rms_px(res[inliers])
     if image_size is not None:
-        limit = RMS_WARNING_FRACTION * float(np.hypot(*image_size))
-        if rms > limit:
-            warnings.append(_rms_warning(rms, limit, res, inliers, names, ransac))
+        diag = float(np.hypot(*image_size))
+        if rms > RMS_WARNING_FRACTION * diag or \
+                float(res[inliers].max()) > POINT_WARNING_FRACTION * diag:
+            warnings.append(_rms_warning(rms, diag, res, inliers, names, ransac))
     dec = cameras.decompose(P)
     look, dist = cameras.look_at_point(P, X[inliers], image_size)
     return CameraEstimate(
@@ -708,17 +712,20 @@ def recover_camera(
         P_11dof=P11, rms_px_11dof=rms11)
 
 
-def _rms_warning(rms: float, limit: float, res: np.ndarray, inliers: np.ndarray,
+def _rms_warning(rms: float, diag: float, res: np.ndarray, inliers: np.ndarray,
                  names: Sequence[str] | None, ransac: bool, worst: int = 3) -> str:
-    """One line: the RMS is too large for a sketch; the `worst` points with their errors."""
+    """One line: the fit is too poor for a sketch (RMS or one point above the documented
+    fractions of the image diagonal `diag`); the `worst` points with their errors."""
     idx = np.flatnonzero(inliers)
     idx = idx[np.argsort(-res[idx], kind="stable")][:worst]
     pts = ", ".join(f"{int(i)} ({names[i] if names is not None else f'point {int(i)}'}) "
                     f"{float(res[i]):.1f} px" for i in idx)
     advice = ("check these correspondences (or lower --ransac-threshold)" if ransac
               else "a mis-clicked point? rerun with --ransac to reject it")
-    return (f"reprojection RMS {rms:.3g} px exceeds {100 * RMS_WARNING_FRACTION:g}% of the "
-            f"image diagonal ({limit:.3g} px); worst points: {pts}; {advice}")
+    return (f"poor fit: reprojection RMS {rms:.3g} px (warning above "
+            f"{100 * RMS_WARNING_FRACTION:g}% of the image diagonal, "
+            f"{RMS_WARNING_FRACTION * diag:.3g} px, or one point above {100 * POINT_WARNING_FRACTION:g}%, "
+            f"{POINT_WARNING_FRACTION * diag:.3g} px); worst points: {pts}; {advice}")
 
 
 def ml_floor(sigma: float, model: CameraModel | str, n: int) -> float:

@@ -6,6 +6,7 @@ import argparse
 
 import vdusd
 from vdusd.cli import add_common, emit
+from vdusd.errors import VdError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,7 +23,9 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.demo import build_demo
 
     res = int(args.points) if str(args.points).isdigit() else args.points
-    demo = build_demo(args.out, resolution=res, frames=(1, max(int(args.frames), 2)),
+    if args.frames < 2:
+        raise VdError(f"--frames {args.frames} must be at least 2")
+    demo = build_demo(args.out, resolution=res, frames=(1, int(args.frames)),
                       quiet=args.quiet or args.json)
     f, b = demo.files, demo.bake
     written = {"shot": f.shot, "character": f.character, "viewspace": f.viewspace,
@@ -37,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
               f"  PXR_PLUGINPATH_NAME={vdusd.plugin_path()} usdview {f.shot}",
               f"  ... usdview {f.folder / 'guides.usdc'}   (Display > Purposes > Guide)",
               f"  vdusd inspect {f.shot}",
-              "  (in usdview: play the timeline; switch /Character/Body's vdPose variant to see "
-              "each key pose)"]
+              f"  ... usdview {f.folder / 'keyposes.usda'}   (no bake: switch /Character/Body's "
+              "vdPose variant to see each key pose)"]
     emit(args, summary, lines)
     return 0
