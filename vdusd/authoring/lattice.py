@@ -234,7 +234,10 @@ class Lattice:
     def skin(self, skin_transforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lattice skinning (§3.5.1): (posed lattice vertices (V, 3), posed mesh points (N, 3))
         for UsdSkel skinning transforms (J, 4, 4) (``inverse(bind_world) @ world``, row-vector
-        matrices) in the order of `joints`. Both float64, skeleton space."""
+        matrices) in the order of `joints`. Both float64, skeleton space. An approximation of
+        the mesh's own LBS (a vertex blends its incident cells' bones, not the skin weights),
+        and parts whose cells share vertices move each other; docs/deformation.md gives the
+        measured error."""
         if not self.joints:
             raise VdError("lattice has no bones (it was built without a skeleton)")
         s = skin_lattice_vertices(self.points, self._weights, skin_transforms)
@@ -719,19 +722,18 @@ def write_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path, lattice: Lattice,
 
 
 def _bind_space_rest_points(prim: Usd.Prim, variant_set: str | None) -> np.ndarray:
-    """(N, 3) float64: the mesh's base points (:func:`vdusd.authoring.posing._base_points`,
+    """(N, 3) float64: the mesh's base points (:func:`vdusd.authoring.poses.base_points`,
     independent of the selected pose variant) times its geomBindTransform when authored —
     the points a lattice built by :func:`lattice_for_mesh` embeds."""
     from pxr import UsdSkel
 
-    from vdusd.authoring.poses import DEFAULT_VARIANT_SET
-    from vdusd.authoring.posing import _base_points
+    from vdusd.authoring.poses import DEFAULT_VARIANT_SET, base_points
 
     if variant_set is None:
         attr = prim.GetAttribute("vd:poseVariantSet")
         value = attr.Get() if attr else None
         variant_set = str(value) if value else DEFAULT_VARIANT_SET
-    pts = _base_points(prim, variant_set)
+    pts = base_points(prim, variant_set)
     gb_attr = UsdSkel.BindingAPI(prim).GetGeomBindTransformAttr()
     gb = gb_attr.Get() if gb_attr and gb_attr.HasAuthoredValue() else None
     if gb is not None:

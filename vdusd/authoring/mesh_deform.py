@@ -505,10 +505,10 @@ def rest_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
     """The mesh's rest (bind) points (N, 3) float64 in its local frame: its points authored
     outside the pose variant set `variant_set`, else those of its ``rest`` variant, else the
     composed points — whatever variant is selected (the base points `vdusd pose` skins,
-    :func:`vdusd.authoring.posing._base_points`)."""
-    from vdusd.authoring.posing import _base_points
+    :func:`vdusd.authoring.poses.base_points`)."""
+    from vdusd.authoring.poses import base_points
 
-    pts = _base_points(prim, variant_set)
+    pts = base_points(prim, variant_set)
     if pts.ndim != 2 or pts.shape[0] == 0:
         raise VdError("mesh has no points", file=_stage_file(prim.GetStage()),
                       prim=str(prim.GetPath()))
@@ -596,7 +596,9 @@ def deform_key_pose(
     and/or pairs proposed from the `sketch` image's outline (re-proposed from the new
     silhouette in every round; manual pairs and clamps win). `iterations`: rounds of
     Algorithm 3.2 (default 5; without a sketch they stop once the input points are within
-    1e-3 px of their sketch points, which with damping takes 2–4 rounds). Nothing is written;
+    1e-3 px of their sketch points, which with damping takes 2–4 rounds). `image_size`, when
+    given, must equal the points file's ``image_size`` (and the sketch's and key view's sizes)
+    when those are known; the variant may not be ``rest`` (the base pose). Nothing is written;
     see :func:`write_key_pose_deformation`."""
     from vdusd.authoring.poses import REST_VARIANT, pose_variant_names, read_pose_variants
     from vdusd.render.raster import triangulate

@@ -198,3 +198,45 @@ def make_rest_variant(layer: Sdf.Layer, mesh_path: str | Sdf.Path,
         # keep the property on the prim (type, interpolation) but move its value into the variant
         src.ClearDefaultValue()
     spec.variantSelections[variant_set] = name
+
+
+def _base_value(prim: Usd.Prim, variant_set: str, name: str):
+    """The mesh's own (unposed) value of attribute ``name``: the strongest default authored
+    outside the pose variant set, or else in its ``rest`` variant (where
+    :func:`vdusd.authoring.poses.make_rest_variant` moves the base pose) — read from the
+    variant specs directly, so the current selection does not matter. None when neither
+    exists."""
+    rest = None
+    for spec in prim.GetPrimStack():
+        path = spec.path
+        if path.ContainsPrimVariantSelection():
+            vs = path.GetVariantSelection()
+            if vs and vs[0] == variant_set:
+                continue  # a selected pose variant (or rest, found below): not the base
+        attr = spec.attributes.get(name)
+        if attr is not None and attr.default is not None:
+            return attr.default
+        if rest is None and variant_set in spec.variantSets:
+            variants = spec.variantSets[variant_set].variants
+            if REST_VARIANT in variants:
+                rattr = variants[REST_VARIANT].primSpec.attributes.get(name)
+                if rattr is not None and rattr.default is not None:
+                    rest = rattr.default
+    return rest
+
+
+def base_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
+    """The mesh's base points (see :func:`_base_value`), float64 (N, 3)."""
+    value = _base_value(prim, variant_set, UsdGeom.Tokens.points)
+    if value is None:
+        value = UsdGeom.Mesh(prim).GetPointsAttr().Get()
+    if value is None:
+        raise VdError("mesh has no points", file=prim.GetStage().GetRootLayer().identifier,
+                      prim=str(prim.GetPath()))
+    return np.asarray(value, dtype=np.float64)
+
+
+def base_normals(prim: Usd.Prim, variant_set: str) -> np.ndarray | None:
+    """The mesh's base normals (see :func:`_base_value`), float64, or None when not authored."""
+    value = _base_value(prim, variant_set, UsdGeom.Tokens.normals)
+    return None if value is None else np.asarray(value, dtype=np.float64)

@@ -72,7 +72,13 @@ from vdusd.authoring.ik import (
     params_from_local,
     solve_ik,
 )
-from vdusd.authoring.poses import DEFAULT_VARIANT_SET, REST_VARIANT, write_pose_variant
+from vdusd.authoring.poses import (
+    DEFAULT_VARIANT_SET,
+    REST_VARIANT,
+    base_normals,
+    base_points,
+    write_pose_variant,
+)
 from vdusd.authoring.reach_cone import JointLimit
 from vdusd.authoring.skeleton import (
     LbsDeformer,
@@ -492,47 +498,6 @@ def bound_meshes(stage: Usd.Stage, skeleton_path: str | Sdf.Path) -> list[str]:
     return out
 
 
-def _base_value(prim: Usd.Prim, variant_set: str, name: str):
-    """The mesh's own (unposed) value of attribute ``name``: the strongest default authored
-    outside the pose variant set, or else in its ``rest`` variant (where
-    :func:`vdusd.authoring.poses.make_rest_variant` moves the base pose) — read from the
-    variant specs directly, so the current selection does not matter. None when neither
-    exists."""
-    rest = None
-    for spec in prim.GetPrimStack():
-        path = spec.path
-        if path.ContainsPrimVariantSelection():
-            vs = path.GetVariantSelection()
-            if vs and vs[0] == variant_set:
-                continue  # a selected pose variant (or rest, found below): not the base
-        attr = spec.attributes.get(name)
-        if attr is not None and attr.default is not None:
-            return attr.default
-        if rest is None and variant_set in spec.variantSets:
-            variants = spec.variantSets[variant_set].variants
-            if REST_VARIANT in variants:
-                rattr = variants[REST_VARIANT].primSpec.attributes.get(name)
-                if rattr is not None and rattr.default is not None:
-                    rest = rattr.default
-    return rest
-
-
-def _base_points(prim: Usd.Prim, variant_set: str) -> Array:
-    """The mesh's base points (see :func:`_base_value`), float64 (N, 3)."""
-    value = _base_value(prim, variant_set, UsdGeom.Tokens.points)
-    if value is None:
-        value = UsdGeom.Mesh(prim).GetPointsAttr().Get()
-    if value is None:
-        raise VdError("mesh has no points", file=prim.GetStage().GetRootLayer().identifier,
-                      prim=str(prim.GetPath()))
-    return np.asarray(value, dtype=np.float64)
-
-
-def _base_normals(prim: Usd.Prim, variant_set: str) -> Array | None:
-    value = _base_value(prim, variant_set, UsdGeom.Tokens.normals)
-    return None if value is None else np.asarray(value, dtype=np.float64)
-
-
 def _gf(m) -> Array:
     return np.array(m, dtype=np.float64).reshape(4, 4)
 
@@ -583,7 +548,7 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
             raise VdError(f"skel:skinningMethod is {binding.skinning_method!r}; vdusd skins "
                           "with 'classicLinear' only, so the pose variant would differ from "
                           "UsdSkel's result", file=file, prim=mp)
-        pts = _base_points(prim, variant_set)
+        pts = base_points(prim, variant_set)
         idx, w = binding.expanded(len(pts))
         dfm = LbsDeformer(pts, idx, w, skeleton.num_joints, binding.geom_bind,
                           dtype=np.float64)
@@ -592,7 +557,7 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
         to_mesh = skel_world @ np.linalg.inv(_gf(cache.GetLocalToWorldTransform(prim)))
         posed_local = posed @ to_mesh[:3, :3] + to_mesh[3, :3]
         normals = None
-        base_n = _base_normals(prim, variant_set)
+        base_n = base_normals(prim, variant_set)
         if base_n is not None and len(base_n) == len(pts):
             g = np.linalg.inv(binding.geom_bind[:3, :3]).T
             nrm = dfm.deform_normals(skin, base_n @ g)
