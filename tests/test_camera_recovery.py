@@ -56,8 +56,9 @@ def _skeleton_points() -> tuple[np.ndarray, np.ndarray]:
     return X, bone
 
 
-def _camera(rng, model: str, X: np.ndarray) -> np.ndarray:
-    """A random camera of `model` framing the points X on the W x H image."""
+def _camera(rng, model: str, X: np.ndarray, skew: float = 0.0) -> np.ndarray:
+    """A random camera of `model` framing the points X on the W x H image (projective: with
+    the given skew, zero by default -- the camera a UsdGeomCamera can hold)."""
     d = rng.normal(size=3)
     d[1] *= 0.4
     d /= np.linalg.norm(d)
@@ -67,7 +68,7 @@ def _camera(rng, model: str, X: np.ndarray) -> np.ndarray:
     R = C.look_at_matrix(center, target, up=np.array([0.0, 1.0, 0.0]) + rng.normal(size=3) * .1)
     f = dist * rng.uniform(350, 450)
     if model == "projective":
-        K = np.array([[f, 1.5, W / 2 + rng.uniform(-60, 60)],
+        K = np.array([[f, skew, W / 2 + rng.uniform(-60, 60)],
                       [0.0, f * rng.uniform(0.95, 1.05), H / 2 + rng.uniform(-60, 60)],
                       [0.0, 0.0, 1.0]])
         return C.compose(K, R, -R @ center)
@@ -161,17 +162,21 @@ def test_constraints_are_enforced_with_noise(model):
 
 def test_refinement_reaches_the_ml_floor_on_average():
     rng = np.random.default_rng(3)
-    ratios = []
+    ratios, ratios10 = [], []
     for _ in range(30):
         X = np.array([0.0, 1.0, 0.0]) + rng.normal(size=(20, 3)) * [0.3, 0.5, 0.2]
         P = _camera(rng, "projective", X)
         x = C.project(P, X) + rng.normal(size=(20, 2))
         est = cr.recover_camera(X, x, "projective", image_size=(W, H))
-        ratios.append(est.rms_px / cr.ml_floor(1.0, "projective", 20))
+        ratios.append(est.rms_px_11dof / cr.ml_floor(1.0, "projective", 20))
+        ratios10.append(est.rms_px / cr.ml_floor(1.0, cr.ZERO_SKEW_PROJECTIVE, 20))
         lin = cr.rms_px(cr.reprojection_residuals(est.P_linear, X, x))
-        assert est.rms_px <= lin + 1e-12
-    # rms^2 * 2n / (2n - k) estimates sigma^2: the ratio is ~1 (sampling spread ~3% here).
+        assert est.rms_px_11dof <= lin + 1e-12
+        assert est.rms_px_11dof <= est.rms_px + 1e-12  # the 11-DOF fit has one more freedom
+    # rms^2 * 2n / (2n - k) estimates sigma^2: the ratio is ~1 (sampling spread ~3% here), for
+    # the 11-DOF fit and for the written zero-skew camera (the true cameras have zero skew).
     assert 0.9 < np.sqrt(np.mean(np.square(ratios))) < 1.1
+    assert 0.9 < np.sqrt(np.mean(np.square(ratios10))) < 1.1
     assert cr.rms_px(np.array([3.0, 4.0])) == pytest.approx(np.sqrt(25 / 4))
 
 
@@ -439,12 +444,12 @@ def test_bad_stage_references(tmp_path):
 
 # ------------------------------------------------------------------------------------- CLI
 
-def _sketch_case(tmp_path, noise: float = 0.0):
+def _sketch_case(tmp_path, noise: float = 0.0, skew: float = 0.0):
     """A character stage, a camera in /Character's frame and a correspondence file mixing
     joint, vertex and world points. Returns (json path, character path, P, frame)."""
     char_path, Xc, frame = _character(tmp_path)
     rng = np.random.default_rng(21)
-    P = _camera(rng, "projective", Xc)
+    P = _camera(rng, "projective", Xc, skew=skew)
     x = C.project(P, Xc) + rng.normal(size=(len(Xc), 2)) * noise
     png = _png(tmp_path, W, H)
     paths = _joint_paths()
@@ -461,7 +466,8 @@ def _sketch_case(tmp_path, noise: float = 0.0):
 
 
 def test_cli_end_to_end(tmp_path, capsys):
-    f, char_path, P, frame, Xc = _sketch_case(tmp_path)
+    # The ground-truth camera has a skew of 1.5 px, which a USD camera cannot hold.
+    f, char_path, P, frame, Xc = _sketch_case(tmp_path, skew=1.5)
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     out = out_dir / "viewspace.usda"
@@ -473,12 +479,20 @@ def test_cli_end_to_end(tmp_path, capsys):
                 "camera_prim"):
         assert key in summary
     assert summary["model"] == "projective"
-    assert summary["rms_px"] < 1e-4  # float32 mesh points
+    # The 11-DOF fit recovers the skewed truth; the written camera is its zero-skew refinement.
+    assert summary["rms_px_11dof"] < 1e-4  # float32 mesh points
+    assert C.relative_difference(np.array(summary["camera_matrix_11dof"]), P) < 1e-5
+    written = np.array(summary["camera_matrix"])
+    assert abs(C.decompose(written).skew) < 1e-9 * C.decompose(written).focal_px[0]
+    assert summary["rms_px_11dof"] < summary["rms_px"] < 1.0
+    assert summary["skew_error_px"] < 1e-9
     assert summary["camera_prim"] == "/Character/ViewSpace/KeyCameras/Front"
     truth = C.decompose(P)
-    np.testing.assert_allclose(summary["center"], truth.center, atol=1e-4)
-    np.testing.assert_allclose(summary["view_direction"], truth.view_direction, atol=1e-5)
-    assert C.relative_difference(np.array(summary["camera_matrix"]), P) < 1e-5
+    np.testing.assert_allclose(summary["center"], C.decompose(written).center, atol=1e-9)
+    # dropping a 1.5 px skew moves the camera a little (here ~0.5 % of the distance)
+    dist = np.linalg.norm(truth.center - Xc.mean(axis=0))
+    assert np.linalg.norm(np.array(summary["center"]) - truth.center) < 0.02 * dist
+    assert np.degrees(np.arccos(np.dot(summary["view_direction"], truth.view_direction))) < 1.0
 
     # Reopen the layer alone, then composed over the character.
     layer = Sdf.Layer.FindOrOpen(str(out))
@@ -493,15 +507,17 @@ def test_cli_end_to_end(tmp_path, capsys):
     assert tuple(kv.GetAttribute("vd:imageSize").Get()) == (W, H)
     assert kv.GetAttribute("vd:projection").Get() == "perspective"
     assert kv.GetAttribute("vd:sketch").Get().path == "../sketch.png"
-    np.testing.assert_allclose(kv.GetAttribute("vd:direction").Get(), truth.view_direction,
-                               atol=1e-5)
+    np.testing.assert_allclose(kv.GetAttribute("vd:direction").Get(),
+                               summary["view_direction"], atol=1e-12)
     look = np.array(kv.GetAttribute("vd:lookAt").Get())
-    assert np.linalg.norm(np.cross(look - truth.center, truth.view_direction)) < 1e-4
+    est = C.decompose(written)
+    assert np.linalg.norm(np.cross(look - est.center, est.view_direction)) < 1e-9
+    assert info_rms(kv) == pytest.approx((summary["rms_px"], summary["rms_px_11dof"]))
     assert kv.GetRelationship("vd:camera").GetTargets() == [
         Sdf.Path("/Character/ViewSpace/KeyCameras/Front")]
     info = kv.GetCustomDataByKey("vdusd:cameraRecovery")
     assert info["model"] == "projective"
-    assert info["distance"] == pytest.approx(np.linalg.norm(look - truth.center), rel=1e-6)
+    assert info["distance"] == pytest.approx(np.linalg.norm(look - est.center), rel=1e-6)
 
     shot = Usd.Stage.CreateInMemory()
     shot.GetRootLayer().subLayerPaths = [str(out), char_path]
@@ -509,11 +525,16 @@ def test_cli_end_to_end(tmp_path, capsys):
     assert shot.GetPrimAtPath("/Character").GetTypeName() == "Xform"
     X_world = Xc @ frame[:3, :3] + frame[3, :3]
     pix = C.project_with_usd_camera(cam, X_world, (W, H))
-    # The ground-truth camera has a skew of 1.5 px, which a USD camera cannot hold: the
-    # pixels agree to the reported skew error (plus float32 mesh points).
-    assert 0.05 < summary["skew_error_px"] < 2.0
-    assert np.abs(pix - C.project(P, Xc)).max() <= summary["skew_error_px"] + 1e-3
-    assert np.abs(pix[:, 1] - C.project(P, Xc)[:, 1]).max() < 1e-3
+    # The USD camera IS the written P (vd:cameraMatrix): same pixels, same RMS as reported.
+    assert np.abs(pix - C.project(written, Xc)).max() < 1e-5
+    clicked = np.array([p["pixel"] for p in json.loads(Path(f).read_text())["points"]])
+    rms_usd = np.sqrt(np.sum((pix - clicked) ** 2) / (2 * len(clicked)))
+    assert rms_usd == pytest.approx(summary["rms_px"], abs=1e-5)
+
+
+def info_rms(kv):
+    info = kv.GetCustomDataByKey("vdusd:cameraRecovery")
+    return info["rmsPx"], info["rmsPx11Dof"]
 
 
 def test_cli_human_output_and_warnings(tmp_path, capsys):
@@ -602,3 +623,239 @@ def test_perspective_from_affine_start_is_in_front():
                                    "scaled-orthographic"])[0], X.mean(axis=0)[None]), atol=1e-6)
     refined = cr.refine(Q, X, x, "projective")
     assert C.relative_difference(P, refined) < 1e-6
+
+
+# ------------------------------------------------------- review fixes (issue 7 follow-up)
+
+def test_projective_writes_the_zero_skew_refinement():
+    """A skewed truth: the 11-DOF fit recovers it exactly, the written camera is the zero-skew
+    camera minimising the reprojection error (better than simply dropping the skew), and the
+    USD camera built from it reproduces it."""
+    X, _ = _skeleton_points()
+    rng = np.random.default_rng(31)
+    P = _camera(rng, "projective", X, skew=4.0)
+    x = C.project(P, X)
+    est = cr.recover_camera(X, x, "projective", image_size=(W, H))
+    assert C.relative_difference(P, est.P_11dof) < 1e-8
+    assert est.rms_px_11dof < 1e-6
+    d = est.decomposition
+    assert abs(d.skew) < 1e-9 * d.focal_px[0]
+    assert est.rms_px == pytest.approx(cr.rms_px(cr.reprojection_residuals(est.P, X, x)))
+    dropped = C.decompose(P)
+    K0 = dropped.K.copy()
+    K0[0, 1] = 0.0
+    naive = cr.rms_px(cr.reprojection_residuals(C.compose(K0, dropped.R, dropped.t), X, x))
+    assert 0 < est.rms_px < naive
+    # a local minimum of the 10-DOF problem: refining again does not improve it
+    again = cr.refine(est.P, X, x, cr.ZERO_SKEW_PROJECTIVE)
+    assert cr.rms_px(cr.reprojection_residuals(again, X, x)) >= est.rms_px - 1e-9
+    stage = Usd.Stage.CreateInMemory()
+    cam = C.define_usd_camera_from_matrix(stage, "/cam", est.P, (W, H), points=X)
+    assert np.abs(C.project_with_usd_camera(cam, X, (W, H)) - C.project(est.P, X)).max() < 1e-5
+    # the affine family has no 11-DOF camera
+    A = cr.recover_camera(X, x, "affine", image_size=(W, H))
+    assert A.P_11dof is None and A.rms_px_11dof is None
+
+
+@pytest.mark.parametrize("value", [0.0, -3.0, float("nan"), float("inf")])
+def test_ransac_threshold_must_be_finite_and_positive(value):
+    X, _ = _skeleton_points()
+    P = _camera(np.random.default_rng(0), "projective", X)
+    with pytest.raises(vdusd.VdError, match=r"RANSAC threshold .* must be a finite number > 0"):
+        cr.recover_camera(X, C.project(P, X), "projective", ransac=True,
+                          ransac_threshold_px=value)
+
+
+def test_poor_fit_warns_and_names_the_worst_points():
+    X, _ = _skeleton_points()
+    rng = np.random.default_rng(2)
+    P = _camera(rng, "projective", X)
+    x = C.project(P, X) + rng.normal(size=(len(X), 2)) * 0.5
+    names = list(JOINTS)
+    clean = cr.recover_camera(X, x, "projective", image_size=(W, H), names=names)
+    assert not any("poor fit" in w for w in clean.warnings)
+    x[9] += [-150.0, 120.0]  # one mis-click
+    est = cr.recover_camera(X, x, "projective", image_size=(W, H), names=names)
+    warn = [w for w in est.warnings if "poor fit" in w]
+    assert len(warn) == 1
+    worst = int(np.argmax(est.residuals_px))
+    assert f"{worst} ({names[worst]})" in warn[0] and "--ransac" in warn[0]
+    assert "0.5% of the image diagonal" in warn[0]
+    fixed = cr.recover_camera(X, x, "projective", image_size=(W, H), names=names, ransac=True)
+    assert fixed.rejected == [9]
+    assert not any("poor fit" in w for w in fixed.warnings)
+
+
+def test_coplanar_error_message_grammar():
+    P = _camera(np.random.default_rng(0), "projective", _skeleton_points()[0])
+    plane = np.column_stack([np.random.default_rng(1).normal(size=(10, 2)), np.zeros(10)])
+    with pytest.raises(vdusd.VdError, match="an affine camera is not determined"):
+        cr.recover_camera(plane, C.project(P, plane), "affine")
+    with pytest.raises(vdusd.VdError, match="a projective camera is not determined"):
+        cr.recover_camera(plane, C.project(P, plane), "projective")
+
+
+def test_image_folder_and_missing_skeleton_messages(tmp_path):
+    img = {"width": W, "height": H}
+    (tmp_path / "sketches").mkdir()
+    f = _write_json(tmp_path / "d.json", {"image": {**img, "path": "sketches"},
+                                          "points": [{"world": [0, 1, 0], "pixel": [1, 1]}]})
+    with pytest.raises(vdusd.VdError, match=r"/image/path: image .*sketches is a folder"):
+        load_correspondences(f)
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.Mesh.Define(stage, "/Body").CreatePointsAttr([(0, 0, 0)])
+    f = _write_json(tmp_path / "j.json", {"image": img,
+                                          "points": [{"joint": "Hips", "pixel": [1, 1]}]})
+    with pytest.raises(vdusd.VdError, match="no Skeleton prim to resolve 'joint' points"):
+        load_correspondences(f, stage=stage)
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def _expect_exit_2(capsys, args, expect: str) -> str:
+    rc = cli_main(args)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert expect in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    return err
+
+
+def _shot_over_character(tmp_path, char_path, extra=()) -> Path:
+    """shot.usda: a root layer that sublayers `extra` layers and the character, authoring no
+    metadata of its own."""
+    shot = tmp_path / "shot.usda"
+    layer = Sdf.Layer.CreateNew(str(shot))
+    layer.subLayerPaths = [*map(str, extra), str(char_path)]
+    layer.Save()
+    return shot
+
+
+@pytest.mark.parametrize("case", ["out_is_stage", "out_is_sublayer", "viewspace_property",
+                                  "viewspace_variant", "viewspace_is_mesh", "name_exists",
+                                  "key_camera_exists", "ransac_zero", "ransac_nan",
+                                  "ransac_negative", "ppu_inf"])
+def test_cli_refuses_and_writes_nothing(tmp_path, capsys, case):
+    f, char_path, _, _, _ = _sketch_case(tmp_path)
+    out = tmp_path / "out.usda"
+    stage_arg = char_path
+    args = None
+    if case in ("name_exists", "key_camera_exists"):
+        first = tmp_path / "front_view.usda"
+        assert cli_main(["recover-camera", f, "--stage", char_path, "--name", "Front",
+                         "-o", str(first), "--quiet"]) == 0
+        if case == "key_camera_exists":  # the key view prim is gone, its camera remains
+            layer = Sdf.Layer.FindOrOpen(str(first))
+            del layer.GetPrimAtPath("/Character/ViewSpace").nameChildren["Front"]
+            layer.Save()
+        stage_arg = str(_shot_over_character(tmp_path, char_path, [first]))
+    elif case == "out_is_sublayer":
+        stage_arg = str(_shot_over_character(tmp_path, char_path))
+    before = _snapshot(tmp_path)
+    args = ["recover-camera", f, "--stage", stage_arg, "-o", str(out)]
+    if case == "out_is_stage":
+        args[-1] = char_path
+        expect = "refusing to overwrite an input"
+    elif case == "out_is_sublayer":
+        args[-1] = char_path
+        expect = "used by the --stage stage; refusing to overwrite an input"
+    elif case == "viewspace_property":
+        args += ["--viewspace", "/A.b"]
+        expect = "not an absolute prim path"
+    elif case == "viewspace_variant":
+        args += ["--viewspace", "/A{v=x}B"]
+        expect = "not an absolute prim path"
+    elif case == "viewspace_is_mesh":
+        args += ["--viewspace", "/Character/Body"]
+        expect = "names an existing Mesh in --stage, expected a VdViewSpace"
+    elif case == "name_exists":
+        args += ["--name", "Front"]
+        expect = "/Character/ViewSpace/Front: a key view named 'Front' already exists"
+    elif case == "key_camera_exists":
+        args += ["--name", "Front"]
+        expect = "a key camera named 'Front' already exists"
+    elif case == "ransac_zero":
+        args += ["--ransac", "--ransac-threshold", "0"]
+        expect = "--ransac-threshold 0.0 must be a finite number of pixels > 0"
+    elif case == "ransac_nan":
+        args += ["--ransac", "--ransac-threshold", "nan"]
+        expect = "--ransac-threshold nan must be"
+    elif case == "ransac_negative":
+        args += ["--ransac-threshold", "-2"]
+        expect = "--ransac-threshold -2.0 must be"
+    else:
+        args += ["--model", "orthographic", "--pixels-per-unit", "inf"]
+        expect = "--pixels-per-unit inf must be"
+    _expect_exit_2(capsys, args, expect)
+    assert _snapshot(tmp_path) == before
+
+
+def test_cli_extends_an_existing_view_space_with_a_new_key_view(tmp_path, capsys):
+    f, char_path, _, _, _ = _sketch_case(tmp_path)
+    first = tmp_path / "front_view.usda"
+    assert cli_main(["recover-camera", f, "--stage", char_path, "--name", "Front",
+                     "-o", str(first), "--quiet"]) == 0
+    shot = _shot_over_character(tmp_path, char_path, [first])
+    second = tmp_path / "side_view.usda"
+    assert cli_main(["recover-camera", f, "--stage", str(shot), "--name", "Side",
+                     "-o", str(second), "--quiet"]) == 0
+    root = Sdf.Layer.CreateAnonymous(".usda")
+    root.subLayerPaths = [str(second), str(first), char_path]
+    stage = Usd.Stage.Open(root)
+    vs = stage.GetPrimAtPath("/Character/ViewSpace")
+    assert vs.GetTypeName() == "VdViewSpace"
+    assert {c.GetName() for c in vs.GetChildren() if c.IsA("VdKeyView")} == {"Front", "Side"}
+    assert stage.GetPrimAtPath("/Character").GetTypeName() == "Xform"
+    assert stage.GetPrimAtPath("/Character/Body").GetTypeName() == "Mesh"
+
+
+@pytest.mark.parametrize("where, value, up, expected", [
+    ("sublayer", 1.0, "Z", 1.0),     # only the character (a sublayer) authors it
+    ("root", 0.01, "Y", 0.01),       # the --stage root layer authors it
+    ("nowhere", None, None, 1.0),    # nobody: the vdusd convention, not USD's 0.01 fallback
+])
+def test_cli_units_come_from_the_character_layer_stack(tmp_path, capsys, where, value, up,
+                                                        expected):
+    f, char_path, _, _, _ = _sketch_case(tmp_path)
+    char = Sdf.Layer.FindOrOpen(char_path)
+    char.pseudoRoot.ClearInfo("metersPerUnit")
+    char.pseudoRoot.ClearInfo("upAxis")
+    if where == "sublayer":
+        char.pseudoRoot.SetInfo("metersPerUnit", value)
+        char.pseudoRoot.SetInfo("upAxis", up)
+    char.Save()
+    shot = _shot_over_character(tmp_path, char_path)
+    if where == "root":
+        layer = Sdf.Layer.FindOrOpen(str(shot))
+        layer.pseudoRoot.SetInfo("metersPerUnit", value)
+        layer.Save()
+    out = tmp_path / "units.usda"
+    assert cli_main(["recover-camera", f, "--stage", str(shot), "-o", str(out), "--quiet"]) == 0
+    fresh = Usd.Stage.Open(str(out))
+    assert UsdGeom.StageHasAuthoredMetersPerUnit(fresh)
+    assert UsdGeom.GetStageMetersPerUnit(fresh) == pytest.approx(expected)
+    assert UsdGeom.GetStageUpAxis(fresh) == (up or "Y")
+
+
+def test_cli_warns_about_a_poor_fit(tmp_path, capsys):
+    f, char_path, _, _, _ = _sketch_case(tmp_path, noise=0.3)
+    doc = json.loads(Path(f).read_text())
+    doc["points"][4]["pixel"][0] += 150.0
+    doc["points"][4]["pixel"][1] += 100.0
+    f2 = _write_json(tmp_path / "misclick.json", doc)
+    out = tmp_path / "poor.usda"
+    assert cli_main(["recover-camera", f2, "--stage", char_path, "-o", str(out),
+                     "--json"]) == 0
+    cap = capsys.readouterr()
+    summary = json.loads(cap.out)
+    poor = [w for w in summary["warnings"] if "poor fit" in w]
+    assert len(poor) == 1 and f"4 ({list(JOINTS)[4]})" in poor[0] and "--ransac" in poor[0]
+    assert "vdusd: warning: poor fit" in cap.err
+    assert cli_main(["recover-camera", f2, "--stage", char_path, "-o", str(out), "--ransac",
+                     "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert [r["index"] for r in summary["rejected"]] == [4]
+    assert not any("poor fit" in w for w in summary["warnings"])

@@ -184,6 +184,57 @@ def test_perspective_round_trip_through_gf(seed, aspect):
     assert near < depth.min() and far > depth.max()
 
 
+#: Measured bound of the float32 UsdGeomCamera attributes, relative to the image size: the
+#: worst of 400 random cameras (images 64-8192 px, focal lengths 0.2-3 x W) was 1.4e-9 x
+#: max(W, H) px. So 1e-6 px holds for 1920-pixel images, not for large ones (docs).
+FLOAT32_BOUND_PER_PIXEL = 2e-9
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**31), w=st.integers(64, 8192), h=st.integers(64, 8192),
+       f=st.floats(0.2, 3.0))
+def test_perspective_round_trip_bound_grows_with_image_size(seed, w, h, f):
+    rng = np.random.default_rng(seed)
+    target = np.array([0.0, 1.0, 0.0])
+    d = rng.normal(size=3)
+    center = target - 4.0 * d / np.linalg.norm(d)
+    R = C.look_at_matrix(center, target, up=(0.0, 1.0, 0.0) + rng.normal(size=3) * 0.2)
+    K = np.array([[f * w, 0.0, w * rng.uniform(0.3, 0.7)],
+                  [0.0, f * w * rng.uniform(0.8, 1.25), h * rng.uniform(0.3, 0.7)],
+                  [0.0, 0.0, 1.0]])
+    P = C.compose(K, R, -R @ center)
+    # points whose pixels spread over the whole image, 2-8 units deep
+    px = rng.uniform(0.0, 1.0, size=(40, 2)) * [w, h]
+    depth = rng.uniform(2.0, 8.0, size=40)
+    cam = (np.column_stack([px, np.ones(40)]) @ np.linalg.inv(K).T) * depth[:, None]
+    X = (cam + R @ center) @ R
+    np.testing.assert_allclose(C.project(P, X), px, atol=1e-6)
+    stage = _in_memory()
+    usd = C.define_usd_camera_from_matrix(stage, "/cam", P, (w, h), points=X)
+    err = np.abs(C.project_with_usd_camera(usd, X, (w, h)) - C.project(P, X)).max()
+    assert err <= FLOAT32_BOUND_PER_PIXEL * max(w, h)
+    assert err <= C.usd_camera_params(P, (w, h), points=X).quantization_error_px + 1e-9
+
+
+def test_large_images_exceed_one_micro_pixel_but_not_the_bound():
+    """The documented bound, not "1e-6 px", is what holds on large images (8192 x 8192)."""
+    rng = np.random.default_rng(12)
+    errors = []
+    for _ in range(6):
+        target = np.array([0.0, 1.0, 0.0])
+        d = rng.normal(size=3)
+        center = target - 3.0 * d / np.linalg.norm(d)
+        R = C.look_at_matrix(center, target)
+        f = 8192 * rng.uniform(0.2, 2.0)
+        K = np.array([[f, 0.0, 4096 + rng.uniform(-1500, 1500)],
+                      [0.0, f * rng.uniform(0.9, 1.1), 4096 + rng.uniform(-1500, 1500)],
+                      [0.0, 0.0, 1.0]])
+        P = C.compose(K, R, -R @ center)
+        errors.append(C.usd_camera_params(P, (8192, 8192)).quantization_error_px)
+    assert max(errors) > 1e-6
+    assert max(errors) <= FLOAT32_BOUND_PER_PIXEL * 8192
+
+
 @pytest.mark.parametrize("model", ["affine", "weakPerspective", "scaledOrthographic",
                                    "orthographic"])
 def test_affine_round_trip_through_gf(model):

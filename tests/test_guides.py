@@ -225,3 +225,33 @@ def test_guides_cli_and_errors(shot, tmp_path):
     with pytest.raises(VdError):
         write_guides(empty, tmp_path / "none.usda")
     assert not (tmp_path / "none.usda").exists()
+
+
+def test_missing_sketch_texture_warns_naming_the_key_view(tmp_path, capsys):
+    from see_shots import make_shot
+
+    from vdusd.cli import main
+
+    shot = make_shot(tmp_path / "s", frames=(1, 3), sketches=True)
+    missing = tmp_path / "s" / "sketch_Top.png"
+    missing.unlink()
+    out, summaries = write_guides(Usd.Stage.Open(str(shot)), tmp_path / "g.usda")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("vdusd: warning: key view /Character/ViewSpace/Top: sketch texture")
+    assert str(missing) in err[0] and "does not exist" in err[0]
+    assert summaries[0]["warnings"] == [err[0].removeprefix("vdusd: warning: ")]
+    assert summaries[0]["sketchCards"] == 5  # the card is still written
+    assert Usd.Stage.Open(str(out)).GetPrimAtPath(f"{G}/Sketches/Top/Card")
+    # through the CLI: the same single warning line, exit status 0
+    assert main(["guides", str(shot), "-o", str(tmp_path / "cli.usda"), "--quiet"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "key view /Character/ViewSpace/Top" in err[0]
+    # a caller can collect the warnings instead
+    got = []
+    write_guides(Usd.Stage.Open(str(shot)), tmp_path / "g2.usda", warn=got.append)
+    assert len(got) == 1 and capsys.readouterr().err == ""
+    # no warning when every sketch exists
+    write_guides(Usd.Stage.Open(str(make_shot(tmp_path / "ok", frames=(1, 3), sketches=True))),
+                 tmp_path / "g3.usda")
+    assert capsys.readouterr().err == ""

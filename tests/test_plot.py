@@ -106,3 +106,38 @@ def test_plot_without_camera_and_cli(shot_with_test_camera, tmp_path):
                  "--viewspace", "/Nowhere"]) == 2
     assert main(["plot", str(shot_with_test_camera), "-o", str(tmp_path / "y.png"),
                  "--size", "huge"]) == 2
+
+
+@pytest.mark.parametrize("frame, expect", [
+    ("999", "--frame 999 is outside the frames 1..3 of camera /TestCam"),
+    ("-5", "--frame -5 is outside the frames 1..3"),
+    ("nan", "--frame nan is not a finite frame number"),
+])
+def test_plot_frame_outside_the_camera_frames_exits_2(shot_with_test_camera, tmp_path, capsys,
+                                                      frame, expect):
+    from vdusd.cli import main
+
+    out = tmp_path / "vs.png"
+    rc = main(["plot", str(shot_with_test_camera), "--camera", "/TestCam", "--frame", frame,
+               "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and expect in err, err
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_plot_frame_between_samples_and_without_camera(shot_with_test_camera, tmp_path):
+    from vdusd.errors import VdError
+    from vdusd.guides import build_scene
+
+    stage = Usd.Stage.Open(str(shot_with_test_camera))
+    scene = build_scene(stage, "/Character/ViewSpace", camera="/TestCam")
+    # inside the range, between samples: the nearest sample is shown (documented)
+    assert plot_view_space(scene, tmp_path / "a.png", frame=2.4, size=(4, 3))["frame"] == 2.0
+    assert plot_view_space(scene, tmp_path / "b.png", frame=3.0, size=(4, 3))["frame"] == 3.0
+    with pytest.raises(VdError, match=r"outside the frames 1\.\.3"):
+        plot_view_space(scene, tmp_path / "c.png", frame=3.5)
+    static = build_scene(stage, "/Character/ViewSpace", auto_camera=False)
+    with pytest.raises(VdError, match="no shot camera"):
+        plot_view_space(static, tmp_path / "d.png", frame=2.0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png"]

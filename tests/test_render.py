@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from pxr import Gf, Usd, UsdGeom
+from pxr import Gf, Sdf, Usd, UsdGeom
 
 import vdusd  # noqa: F401
 from vdusd.errors import VdError
@@ -354,3 +354,152 @@ def test_key_views_without_sketches_in_a_grid(tmp_path):
     sheet = read_image(tmp_path / "k" / "key_views.png")
     # 5 renders of 100x80 in a 3 x 2 grid (margin 6, label band 22)
     assert sheet.shape[:2] == (6 + 2 * (80 + 22 + 6), 6 + 3 * (100 + 6))
+
+
+# --------------------------------------------------------------------------------------------
+# failures leave nothing behind (review of issue 6)
+
+
+def _box_stage(path, bad: str | None = None):
+    """/World/Box (6 quads) animated over frames 1..4 and /Cam looking at it. `bad`: "short"
+    (frame 4 has 5 points for indices up to 7), "nan" (a NaN point at frame 4), "camera" (a NaN
+    camera transform at frame 3), "nomesh" (no mesh at all)."""
+    stage = Usd.Stage.CreateNew(str(path))
+    pts, counts, idx = box_mesh((-0.5, -0.5, -0.5), (0.5, 0.5, 0.5))
+    if bad != "nomesh":
+        mesh = UsdGeom.Mesh.Define(stage, "/World/Box")
+        mesh.CreateFaceVertexCountsAttr(counts)
+        mesh.CreateFaceVertexIndicesAttr(idx.tolist())
+        for f in (1, 2, 3, 4):
+            p = pts + [0.1 * f, 0.0, 0.0]
+            if f == 4 and bad == "short":
+                p = p[:5]
+            if f == 4 and bad == "nan":
+                p[2, 1] = np.nan
+            mesh.GetPointsAttr().Set([Gf.Vec3f(*map(float, q)) for q in p], f)
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.CreateFocalLengthAttr(35.0)
+    op = cam.MakeMatrixXform()
+    look = Gf.Matrix4d().SetLookAt(Gf.Vec3d(2, 1.5, 5), Gf.Vec3d(0, 0, 0), Gf.Vec3d(0, 1, 0))
+    for f in (1, 2, 3, 4):
+        m = look.GetInverse()
+        if bad == "camera" and f == 3:
+            m = Gf.Matrix4d(*([float("nan")] * 16))
+        op.Set(m, f)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(4)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def _tree(folder):
+    """{relative path: bytes} of every file under `folder` (hidden ones included)."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def _render_fails(capfd, args, expect):
+    from vdusd.cli import main
+
+    rc = main(["render", *args, "--quiet"])
+    err = capfd.readouterr().err
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err  # no USD warning, no traceback
+    assert expect in lines[0], err
+    assert "np.float64" not in err
+    return lines[0]
+
+
+@pytest.mark.parametrize("bad, expect", [
+    ("short", "short.usda: /World/Box: faceVertexIndices reach 7 but points has 5 entries at "
+              "time 4"),
+    ("nan", "nan.usda: /World/Box: points at time 4 are not finite (1 of 8; point 2 is "
+            "[-0.1, nan, -0.5])"),
+    ("camera", "camera.usda: /Cam: the camera's world transform at time 3 is not finite"),
+])
+@pytest.mark.parametrize("existing", [False, True])
+def test_render_bad_frame_leaves_no_file(tmp_path, capfd, bad, expect, existing):
+    stage = _box_stage(tmp_path / f"{bad}.usda", bad)
+    out = tmp_path / "out"
+    if existing:  # a previous render's files stay exactly as they were
+        out.mkdir()
+        (out / "frame.0001.png").write_bytes(b"old frame")
+        (out / "notes.txt").write_text("keep me")
+    before = _tree(tmp_path)
+    _render_fails(capfd, [str(stage), "--camera", "/Cam", "-o", str(out), "--size", "64x48"],
+                  expect)
+    assert _tree(tmp_path) == before
+    assert out.exists() == existing
+
+
+def test_render_refusals_create_no_folder(baked_shot, tmp_path, capfd):
+    nomesh = _box_stage(tmp_path / "nomesh.usda", "nomesh")
+    out = tmp_path / "out"
+    _render_fails(capfd, [str(nomesh), "--camera", "/Cam", "-o", str(out)],
+                  "nomesh.usda: stage has no visible Mesh to render")
+    assert not out.exists()
+    _render_fails(capfd, [str(baked_shot), "--camera", "/ShotCamera", "--mesh", "/Nope", "-o",
+                          str(out)], "shot.usda: /Nope: expected a Mesh to render")
+    assert not out.exists()
+    # a view space whose vd:target is not a Mesh (in a stronger layer over the shot)
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "badtarget.usda"))
+    layer.subLayerPaths = [str(baked_shot)]
+    st = Usd.Stage.Open(layer)
+    st.GetPrimAtPath("/Character/ViewSpace").GetRelationship("vd:target").SetTargets(
+        [Sdf.Path("/ShotCamera")])
+    layer.Save()
+    _render_fails(capfd, [layer.realPath, "--key-views", "--camera", "/ShotCamera", "-o",
+                          str(out)], "vd:target is not a Mesh (vd:target /ShotCamera is Camera)")
+    assert not out.exists()
+
+
+def test_render_key_views_with_a_bad_pose_writes_nothing(baked_shot, tmp_path, capfd):
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "badpose.usda"))
+    layer.subLayerPaths = [str(baked_shot)]
+    st = Usd.Stage.Open(layer)
+    st.GetPrimAtPath("/Character/ViewSpace/Top/S0").GetAttribute("vd:pose").Set("poseNowhere")
+    layer.Save()
+    out = tmp_path / "keys"
+    for extra in ([], ["--camera", "/ShotCamera"]):  # frames are not written either
+        before = _tree(tmp_path)
+        _render_fails(capfd, [layer.realPath, "--key-views", *extra, "-o", str(out),
+                              "--size", "80x60"], "pose variant 'poseNowhere' not found")
+        assert _tree(tmp_path) == before and not out.exists()
+
+
+@pytest.mark.parametrize("existing", [False, True])
+def test_render_failure_while_drawing_removes_what_it_wrote(tmp_path, monkeypatch, existing):
+    """A failure no check can foresee (here the rasteriser raising on the third frame): the
+    frames already written are removed, a folder this run made is removed, older files stay."""
+    import vdusd.render.render_stage as rs
+
+    stage_path = _box_stage(tmp_path / "box.usda")
+    out = tmp_path / "out"
+    if existing:
+        out.mkdir()
+        (out / "frame.0001.png").write_bytes(b"old frame")
+    before = _tree(tmp_path)
+    calls = {"n": 0}
+    real = rs.rasterize
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise VdError("disk on fire")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(rs, "rasterize", flaky)
+    with pytest.raises(VdError, match="disk on fire"):
+        rs.render_frames(Usd.Stage.Open(str(stage_path)), "/Cam", out, size=(64, 48))
+    assert calls["n"] == 3
+    assert _tree(tmp_path) == before
+    assert out.exists() == existing
+    # and a successful run puts every file in place, replacing the old frame
+    monkeypatch.setattr(rs, "rasterize", real)
+    summary = rs.render_frames(Usd.Stage.Open(str(stage_path)), "/Cam", out, size=(64, 48))
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["contact_sheet.png", "frame.0001.png", "frame.0002.png", "frame.0003.png",
+                     "frame.0004.png"]
+    assert summary.files == [str(out / f"frame.{f:04d}.png") for f in (1, 2, 3, 4)]
+    assert read_image(out / "frame.0001.png").shape == (48, 64, 3)

@@ -9,7 +9,7 @@ import math
 import pytest
 from pxr import Gf, Sdf, Usd, UsdValidation, Vt
 
-import vdusd  # noqa: F401
+import vdusd
 from vdusd.validation import register_validators, validate_stage, validator_names
 
 VS = "/Character/ViewSpace"
@@ -235,3 +235,103 @@ def test_validator_never_crashes_the_run(shot):
     errs = _typed(broken, ("VdKeyView",))(stage.GetPrimAtPath(f"{VS}/Front"), None)
     assert len(errs) == 1 and "broken failed: cannot read" in errs[0].GetMessage()
     assert _typed(broken, ("VdKeyView",))(stage.GetPrimAtPath("/Character/Body"), None) == []
+
+
+# ------------------------------------------------------------ review fixes (issue 6 follow-up)
+
+def _broken_sublayer_stage(folder):
+    """root.usda (complete metadata) sublayering an unparsable layer: the stage opens (USD skips
+    the sublayer), but usdUtilsValidators:MissingReferenceValidator raises Tf.ErrorException."""
+    (folder / "bad.usda").write_text('#usda 1.0\ndef Xform "A" {{{\n')
+    root = folder / "root.usda"
+    root.write_text('#usda 1.0\n(\n    defaultPrim = "W"\n    metersPerUnit = 1\n'
+                    '    subLayers = [@./bad.usda@]\n    upAxis = "Y"\n)\n\ndef Xform "W"\n{\n}\n')
+    return root
+
+
+def test_a_raising_validator_becomes_one_error_finding(tmp_path):
+    stage = Usd.Stage.Open(str(_broken_sublayer_stage(tmp_path)))
+    name = "usdUtilsValidators:MissingReferenceValidator"
+    reg = UsdValidation.ValidationRegistry()
+    with pytest.raises(Exception):  # noqa: B017  (the stock validator itself raises)
+        UsdValidation.ValidationContext([reg.GetOrLoadValidatorByName(name)]).Validate(stage)
+    found = validate_stage(stage)
+    failed = [f for f in found if f.name == "ValidatorFailed"]
+    assert len(failed) == 1
+    f = failed[0]
+    assert f.severity == "error" and f.validator == name
+    assert name in f.message and "bad.usda:2" in f.message and "\n" not in f.message
+    # the other validators still report (the composition error of the broken sublayer)
+    assert any(x.validator == "usdValidation:CompositionErrorTest" for x in found)
+    assert all("\n" not in x.line() for x in found)
+
+
+def test_validate_cli_reports_a_raising_validator_without_traceback(tmp_path, capsys):
+    from vdusd.cli import main
+
+    root = _broken_sublayer_stage(tmp_path)
+    assert main(["validate", str(root)]) == 1
+    out = capsys.readouterr().out
+    assert "Traceback" not in out
+    lines = [ln for ln in out.splitlines()
+             if "[usdUtilsValidators:MissingReferenceValidator]" in ln]
+    assert len(lines) == 1 and lines[0].startswith("ERROR ") and "failed:" in lines[0]
+    assert main(["validate", str(root), "--json"]) == 1
+    data = json.loads(capsys.readouterr().out)
+    assert any(f["name"] == "ValidatorFailed" for f in data["findings"])
+
+
+def _listing(folder):
+    return sorted(p.name for p in folder.iterdir())
+
+
+def test_validate_list_needs_no_stage(tmp_path, capsys, monkeypatch):
+    from vdusd.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["validate", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert all(n in out for n in validator_names())
+    assert "usdUtilsValidators:MissingReferenceValidator" in out
+    assert main(["validate", "--list", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["validators"]
+    assert {r["name"] for r in rows if r["vdusd"]} == set(validator_names())
+    assert main(["validate"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--list" in err
+    assert _listing(tmp_path) == []
+
+
+@pytest.mark.parametrize("option", ["--skip", "--only"])
+def test_validate_unknown_validator_name_exits_2(shot, tmp_path, capsys, option):
+    from vdusd.cli import main
+
+    before = _listing(shot.parent)
+    rc = main(["validate", str(shot), option, "vdusd:ViewDirection", option, "vdusd:NoSuch"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1
+    assert f"{option}: unknown validator(s) vdusd:NoSuch" in err
+    assert "vdusd:ViewDirection," in err  # the known ones are listed, the good name not blamed
+    assert _listing(shot.parent) == before
+    with pytest.raises(vdusd.VdError, match="--skip: unknown validator"):
+        validate_stage(Usd.Stage.Open(str(shot)), skip=["nope"])
+
+
+def test_validators_are_silent_on_the_demo_shot(tmp_path):
+    from vdusd.demo import build_demo
+
+    demo = build_demo(tmp_path / "demo", resolution="small", frames=(1, 12))
+    shot = demo.files.shot
+    stage = Usd.Stage.Open(str(shot))
+    assert validate_stage(stage) == []  # every vdusd and stock validator
+    for extra in demo.extras.values():  # the guides layer and the unbaked key-pose shot
+        if str(extra).endswith((".usda", ".usdc")):
+            assert validate_stage(Usd.Stage.Open(str(extra))) == [], extra
+    # ... and they do look at it: one bad direction is found
+    bad = open_session(shot)
+    kv = next(p for p in bad.Traverse() if p.IsA("VdKeyView"))
+    kv.GetAttribute("vd:direction").Set(Gf.Vec3d(0.0, 0.0, -2.0))
+    found = validate_stage(bad)
+    assert [(f.validator, f.path) for f in found] == [
+        ("vdusd:ViewDirection", f"{kv.GetPath()}.vd:direction")]

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import colorsys
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -92,6 +93,8 @@ class ViewSpaceScene:
 
 
 def _resolve_sketch(kv: Usd.Prim) -> str | None:
+    """The file of a key view's vd:sketch (resolved, else relative to the layer authoring it,
+    normalised), or None when none is authored. The file may not exist."""
     attr = kv.GetAttribute("vd:sketch")
     if not attr or not attr.HasAuthoredValue():
         return None
@@ -105,7 +108,7 @@ def _resolve_sketch(kv: Usd.Prim) -> str | None:
         stack = attr.GetPropertyStack(Usd.TimeCode.Default())
         if stack and not stack[0].layer.anonymous:
             path = os.path.join(os.path.dirname(stack[0].layer.realPath), path)
-    return path
+    return path if "://" in path else os.path.normpath(path)
 
 
 def find_shot_camera(stage: Usd.Stage, view_space: Usd.Prim) -> Usd.Prim | None:
@@ -297,7 +300,10 @@ def _relative_asset(path: str, out_dir: Path) -> str:
 
 def _sketch_card(stage: Usd.Stage, root: Sdf.Path, scene: ViewSpaceScene, k: int,
                  vs_prim: Usd.Prim, out_dir: Path, pose_points: np.ndarray | None,
-                 mesh_to_frame: np.ndarray | None) -> bool:
+                 mesh_to_frame: np.ndarray | None, warnings: list[str] | None = None) -> bool:
+    """Author the sketch card of key view `k` (see the module doc); False when it has no
+    sketch or no key camera. A sketch whose file does not exist still gets its card (the
+    texture may be put there later) and a one-line warning in `warnings`."""
     cam_path = scene.key_cameras[k]
     sketch = scene.sketches[k]
     if not cam_path or not sketch:
@@ -305,6 +311,11 @@ def _sketch_card(stage: Usd.Stage, root: Sdf.Path, scene: ViewSpaceScene, k: int
     cam_prim = stage.GetPrimAtPath(cam_path)
     if not cam_prim or not cam_prim.IsA(UsdGeom.Camera):
         return False
+    if warnings is not None and not os.path.isfile(sketch):
+        kv_path = Sdf.Path(scene.path).AppendChild(scene.key_names[k])
+        what = "is a folder" if os.path.isdir(sketch) else "does not exist"
+        warnings.append(f"key view {kv_path}: sketch texture {sketch} {what}; its sketch card "
+                        "will show no image")
     cam = UsdGeom.Camera(cam_prim)
     gf_cam = cam.GetCamera(Usd.TimeCode.Default())
     frustum = gf_cam.frustum
@@ -378,7 +389,9 @@ def _sketch_card(stage: Usd.Stage, root: Sdf.Path, scene: ViewSpaceScene, k: int
 
 def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict:
     """Author the guide prims of `scene` under ``<view space>/vdGuides`` in `stage`'s edit
-    target. Returns a summary (prim counts, camera, frames)."""
+    target. Returns a summary (prim counts, camera, frames, ``warnings``: one line per sketch
+    card whose texture file is missing)."""
+    warnings: list[str] = []
     from vdusd.authoring.poses import read_pose_variants
 
     vs_prim = stage.GetPrimAtPath(scene.path)
@@ -478,19 +491,26 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
                     except VdError:
                         pts = None
             cards += _sketch_card(stage, sk_root, scene, k, vs_prim, out_dir, pts,
-                                  mesh_to_frame)
+                                  mesh_to_frame, warnings)
     return {"viewSpace": scene.path, "camera": scene.camera, "keyViews": len(scene.key_names),
             "samples": len(scene.sample_key), "viewSpheres": len(scene.sphere_radii),
-            "frames": n_frames, "sketchCards": cards, "root": str(root)}
+            "frames": n_frames, "sketchCards": cards, "root": str(root), "warnings": warnings}
 
 
 def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
                  camera: str | None = None, frames: list[float] | None = None,
-                 sublayer_stage: bool = True) -> tuple[Path, list[dict]]:
+                 sublayer_stage: bool = True,
+                 warn: Callable[[str], None] | None = None) -> tuple[Path, list[dict]]:
     """Write the guides layer for every VdViewSpace of `stage` to `out` (.usda/.usdc/.usd),
     atomically. With `sublayer_stage` the layer sublayers the stage's root layer (relative
     path), so opening it shows the shot with its guides; without, it holds the guide opinions
-    only, to be added to a shot's subLayers. Returns (path, per view space summaries)."""
+    only, to be added to a shot's subLayers. Returns (path, per view space summaries).
+
+    Each warning (a sketch card whose texture file is missing, naming the key view and the
+    path) is passed to `warn` (default: printed as one ``vdusd: warning:`` line on stderr) and
+    listed in its summary's ``warnings``."""
+    if warn is None:
+        from vdusd.cli import warn
     from vdusd.eval.query import find_view_spaces
 
     out_path = check_output_path(out)
@@ -511,6 +531,8 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
     for vs in spaces:
         scene = build_scene(stage, vs, camera=camera, frames=frames)
         summaries.append(author_scene(work, scene, out_path.parent))
+        for w in summaries[-1]["warnings"]:
+            warn(w)
     if stage.HasAuthoredTimeCodeRange():
         layer.startTimeCode, layer.endTimeCode = stage.GetStartTimeCode(), stage.GetEndTimeCode()
     layer.timeCodesPerSecond = stage.GetTimeCodesPerSecond()

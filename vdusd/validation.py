@@ -590,7 +590,66 @@ def _finding(err) -> Finding:
     path = ", ".join(paths) if paths else "/"
     if not vname and "." in str(ident):
         vname = str(ident).rsplit(".", 1)[0]
-    return Finding(_severity(err), vname, ename, path, err.GetMessage())
+    return Finding(_severity(err), vname, ename, path, _one_line(err.GetMessage()))
+
+
+def check_validator_names(names: Iterable[str], option: str = "--only") -> list[str]:
+    """`names` as a list after checking each is a registered validator (vdusd or stock);
+    VdError naming the first unknown ones (CLI exit status 2) otherwise."""
+    register_validators()
+    reg = UsdValidation.ValidationRegistry()
+    names = list(names)
+    unknown = [n for n in names if not reg.HasValidator(n)]
+    if unknown:
+        raise VdError(f"{option}: unknown validator(s) {', '.join(unknown)}; known vdusd "
+                      f"validators: {', '.join(validator_names())} (`vdusd validate --list` "
+                      "lists them all)")
+    return names
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _failure_message(exc: Exception) -> str:
+    """A one-line description of an exception raised inside a validator (pxr Tf errors are
+    reduced to their messages, repeats dropped)."""
+    import re
+
+    from pxr import Tf
+
+    if isinstance(exc, Tf.ErrorException):
+        # each argument: "Error in 'Function' at line N in file F : 'the message'"
+        parts = []
+        for arg in exc.args or (str(exc),):
+            m = re.search(r" : '(.*)'\s*$", str(arg), re.S)
+            parts.append(_one_line(m.group(1) if m else str(arg)))
+        text = "; ".join(dict.fromkeys(p for p in parts if p))
+    else:
+        text = f"{type(exc).__name__}: {exc}"
+    return _one_line(text) or type(exc).__name__
+
+
+def _run_validators(stage: Usd.Stage, validators: list) -> tuple[list, list[Finding]]:
+    """Run `validators` on `stage`: (UsdValidation errors, failure findings). All run in one
+    ValidationContext; when that raises (a stock validator can: e.g. MissingReferenceValidator
+    on an unparsable sublayer), each runs alone so the others' findings survive and every
+    failing validator becomes one error finding naming it, never a traceback."""
+    try:
+        return list(UsdValidation.ValidationContext(validators).Validate(stage)), []
+    except Exception:  # re-run one by one to attribute the failure
+        pass
+    errors: list = []
+    failures: list[Finding] = []
+    where = stage.GetRootLayer().identifier
+    for v in validators:
+        name = v.GetMetadata().name
+        try:
+            errors.extend(UsdValidation.ValidationContext([v]).Validate(stage))
+        except Exception as exc:  # a validator must report, never crash the run
+            failures.append(Finding("error", name, "ValidatorFailed", where,
+                                    f"validator {name} failed: {_failure_message(exc)}"))
+    return errors, failures
 
 
 def validate_stage(stage: Usd.Stage, *, stock: bool = True,
@@ -598,16 +657,14 @@ def validate_stage(stage: Usd.Stage, *, stock: bool = True,
     """Run the vdusd validators (and, with `stock`, UsdValidation's stock validators) on `stage`.
 
     only: run just these validator names (vdusd or stock). skip: validator names to leave out.
+    Unknown names in either raise VdError. A validator that raises (instead of reporting)
+    becomes one error finding ``ValidatorFailed`` naming it, on the root layer.
     Returns the findings sorted by severity (errors first), path, validator."""
     register_validators()
     reg = UsdValidation.ValidationRegistry()
-    skip_set = set(skip)
+    skip_set = set(check_validator_names(skip, "--skip"))
     if only:
-        names = list(only)
-        unknown = [n for n in names if not reg.HasValidator(n)]
-        if unknown:
-            raise VdError(f"unknown validator(s) {', '.join(unknown)}; known vdusd validators: "
-                          f"{', '.join(validator_names())}")
+        names = check_validator_names(only, "--only")
         validators = [reg.GetOrLoadValidatorByName(n) for n in names]
     else:
         validators = list(reg.GetOrLoadValidatorsByName(validator_names()))
@@ -617,8 +674,8 @@ def validate_stage(stage: Usd.Stage, *, stock: bool = True,
     validators = [v for v in validators if v.GetMetadata().name not in skip_set]
     if not validators:
         return []
-    errors = UsdValidation.ValidationContext(validators).Validate(stage)
-    findings = {_finding(e) for e in errors if not e.HasNoError()}
+    errors, failures = _run_validators(stage, validators)
+    findings = {_finding(e) for e in errors if not e.HasNoError()} | set(failures)
     order = {"error": 0, "warning": 1, "info": 2}
     return sorted(findings, key=lambda f: (order.get(f.severity, 3), f.path, f.validator,
                                            f.message))

@@ -724,8 +724,9 @@ def _rms_warning(rms: float, diag: float, res: np.ndarray, inliers: np.ndarray,
               else "a mis-clicked point? rerun with --ransac to reject it")
     return (f"poor fit: reprojection RMS {rms:.3g} px (warning above "
             f"{100 * RMS_WARNING_FRACTION:g}% of the image diagonal, "
-            f"{RMS_WARNING_FRACTION * diag:.3g} px, or one point above {100 * POINT_WARNING_FRACTION:g}%, "
-            f"{POINT_WARNING_FRACTION * diag:.3g} px); worst points: {pts}; {advice}")
+            f"{RMS_WARNING_FRACTION * diag:.3g} px, or one point above "
+            f"{100 * POINT_WARNING_FRACTION:g}%, {POINT_WARNING_FRACTION * diag:.3g} px); "
+            f"worst points: {pts}; {advice}")
 
 
 def ml_floor(sigma: float, model: CameraModel | str, n: int) -> float:

@@ -101,6 +101,8 @@ def read_image_size(path: str, *, file: str, pointer: str) -> tuple[int, int]:
     """(width, height) of an image file read with OpenImageIO (any format it reads)."""
     import OpenImageIO as oiio  # noqa: N813
 
+    if os.path.isdir(path):
+        raise _err(file, pointer, f"image {path} is a folder, expected an image file")
     if not os.path.isfile(path):
         raise _err(file, pointer, f"image {path} does not exist")
     inp = oiio.ImageInput.open(path)
@@ -163,6 +165,9 @@ class _StageResolver:
         return local @ M[:3, :3] + M[3, :3]
 
     def _find(self, type_name: str, requested: str | None, key: str):
+        """The Skeleton / Mesh prim resolving joint / vertex points: the one named by the
+        top-level `key` ("skeleton" / "mesh"), else (Mesh) the view space's vd:target, else the
+        stage's only one."""
         from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
         schema = UsdSkel.Skeleton if type_name == "Skeleton" else UsdGeom.Mesh
@@ -182,7 +187,8 @@ class _StageResolver:
                     return prim
         found = [p for p in Usd.PrimRange(self.stage.GetPseudoRoot()) if p.IsA(schema)]
         if not found:
-            raise VdError(f"the stage has no {type_name} prim to resolve '{key}' points",
+            kind = "joint" if type_name == "Skeleton" else "vertex"
+            raise VdError(f"the stage has no {type_name} prim to resolve '{kind}' points",
                           file=self._where())
         if len(found) > 1:
             names = ", ".join(str(p.GetPath()) for p in found[:5])

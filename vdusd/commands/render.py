@@ -14,7 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Rasterise every visible Mesh of the composed stage (a bake layer's "
         "time-sampled points included) through a USD camera, one image per frame, and write "
         "contact_sheet.png. With --key-views, also render each key pose through its key camera "
-        "beside its sketch (key_views.png).")
+        "beside its sketch (key_views.png). Everything is checked before anything is written, "
+        "and on failure no new file or folder is left behind.")
     p.add_argument("stage", help="the shot stage")
     p.add_argument("--camera", help="Camera prim path (required unless only --key-views)")
     p.add_argument("--frames", help="A:B[:STEP] (default: the stage's start..end, else the "
@@ -32,7 +33,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.eval.camera_sampling import parse_frames
-    from vdusd.render.render_stage import parse_size, render_frames, render_key_views
+    from vdusd.render.render_stage import (
+        StagedOutputs,
+        draw_frames,
+        draw_key_views,
+        parse_size,
+        plan_frames,
+        plan_key_views,
+        staged_outputs,
+    )
     from vdusd.stage_io import open_stage
 
     if not args.camera and not args.key_views:
@@ -41,24 +50,31 @@ def run(args: argparse.Namespace) -> int:
     frames = parse_frames(args.frames) if args.frames else None
     if args.columns is not None and args.columns <= 0:
         raise VdError(f"--columns {args.columns} must be positive")
+    StagedOutputs(args.output)  # check the output folder before reading the stage
     stage = open_stage(args.stage)
     quiet = args.quiet or args.json
+    # check everything that can be checked before anything is written ...
+    frame_plan = (plan_frames(stage, args.camera, frames=frames, size=size, meshes=args.mesh)
+                  if args.camera else None)
+    key_plan = plan_key_views(stage, size=size) if args.key_views else None
     summary: dict = {}
     lines: list[str] = []
-    if args.camera:
-        r = render_frames(stage, args.camera, args.output, frames=frames, size=size,
-                          ext=f".{args.format}", meshes=args.mesh, columns=args.columns,
-                          quiet=quiet)
-        summary.update(r.as_dict())
-        lines.append(f"rendered {len(r.files)} frame(s) of {r.camera} at {r.size[0]}x{r.size[1]} "
-                     f"into {r.folder} ({r.per_frame_seconds * 1e3:.0f} ms/frame raster)")
-        lines.append(f"contact sheet: {r.contact_sheet}")
-    if args.key_views:
-        k = render_key_views(stage, args.output, size=size, ext=f".{args.format}", quiet=quiet)
-        summary["keyViews"] = k
-        lines.append(f"rendered {len(k['keyViews'])} key pose(s) through their key cameras: "
-                     f"{k['sheet']}")
-        if k["skipped"]:
-            lines.append(f"skipped (no key camera): {', '.join(k['skipped'])}")
+    # ... and write all files or none (no new file or folder is left behind on failure)
+    with staged_outputs(args.output) as outputs:
+        if frame_plan is not None:
+            r = draw_frames(stage, frame_plan, outputs, ext=f".{args.format}",
+                            columns=args.columns, quiet=quiet)
+            summary.update(r.as_dict())
+            lines.append(f"rendered {len(r.files)} frame(s) of {r.camera} at "
+                         f"{r.size[0]}x{r.size[1]} into {r.folder} "
+                         f"({r.per_frame_seconds * 1e3:.0f} ms/frame raster)")
+            lines.append(f"contact sheet: {r.contact_sheet}")
+        if key_plan is not None:
+            k = draw_key_views(key_plan, outputs, ext=f".{args.format}", quiet=quiet)
+            summary["keyViews"] = k
+            lines.append(f"rendered {len(k['keyViews'])} key pose(s) through their key "
+                         f"cameras: {k['sheet']}")
+            if k["skipped"]:
+                lines.append(f"skipped (no key camera): {', '.join(k['skipped'])}")
     emit(args, summary, lines)
     return 0

@@ -14,7 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "UsdValidation validators; print one line per finding (severity, prim path, what is "
         "wrong, validator). Exit status 1 when there are errors, 2 when the stage cannot be "
         "read.")
-    p.add_argument("stage", help="the stage to check")
+    p.add_argument("stage", nargs="?", help="the stage to check (not needed with --list)")
     p.add_argument("--no-stock", action="store_true", help="run only the vdusd validators")
     p.add_argument("--only", action="append", metavar="NAME",
                    help="run only this validator (repeatable, e.g. vdusd:ViewDirection)")
@@ -27,9 +27,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vdusd.errors import VdError
     from vdusd.stage_io import open_stage
-    from vdusd.validation import register_validators, stock_validators, validate_stage
+    from vdusd.validation import (
+        check_validator_names,
+        register_validators,
+        stock_validators,
+        validate_stage,
+    )
 
+    check_validator_names(args.only or [], "--only")
+    check_validator_names(args.skip, "--skip")
     if args.list:
         from pxr import UsdValidation
 
@@ -41,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
                  for v in stock_validators()]
         emit(args, {"validators": rows}, [f"{r['name']}: {r['doc']}" for r in rows])
         return 0
+    if not args.stage:
+        raise VdError("give the STAGE to validate (or --list to list the validators)")
     stage = open_stage(args.stage)
     findings = validate_stage(stage, stock=not args.no_stock, only=args.only, skip=args.skip)
     errors = sum(f.severity == "error" for f in findings)

@@ -79,12 +79,37 @@ def frame_index(times: np.ndarray, frame: float | None) -> int | None:
     return int(np.argmin(np.abs(t - float(frame))))
 
 
+def check_frame(times: np.ndarray, frame: float | None, camera: str | None = None) -> None:
+    """VdError unless `frame` is None or a finite time within the sampled camera times (the
+    nearest sample is then shown; a frame outside them would silently show the first or last
+    one)."""
+    if frame is None:
+        return
+    if not np.isfinite(frame):
+        raise VdError(f"--frame {frame} is not a finite frame number")
+    t = np.asarray(times, dtype=np.float64)
+    t = t[np.isfinite(t)]
+    if len(times) == 0:
+        raise VdError(f"--frame {frame:g}: there is no shot camera to show a frame of "
+                      "(give --camera)")
+    if len(t) == 0:
+        raise VdError(f"--frame {frame:g}: the camera {camera} is not animated (only its "
+                      "default time is sampled); leave --frame out")
+    lo, hi = float(t.min()), float(t.max())
+    tol = 1e-6 * max(1.0, abs(lo), abs(hi))
+    if not lo - tol <= frame <= hi + tol:
+        raise VdError(f"--frame {frame:g} is outside the frames {lo:g}..{hi:g} of camera "
+                      f"{camera} (sampled at {len(t)} time(s)); pick a frame in that range or "
+                      "widen --frames")
+
+
 def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None = None,
                     size: tuple[float, float] = (13.0, 6.0), dpi: int = 100,
                     elev: float = 22.0, azim: float = -60.0) -> dict:
     """Draw `scene` (a vdusd.guides.ViewSpaceScene) to the PNG `out` (atomically).
 
-    frame: the time code whose selection is shown (nearest sampled one; default the middle).
+    frame: the time code whose selection is shown (nearest sampled one; default the middle);
+    VdError when it lies outside the sampled frames or there is no camera (see check_frame).
     Returns a summary: the frame shown, the selected key views and their weights."""
     import matplotlib
 
@@ -94,6 +119,7 @@ def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None =
     out_path = Path(out)
     if out_path.suffix.lower() != ".png":
         raise VdError("the view space picture must be a .png file", file=str(out_path))
+    check_frame(scene.times, frame, scene.camera)
     fi = frame_index(scene.times, frame)
     selected: list[tuple[str, float]] = []
     weights = scene.key_weights[fi] if fi is not None else np.zeros(len(scene.key_names))
