@@ -137,7 +137,7 @@ def run(trials: int, models: list[str], seed: int) -> None:
                 f"{'ctr% ours':>9} {'ML':>6} {'÷ML':>5} | {'rms÷floor':>9} {'ML':>5}")
         if model == "projective":
             head += (f" | {'cv dir°':>7} {'ours÷cv':>7} {'cv ctr%':>7} {'cv rms÷fl':>9}"
-                     f" | {'pnp dir°':>8} {'pnp ctr%':>8}")
+                     f" | {'pnp dir°':>8} {'pnp ctr%':>8} | {'0-skew rms÷fl':>13}")
         print(head)
         for n in NS:
             if n < m.min_points:
@@ -145,7 +145,7 @@ def run(trials: int, models: list[str], seed: int) -> None:
             for sigma in SIGMAS:
                 rng = np.random.default_rng([seed, list(cr.MODELS).index(model), n,
                                              int(sigma * 10)])
-                rows = {k: [] for k in ("ours", "ml", "cv", "pnp")}
+                rows = {k: [] for k in ("ours", "ml", "cv", "pnp", "written")}
                 failed = 0
                 for _ in range(trials):
                     X, P_true = make_trial(rng, model, n)
@@ -161,7 +161,11 @@ def run(trials: int, models: list[str], seed: int) -> None:
                     if model == "projective":
                         times["ours"] += time.perf_counter() - t0
                         times["runs"] += 1
-                    rows["ours"].append(errors(est.P, P_true, X, x))
+                    # the 11-DOF fit is compared with the 11-DOF references; the zero-skew camera
+                    # that is written to USD (projective) gets its own 10-DOF floor
+                    P_fit = est.P_11dof if getattr(est, "P_11dof", None) is not None else est.P
+                    rows["ours"].append(errors(P_fit, P_true, X, x))
+                    rows["written"].append(errors(est.P, P_true, X, x))
                     P_ml = cr.refine(P_true, X, x, m, scale)
                     rows["ml"].append(errors(P_ml, P_true, X, x))
                     if model == "projective":
@@ -191,6 +195,9 @@ def run(trials: int, models: list[str], seed: int) -> None:
                     line += (f" | {cvd:>7.3f} {od / cvd:>7.2f} {cvc:>7.3f} "
                              f"{_rms_ratio(cv[ok, 2], cv_floor):>9.3f}"
                              f" | {_med(pnp[:, 0]):>8.3f} {_med(pnp[:, 1]):>8.3f}")
+                    wr = np.array(rows["written"])
+                    wfloor = cr.ml_floor(sigma, cr.ZERO_SKEW_PROJECTIVE, n)
+                    line += f" | {_rms_ratio(wr[:, 2], wfloor):>13.3f}"
                 if failed:
                     line += f"  ({failed} trials raised)"
                 print(line, flush=True)

@@ -19,7 +19,8 @@ UsdGeomCamera stores focal length, apertures and offsets as 32-bit floats. A nai
 loses up to ~1e-4 px on a 1920-pixel image; for perspective cameras
 :func:`usd_camera_params` therefore searches among the float32 horizontal apertures nearest the
 requested one (within ±2 mm of 36 mm) for the value whose rounded companions (focal length,
-vertical aperture, offsets) reproduce ``K`` best, which brings the error below 1e-6 px. An
+vertical aperture, offsets) reproduce ``K`` best, which brings the error to about
+2e-9 × max(W, H) px (under 1e-6 px up to about 2000 px wide; ~3e-6 px at 3000 px). An
 orthographic camera has a single float per axis (the aperture *is* the scale), so its error is
 that float's rounding (≲ 3e-8 relative, ≲ 3e-5 px at W = 1920). The residual is returned as
 ``UsdCameraParams.quantization_error_px``. Skew (K[0, 1]) cannot be represented by a USD camera;
@@ -360,7 +361,7 @@ def check_usd_camera(cam: UsdGeom.Camera, time: Usd.TimeCode,
                           file=file, prim=str(prim.GetPath()))
     w, h = image_size
     if not (np.isfinite(w) and np.isfinite(h) and w > 0 and h > 0):
-        raise VdError(f"image size {tuple(image_size)!r} must be positive", file=file,
+        raise VdError(f"image size {[float(w), float(h)]} must be positive", file=file,
                       prim=str(prim.GetPath()))
 
 
