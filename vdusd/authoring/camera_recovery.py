@@ -558,21 +558,39 @@ def _article(word: str) -> str:
     return "an" if word[:1].lower() in "aeiou" else "a"
 
 
-def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
+def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
+               image_size: tuple[float, float] | None = None) -> np.ndarray:
     """The zero-skew perspective camera minimising the reprojection error of (X, x), refined
-    (10 DOF) from finite camera P with its skew set to zero; that start is kept when the
-    refinement fails or puts a point behind the camera."""
+    (10 DOF) from several starts derived from finite camera P — its K with the skew set to
+    zero; with square pixels; and, when the image size is known, with the principal point at
+    the image centre — keeping the refined camera of least reprojection error with every point
+    in front. With few, noisy points the 11-DOF fit can carry a large skew, from which a single
+    start may converge to a poor minimum."""
     d = cameras.decompose(P)
     K0 = d.K.copy()
     K0[0, 1] = 0.0
-    start = cameras.compose(K0, d.R, d.t)
-    try:
-        Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE)
-    except (ValueError, np.linalg.LinAlgError):
-        return cameras.normalize_matrix(start)
-    if not np.all(np.isfinite(Q)) or not np.all(cameras.depths(Q, X) > 0):
-        return cameras.normalize_matrix(start)
-    return cameras.normalize_matrix(Q)
+    K1 = K0.copy()
+    K1[0, 0] = K1[1, 1] = np.sqrt(abs(K0[0, 0] * K0[1, 1]))
+    starts = [K0, K1]
+    if image_size is not None:
+        K2 = K1.copy()
+        K2[0, 2], K2[1, 2] = image_size[0] / 2.0, image_size[1] / 2.0
+        starts.append(K2)
+    best, best_err = None, np.inf
+    for K in starts:
+        start = cameras.compose(K, d.R, d.t)
+        try:
+            Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE)
+        except (ValueError, np.linalg.LinAlgError):
+            Q = start
+        if not np.all(np.isfinite(Q)) or not np.all(cameras.depths(Q, X) > 0):
+            Q = start
+        with np.errstate(all="ignore"):
+            err = float(np.sum((cameras.project(Q, X) - x) ** 2))
+        if np.isfinite(err) and err < best_err:
+            best, best_err = Q, err
+    return cameras.normalize_matrix(best if best is not None else
+                                    cameras.compose(K0, d.R, d.t))
 
 
 def _ransac(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
@@ -694,7 +712,7 @@ def recover_camera(
     if m.name == "projective":
         P11 = P
         rms11 = rms_px(reprojection_residuals(P11, X[inliers], x[inliers]))
-        P = _zero_skew(P11, X[inliers], x[inliers])
+        P = _zero_skew(P11, X[inliers], x[inliers], image_size)
     res = reprojection_residuals(P, X, x)
     rms = rms_px(res[inliers])
     if image_size is not None:
