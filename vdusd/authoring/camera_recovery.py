@@ -576,8 +576,12 @@ def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
         K2 = K1.copy()
         K2[0, 2], K2[1, 2] = image_size[0] / 2.0, image_size[1] / 2.0
         starts.append(K2)
+    with np.errstate(all="ignore"):
+        fit_err = float(np.sum((cameras.project(P, X) - x) ** 2))  # the 11-DOF fit's error
     best, best_err = None, np.inf
     for K in starts:
+        if best is not None and best_err <= 1.05 * fit_err + 1e-12:
+            break  # as good as the skewed fit: the other starts cannot do much better
         start = cameras.compose(K, d.R, d.t)
         try:
             Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE)
