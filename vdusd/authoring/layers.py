@@ -273,18 +273,25 @@ def write_shot_layer(files: ShotFiles, extra_sublayers: Sequence[str] = (), *,
     return export_layer(shot, files.shot, comment="vdusd shot: composes the layers below")
 
 
-def _validate_sample(s: KeySample, count: int, file: str) -> tuple[np.ndarray, np.ndarray]:
-    prim = s.key_view or s.pose_name
+def _validate_sample(s: KeySample, count: int, file: str, character_file: str = "",
+                     view_space_path: str = DEFAULT_VIEW_SPACE, mesh_path: str = DEFAULT_MESH,
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Check one key sample before anything is written: VdError naming the layer it would go
+    to, the prim (the key view, or the mesh for its points) and the value."""
+    where = f"{view_space_path}/{s.key_view}" if s.key_view else \
+        f"{view_space_path} (sample of pose {s.pose_name!r})"
+    prim = where
     v = unit_direction(s.direction, file=file, prim=prim)
     la = finite_point(s.look_at, "look-at point", file=file, prim=prim)
     positive(s.distance, "distance", file=file, prim=prim)
     positive(s.focal_length, "focal length", file=file, prim=prim)
     if not np.isfinite(float(s.sampling_time)):
         raise VdError(f"sampling time {s.sampling_time!r} is not finite", file=file, prim=prim)
-    check_points(s.points, count, file=file, prim=prim, what=f"pose {s.pose_name!r}")
+    check_points(s.points, count, file=character_file or file, prim=mesh_path,
+                 what=f"pose {s.pose_name!r}")
     if not Sdf.Path.IsValidIdentifier(s.pose_name):
-        raise VdError(f"pose name {s.pose_name!r} is not a valid variant name", file=file,
-                      prim=prim)
+        raise VdError(f"pose name {s.pose_name!r} is not a valid variant name",
+                      file=character_file or file, prim=mesh_path)
     return v, la
 
 
@@ -301,7 +308,8 @@ def add_key_sample(shot: ShotAuthoring, sample: KeySample, *,
     stage = shot.stage
     file = str(shot.files.viewspace)
     count = mesh_point_count(stage, mesh_path)
-    v, la = _validate_sample(sample, count, file)
+    v, la = _validate_sample(sample, count, file, str(shot.files.character), view_space_path,
+                             mesh_path)
     existing = find_key_view(stage, view_space_path, v, la, tolerance_deg)
     prim = stage.GetPrimAtPath(mesh_path)
     vsets = prim.GetVariantSets()
@@ -388,7 +396,8 @@ def write_view_space(
     if dup:
         raise VdError(f"pose names must be unique, repeated: {sorted(dup)}", file=str(folder))
     for s in samples:
-        _validate_sample(s, count, str(shot.files.viewspace))
+        _validate_sample(s, count, str(shot.files.viewspace), str(shot.files.character),
+                         view_space_path, mesh_path)
     with shot.edit("viewspace"):
         define_view_space(shot.stage, view_space_path, mesh_path, settings=settings,
                           look_at=look_at)
