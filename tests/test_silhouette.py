@@ -62,6 +62,23 @@ def _projected_sphere_radius(radius: float) -> float:
 # ----------------------------------------------------------------------------------------------
 
 
+def _ball_stage(tmp_path):
+    """A sphere mesh /Ball seen by /Cam from 5 units along +Z, in tmp_path/ball.usda (unsaved)."""
+    pts, faces = _sphere(subdiv=4)
+    path = tmp_path / "ball.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    mesh = UsdGeom.Mesh.Define(stage, "/Ball")
+    mesh.CreatePointsAttr(pts.astype(np.float32))
+    mesh.CreateFaceVertexCountsAttr(np.full(len(faces), 3, np.int32))
+    mesh.CreateFaceVertexIndicesAttr(faces.reshape(-1).astype(np.int32))
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateVerticalApertureAttr(27.0)
+    cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 5.0))
+    return pts, faces, path, stage
+
+
 @pytest.mark.parametrize("mode", ["dark", "light", "alpha"])
 def test_sketch_outline_of_a_drawn_disc(tmp_path, mode) -> None:
     cx, cy, r = 210.3, 140.7, 80.0
@@ -160,21 +177,10 @@ def test_auto_silhouette_rounds_keep_the_radial_decay_at_the_original_points(
     # input points of all rounds (at their positions before the first round) must not move
     from vdusd.authoring import mesh_deform as md
 
-    pts, faces = _sphere(subdiv=4)
-    path = tmp_path / "ball.usda"
-    stage = Usd.Stage.CreateNew(str(path))
-    mesh = UsdGeom.Mesh.Define(stage, "/Ball")
-    mesh.CreatePointsAttr(pts.astype(np.float32))
-    mesh.CreateFaceVertexCountsAttr(np.full(len(faces), 3, np.int32))
-    mesh.CreateFaceVertexIndicesAttr(faces.reshape(-1).astype(np.int32))
-    cam = UsdGeom.Camera.Define(stage, "/Cam")
-    cam.CreateFocalLengthAttr(50.0)
-    cam.CreateHorizontalApertureAttr(36.0)
-    cam.CreateVerticalApertureAttr(27.0)
-    cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 5.0))
+    pts, faces, path, stage = _ball_stage(tmp_path)
     make_rest_variant(stage.GetRootLayer(), "/Ball")
     stage.GetRootLayer().Save()
-    P = camera_matrix_from_usd(cam.GetPrim(), image_size=(W, H))
+    P = camera_matrix_from_usd(stage.GetPrimAtPath("/Cam"), image_size=(W, H))
     # a narrower ball: the moved points (and, measured at moved positions, the decay's
     # centres) come closer to the points just beyond r_max
     mask = sil.mesh_silhouette(pts * np.array([0.85, 1.0, 1.0]), faces, P, (W, H)).mask
@@ -202,23 +208,12 @@ def test_auto_silhouette_rounds_keep_the_radial_decay_at_the_original_points(
 
 
 def test_cli_auto_silhouette_writes_editable_points(tmp_path, capsys) -> None:
-    pts, faces = _sphere(subdiv=4)
-    path = tmp_path / "ball.usda"
-    stage = Usd.Stage.CreateNew(str(path))
-    mesh = UsdGeom.Mesh.Define(stage, "/Ball")
-    mesh.CreatePointsAttr(pts.astype(np.float32))
-    mesh.CreateFaceVertexCountsAttr(np.full(len(faces), 3, np.int32))
-    mesh.CreateFaceVertexIndicesAttr(faces.reshape(-1).astype(np.int32))
-    cam = UsdGeom.Camera.Define(stage, "/Cam")
-    cam.CreateFocalLengthAttr(50.0)
-    cam.CreateHorizontalApertureAttr(36.0)
-    cam.CreateVerticalApertureAttr(27.0)
-    cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 5.0))
+    pts, faces, path, stage = _ball_stage(tmp_path)
     raw = tmp_path / "raw.usda"
     stage.GetRootLayer().Export(str(raw))  # base points on the mesh itself
     make_rest_variant(stage.GetRootLayer(), "/Ball")  # pose variants can show
     stage.GetRootLayer().Save()
-    P = camera_matrix_from_usd(cam.GetPrim(), image_size=(W, H))
+    P = camera_matrix_from_usd(stage.GetPrimAtPath("/Cam"), image_size=(W, H))
     target = pts * np.array([1.12, 1.0, 1.0])  # the sketch: a wider ball
     mask = sil.mesh_silhouette(target, faces, P, (W, H)).mask
     sketch = tmp_path / "wide.png"

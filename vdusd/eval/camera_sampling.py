@@ -72,7 +72,8 @@ def resolve_camera(stage: Usd.Stage, path: str | Sdf.Path) -> Usd.Prim:
     return prim
 
 
-def _xform_samples(prim: Usd.Prim) -> set[float]:
+def xform_time_samples(prim: Usd.Prim) -> set[float]:
+    """Time samples of the xform ops of `prim` and of every ancestor (what moves it)."""
     out: set[float] = set()
     p = prim
     while p and not p.IsPseudoRoot():
@@ -91,7 +92,7 @@ def default_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim, *,
     (a camera keyed at frames 1 and 25 moves on every frame in between, and a bake of the keys
     alone would make USD interpolate points linearly between two poses), clipped to the stage's
     start/end when those are authored (and `clip`). Empty when nothing is animated."""
-    times = _xform_samples(camera) | _xform_samples(frame_prim)
+    times = xform_time_samples(camera) | xform_time_samples(frame_prim)
     if camera.IsA(UsdGeom.Camera):
         times.update(UsdGeom.Camera(camera).GetFocalLengthAttr().GetTimeSamples())
     else:

@@ -245,13 +245,10 @@ def choose_render_frames(stage: Usd.Stage, camera: Usd.Prim, frames: list[float]
         lo, hi = stage.GetStartTimeCode(), stage.GetEndTimeCode()
         n = math.floor(hi - lo + 1e-9) + 1
         return [Usd.TimeCode(lo + i) for i in range(n)]
-    samples: set[float] = set(UsdGeom.Camera(camera).GetFocalLengthAttr().GetTimeSamples())
-    p = camera
-    while p and not p.IsPseudoRoot():
-        x = UsdGeom.Xformable(p)
-        if x:
-            samples.update(x.GetTimeSamples())
-        p = p.GetParent()
+    from vdusd.eval.camera_sampling import xform_time_samples
+
+    samples = set(UsdGeom.Camera(camera).GetFocalLengthAttr().GetTimeSamples())
+    samples |= xform_time_samples(camera)
     times = sorted(samples)
     if times:
         return [Usd.TimeCode(t) for t in times]
