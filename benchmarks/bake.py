@@ -23,9 +23,9 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 import vdusd  # noqa: F401  (registers the schema before any USD work)
-from vdusd.authoring.figure import build_figure, random_pose
 from vdusd.authoring.layers import KeySample, MeshData, orbit_camera, write_view_space
-from vdusd.authoring.skeleton import pose_points, write_skel_animation
+from vdusd.authoring.posing.skeleton import pose_points, write_skel_animation
+from vdusd.demo.figure import build_figure, random_pose
 from vdusd.eval.bake import bake
 from vdusd.eval.blend import Evaluator
 from vdusd.eval.camera_sampling import sample_camera
@@ -113,7 +113,7 @@ def main() -> None:
         UsdSkel.BakeSkinning(UsdSkel.Root(st.GetPrimAtPath("/Character")), Gf.Interval(f0, f1))
         st.GetRootLayer().Export(str(tmp / "skel_baked.usdc"))
 
-    from vdusd.authoring.skeleton import define_skinned_mesh
+    from vdusd.authoring.posing.skeleton import define_skinned_mesh
 
     st = Usd.Stage.CreateNew(str(skel_stage_path))
     define_skinned_mesh(st, "/Character", "Body", fig.points, fig.face_vertex_counts,

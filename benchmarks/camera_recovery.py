@@ -30,8 +30,8 @@ import time
 import cv2
 import numpy as np
 
-from vdusd import cameras as C  # noqa: N812
-from vdusd.authoring import camera_recovery as cr
+from vdusd.authoring.camera_recovery import estimate as cr
+from vdusd.camera import matrix as C  # noqa: N812
 from vdusd.errors import VdError
 
 W, H = 1920, 1080

@@ -1,6 +1,6 @@
 """Deformation benchmark (issue 5, item 7): lattice build, DFFD solve, silhouette matching.
 
-A 50k-point figure (vdusd.authoring.figure), a lattice of a few thousand tetrahedra, and a
+A 50k-point figure (vdusd.demo.figure), a lattice of a few thousand tetrahedra, and a
 sketch made from a known smooth deformation of the figure (the head swells, the belly bulges,
 the left arm thickens), drawn as a filled silhouette through a key camera and written/read as
 a PNG. Algorithm 3.2 then runs with 200 input points proposed along the silhouette (5 rounds).
@@ -36,18 +36,18 @@ from pathlib import Path
 import numpy as np
 
 import vdusd  # noqa: F401  (registers the schema before any USD work)
-from vdusd.authoring.dffd import solve_dffd
-from vdusd.authoring.figure import build_figure
-from vdusd.authoring.lattice import lattice_for_mesh
-from vdusd.authoring.mesh_deform import PointPairs, view_dependent_deform
-from vdusd.authoring.silhouette import (
+from vdusd.authoring.deform.dffd import solve_dffd
+from vdusd.authoring.deform.lattice import lattice_for_mesh
+from vdusd.authoring.deform.silhouette import (
     mesh_silhouette,
     outline_distance,
     propose_pairs,
     sketch_outline,
 )
-from vdusd.cameras import compose, look_at_matrix
-from vdusd.render.images import write_image
+from vdusd.authoring.deform.view_deform import PointPairs, view_dependent_deform
+from vdusd.camera.matrix import compose, look_at_matrix
+from vdusd.demo.figure import build_figure
+from vdusd.preview.images import write_image
 
 IMAGE = (960, 720)
 
@@ -113,7 +113,7 @@ def main() -> None:
     # ---- DFFD solve timing on the first round's system
     ms = mesh_silhouette(pts, tri, P, IMAGE)
     pairs = propose_pairs(ms, outline, max_pairs=args.pairs)
-    from vdusd.authoring.backproject import nearest_point_on_ray
+    from vdusd.camera.rays import nearest_point_on_ray
 
     def system(pp: PointPairs):
         tgt = nearest_point_on_ray(P, pp.pixels, pts[pp.indices])

@@ -1,6 +1,6 @@
 """Benchmark: view-dependent posing (issue 4, item 7) against scipy.optimize.least_squares.
 
-The demo humanoid (21 joints, vdusd.authoring.figure) with the default humanoid joint limits
+The demo humanoid (21 joints, vdusd.demo.figure) with the default humanoid joint limits
 (reach cones, twist limits, hinge knees/elbows, universal wrists/ankles). Each trial draws a
 random pose strictly inside the limits (rejection sampling; root turned too) and a random
 perspective camera (direction anywhere above −20° elevation, 2.5–5 units away, focal
@@ -38,12 +38,12 @@ import numpy as np
 from scipy.optimize import least_squares
 
 import vdusd  # noqa: F401  (registers the schema before any USD work)
-from vdusd import cameras
-from vdusd.authoring import ik
-from vdusd.authoring.figure import figure_skeleton
-from vdusd.authoring.ik import Goals, IKProblem, IKResult, IKSettings
-from vdusd.authoring.posing import PosingSettings, plan_chains, pose_from_targets
-from vdusd.authoring.reach_cone import humanoid_limits
+from vdusd.authoring.posing import ik
+from vdusd.authoring.posing.ik import Goals, IKProblem, IKResult, IKSettings
+from vdusd.authoring.posing.reach_cone import humanoid_limits
+from vdusd.authoring.posing.view_pose import PosingSettings, plan_chains, pose_from_targets
+from vdusd.camera import matrix as cameras
+from vdusd.demo.figure import figure_skeleton
 
 SIZE = (1920, 1080)
 
@@ -89,7 +89,7 @@ def random_camera(rng, points) -> np.ndarray | None:
 
 def scipy_ik(problem: IKProblem, goals, settings: IKSettings) -> IKResult:
     """least_squares on one chain group: the same parameters u, residuals, analytic Jacobian
-    and limits (enforced inside the residual) as vdusd.authoring.ik.solve_ik."""
+    and limits (enforced inside the residual) as vdusd.authoring.posing.ik.solve_ik."""
     G = goals if isinstance(goals, Goals) else Goals(goals)
 
     def fun(u):

@@ -1,7 +1,7 @@
 """Preview render cost: a 20k-point mesh at 640×480.
 
 Prints, per frame (median of several runs), for a medium shot and a close-up:
-  * vdusd.render.raster.rasterize (exact z-buffer + flat Lambert shading),
+  * vdusd.preview.raster.rasterize (exact z-buffer + flat Lambert shading),
   * a baseline measured in the same run: OpenCV painter's algorithm (triangles sorted far to
     near, cv2.fillConvexPoly with 4 bits of sub-pixel shift, no z-buffer, same shading
     colours), and cv2.projectPoints of the vertices alone,
@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 import vdusd  # noqa: F401
-from vdusd.render.raster import normalize_camera_matrix, rasterize, shade_triangles
+from vdusd.preview.raster import normalize_camera_matrix, rasterize, shade_triangles
 
 
 def sphere_mesh(n_points: int) -> tuple[np.ndarray, np.ndarray]:
@@ -85,7 +85,7 @@ def stage_render(pts, tris, frames: int) -> tuple[float, int]:
     """End to end `render_frames` on an in-memory stage with time-sampled points."""
     from pxr import Gf, Usd, UsdGeom, Vt
 
-    from vdusd.render.render_stage import render_frames
+    from vdusd.preview.render_stage import render_frames
 
     stage = Usd.Stage.CreateInMemory()
     mesh = UsdGeom.Mesh.Define(stage, "/Body")

@@ -14,8 +14,8 @@ import numpy as np
 from pxr import Usd, UsdSkel, Vt
 
 import vdusd  # noqa: F401
-from vdusd.authoring import figure as fg
-from vdusd.authoring import skeleton as sk
+from vdusd.authoring.posing import skeleton as sk
+from vdusd.demo import figure as fg
 
 
 def _best_time(fn, repeat: int) -> float:

@@ -51,7 +51,7 @@ def make_shot(folder: Path, *, frames: tuple[int, int] = (1, 6), sketches: bool 
         v = np.asarray(d) / np.linalg.norm(d)
         sketch = None
         if sketches:
-            from vdusd.render.images import write_image
+            from vdusd.preview.images import write_image
 
             img = np.zeros((24, 36, 3), dtype=np.uint8)
             img[:] = (40 * i + 30, 200 - 30 * i, 120)

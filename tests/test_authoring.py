@@ -251,7 +251,7 @@ def test_query_errors_name_file_prim_and_value(shot_dir: Path) -> None:
 def test_query_rejects_variant_with_wrong_point_count(shot_dir: Path) -> None:
     stage = _open(shot_dir)
     ch = Sdf.Layer.FindOrOpen(str(shot_dir / "character.usdc"))
-    from vdusd.authoring.poses import write_variant_spec
+    from vdusd.schema.pose_variants import write_variant_spec
 
     write_variant_spec(ch, Sdf.Path(MESH), "vdPose", "poseLeft", np.zeros((5, 3), np.float32))
     with pytest.raises(VdError, match="'poseLeft' has 5 points, the base mesh has"):

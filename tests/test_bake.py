@@ -389,7 +389,7 @@ def test_cli_bake_into_shot_and_json_default_time(shot_dir: Path, tmp_path: Path
 
 
 def test_nan_pose_variant_is_rejected(shot_dir: Path, tmp_path: Path) -> None:
-    from vdusd.authoring.poses import write_variant_spec
+    from vdusd.schema.pose_variants import write_variant_spec
 
     ch = Sdf.Layer.FindOrOpen(str(shot_dir / "character.usdc"))
     bad = box_mesh().points.copy()

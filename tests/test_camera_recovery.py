@@ -1,5 +1,5 @@
-"""Tests of camera recovery from correspondences (vdusd.authoring.camera_recovery,
-vdusd.authoring.correspondences, `vdusd recover-camera`).
+"""Tests of camera recovery from correspondences (vdusd.authoring.camera_recovery.estimate,
+vdusd.authoring.camera_recovery.correspondences, `vdusd recover-camera`).
 
 Ground truth: known cameras built here project known 3D points; the estimators must recover
 them. USD outputs are reopened in fresh stages and checked through Gf."""
@@ -18,9 +18,9 @@ from hypothesis import strategies as st
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 
 import vdusd
-from vdusd import cameras as C  # noqa: N812
-from vdusd.authoring import camera_recovery as cr
-from vdusd.authoring.correspondences import load_correspondences
+from vdusd.authoring.camera_recovery import estimate as cr
+from vdusd.authoring.camera_recovery.correspondences import load_correspondences
+from vdusd.camera import matrix as C  # noqa: N812
 from vdusd.cli import main as cli_main
 
 W, H = 1920, 1080

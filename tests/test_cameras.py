@@ -1,4 +1,4 @@
-"""Tests of vdusd.cameras: P <-> UsdGeomCamera, decomposition, look-at rule.
+"""Tests of vdusd.camera.matrix: P <-> UsdGeomCamera, decomposition, look-at rule.
 
 Ground truth is built here from known intrinsics/poses; USD projections go through Gf only
 (Gf.Frustum view and projection matrices to NDC), an independent path from the P matrices."""
@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from pxr import Gf, Usd, UsdGeom
 
 import vdusd
-from vdusd import cameras as C  # noqa: N812
+from vdusd.camera import matrix as C  # noqa: N812
 
 W, H = 1920, 1080
 

@@ -58,8 +58,8 @@ print(len(a), float(np.abs(a - b).max()))
 
 def test_demo_key_cameras_reproduce_key_poses(demo: Path, tmp_path: Path) -> None:
     """Ground truth independent of the stage: the figure skinned into each demo key pose."""
-    from vdusd.authoring.figure import build_figure, demo_key_poses
-    from vdusd.authoring.skeleton import pose_points
+    from vdusd.authoring.posing.skeleton import pose_points
+    from vdusd.demo.figure import build_figure, demo_key_poses
 
     fig = build_figure("default")
     local = demo_key_poses(fig.skeleton)

@@ -1,4 +1,4 @@
-"""Tests of vdusd.authoring.dffd: eq. 3.9-3.10 solved by the pseudoinverse, clamps, eq. 3.11."""
+"""Tests of vdusd.authoring.deform.dffd: eq. 3.9-3.10 by the pseudoinverse, clamps, eq. 3.11."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vdusd.authoring import dffd
-from vdusd.authoring.lattice import build_lattice
+from vdusd.authoring.deform import dffd
+from vdusd.authoring.deform.lattice import build_lattice
 from vdusd.errors import VdError
 
 

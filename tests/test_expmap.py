@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from vdusd.authoring import expmap as em
+from vdusd.authoring.posing import expmap as em
 
 finite = st.floats(-9.0, 9.0, allow_nan=False, allow_infinity=False)
 vec3 = arrays(np.float64, 3, elements=finite)

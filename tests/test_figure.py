@@ -1,4 +1,4 @@
-"""Tests of the procedural demo figure (vdusd.authoring.figure)."""
+"""Tests of the procedural demo figure (vdusd.demo.figure)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from pxr import Gf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 import vdusd  # noqa: F401
-from vdusd.authoring import figure as fg
-from vdusd.authoring import skeleton as sk
+from vdusd.authoring.posing import skeleton as sk
+from vdusd.demo import figure as fg
 from vdusd.errors import VdError
 
 SIX = ("front", "back", "left", "right", "top", "bottom")

@@ -9,7 +9,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 import vdusd  # noqa: F401
 from vdusd.errors import VdError
-from vdusd.guides import write_guides
+from vdusd.preview.guides import write_guides
 
 VS = "/Character/ViewSpace"
 G = f"{VS}/vdGuides"
@@ -81,7 +81,7 @@ def test_guides_compose_over_the_shot_with_purpose_guide(shot, tmp_path):
                    layer.GetPrimAtPath(path).specifier == Sdf.SpecifierDef else None)
     assert defs and all(p.HasPrefix(G) for p in defs)
     # and the composed result passes the vdusd and stock validators (shader types included)
-    from vdusd.validation import validate_stage
+    from vdusd.schema.validators import validate_stage
 
     assert validate_stage(stage) == []
 
@@ -179,8 +179,8 @@ def test_selected_key_views_per_frame(shot, tmp_path):
 
 
 def test_sketch_cards_fill_the_key_camera_frustum(shot, tmp_path):
-    from vdusd.authoring.poses import read_pose_variants
-    from vdusd.cameras import project_with_usd_camera
+    from vdusd.camera.matrix import project_with_usd_camera
+    from vdusd.schema.pose_variants import read_pose_variants
 
     out, summaries = write_guides(Usd.Stage.Open(str(shot)), tmp_path / "g.usda")
     assert summaries[0]["sketchCards"] == 5

@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from vdusd.authoring import ik
-from vdusd.authoring.figure import figure_skeleton
-from vdusd.authoring.reach_cone import JointLimit, ReachCone, humanoid_limits
-from vdusd.authoring.skeleton import Skeleton, pose_from_rotations
+from vdusd.authoring.posing import ik
+from vdusd.authoring.posing.reach_cone import JointLimit, ReachCone, humanoid_limits
+from vdusd.authoring.posing.skeleton import Skeleton, pose_from_rotations
+from vdusd.demo.figure import figure_skeleton
 from vdusd.errors import VdError
 
 SK = figure_skeleton()

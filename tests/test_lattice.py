@@ -1,4 +1,4 @@
-"""Tests of vdusd.authoring.lattice: construction, embedding, lattice skinning, USD round trip."""
+"""Tests of vdusd.authoring.deform.lattice: construction, embedding, skinning, USD round trip."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from scipy.spatial import Delaunay
 from scipy.spatial.transform import Rotation
 
 import vdusd  # noqa: F401  (registers the plugin before any USD work)
-from vdusd.authoring import lattice as lat
-from vdusd.authoring.figure import build_figure
+from vdusd.authoring.deform import lattice as lat
+from vdusd.demo.figure import build_figure
 from vdusd.errors import VdError
 
 
@@ -323,7 +323,7 @@ def test_read_lattice_without_lattice_and_with_bad_embedding(tmp_path) -> None:
 
 @pytest.mark.parametrize("base", ["rest_variant", "outside_variants"])
 def test_read_lattice_re_embeds_the_base_points_whatever_variant_is_selected(base) -> None:
-    from vdusd.authoring.poses import make_rest_variant, write_pose_variant
+    from vdusd.schema.pose_variants import make_rest_variant, write_pose_variant
 
     pts, _faces, L = _arm()
     stage = Usd.Stage.CreateInMemory()
@@ -357,7 +357,7 @@ def test_read_lattice_re_embeds_in_bind_space() -> None:
     # a lattice built by lattice_for_mesh lives in bind space (points times geomBindTransform)
     from pxr import UsdSkel
 
-    from vdusd.authoring.skeleton import SkinBinding
+    from vdusd.authoring.posing.skeleton import SkinBinding
 
     pts, faces, _ = _arm()
     G = np.eye(4)

@@ -1,4 +1,4 @@
-"""Tests of Algorithm 3.2 (vdusd.authoring.mesh_deform) and of `vdusd deform`.
+"""Tests of Algorithm 3.2 (vdusd.authoring.deform.view_deform) and of `vdusd deform`.
 
 Ground truth: a mesh deformed by a known smooth displacement (through its lattice, or directly
 in space) and projected through a known camera; those projections are the sketch points."""
@@ -14,14 +14,14 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 import vdusd  # noqa: F401  (registers the plugin before any USD work)
-from vdusd.authoring import mesh_deform as md
-from vdusd.authoring.backproject import pixel_rays
-from vdusd.authoring.figure import build_figure, write_figure
-from vdusd.authoring.lattice import lattice_for_mesh, read_lattice
-from vdusd.authoring.poses import make_rest_variant, write_pose_variant
-from vdusd.cameras import camera_matrix_from_usd, compose, look_at_matrix, project
+from vdusd.authoring.deform import view_deform as md
+from vdusd.authoring.deform.lattice import lattice_for_mesh, read_lattice
+from vdusd.camera.matrix import camera_matrix_from_usd, compose, look_at_matrix, project
+from vdusd.camera.rays import pixel_rays
 from vdusd.cli import main
+from vdusd.demo.figure import build_figure, write_figure
 from vdusd.errors import VdError
+from vdusd.schema.pose_variants import make_rest_variant, write_pose_variant
 
 IMAGE = (640, 480)
 
@@ -431,7 +431,7 @@ def test_stored_lattice_is_re_embedded_at_the_rest_pose(tmp_path, figure) -> Non
     top = rest + np.array([0.0, 0.9, 0.0])
     write_pose_variant(stage, "/Character/Body", "top", top)
     L = lattice_for_mesh(rest, figure.triangles, figure.skeleton, target_cells=1500)
-    from vdusd.authoring.lattice import PV_BARY, PV_CELL, write_lattice
+    from vdusd.authoring.deform.lattice import PV_BARY, PV_CELL, write_lattice
 
     write_lattice(stage, "/Character/Body", L)
     body = stage.GetPrimAtPath("/Character/Body")

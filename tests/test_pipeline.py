@@ -14,9 +14,9 @@ import numpy as np
 from conftest import REPO, assert_validator_clean
 from pxr import Sdf, Usd
 
-from vdusd.authoring.figure import build_figure
 from vdusd.authoring.layers import ShotFiles, write_shot_layer
-from vdusd.cameras import compose, look_at_matrix, project
+from vdusd.camera.matrix import compose, look_at_matrix, project
+from vdusd.demo.figure import build_figure
 
 VS = "/Character/ViewSpace"
 

@@ -7,8 +7,8 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 import vdusd  # noqa: F401
-from vdusd.render.images import read_image
-from vdusd.viz.viewspace_plot import _circle_on_sphere, az_el, frame_index, plot_view_space
+from vdusd.preview.images import read_image
+from vdusd.preview.viewspace_plot import _circle_on_sphere, az_el, frame_index, plot_view_space
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_frame_index():
 
 
 def test_plot_shows_selection_at_frame(shot_with_test_camera, tmp_path):
-    from vdusd.guides import build_scene
+    from vdusd.preview.guides import build_scene
 
     stage = Usd.Stage.Open(str(shot_with_test_camera))
     scene = build_scene(stage, "/Character/ViewSpace", camera="/TestCam")
@@ -89,7 +89,7 @@ def test_plot_shows_selection_at_frame(shot_with_test_camera, tmp_path):
 def test_plot_without_camera_and_cli(shot_with_test_camera, tmp_path):
     from vdusd.cli import main
     from vdusd.errors import VdError
-    from vdusd.guides import build_scene
+    from vdusd.preview.guides import build_scene
 
     stage = Usd.Stage.Open(str(shot_with_test_camera))
     scene = build_scene(stage, "/Character/ViewSpace", auto_camera=False)
@@ -128,7 +128,7 @@ def test_plot_frame_outside_the_camera_frames_exits_2(shot_with_test_camera, tmp
 
 def test_plot_frame_between_samples_and_without_camera(shot_with_test_camera, tmp_path):
     from vdusd.errors import VdError
-    from vdusd.guides import build_scene
+    from vdusd.preview.guides import build_scene
 
     stage = Usd.Stage.Open(str(shot_with_test_camera))
     scene = build_scene(stage, "/Character/ViewSpace", camera="/TestCam")

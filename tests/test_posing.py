@@ -12,22 +12,22 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 import vdusd  # noqa: F401  (registers the plugin)
-from vdusd import cameras
-from vdusd.authoring import ik
-from vdusd.authoring.backproject import nearest_point_on_ray, pixel_rays
-from vdusd.authoring.figure import build_figure, figure_skeleton, write_figure
-from vdusd.authoring.poses import make_rest_variant, read_pose_variants
-from vdusd.authoring.posing import (
+from vdusd.authoring.posing import ik
+from vdusd.authoring.posing.reach_cone import humanoid_limits, write_joint_limits
+from vdusd.authoring.posing.skeleton import read_skel_animation
+from vdusd.authoring.posing.view_pose import (
     PosingSettings,
     ViewDependentPoser,
     plan_chains,
     pose_from_targets,
     write_pose,
 )
-from vdusd.authoring.reach_cone import humanoid_limits, write_joint_limits
-from vdusd.authoring.skeleton import read_skel_animation
+from vdusd.camera import matrix as cameras
+from vdusd.camera.rays import nearest_point_on_ray, pixel_rays
 from vdusd.cli import main
+from vdusd.demo.figure import build_figure, figure_skeleton, write_figure
 from vdusd.errors import VdError
+from vdusd.schema.pose_variants import make_rest_variant, read_pose_variants
 
 SK = figure_skeleton()
 J = SK.num_joints
@@ -263,7 +263,7 @@ def test_bad_targets_are_rejected():
 # ------------------------------------------------------------------------ USD
 
 def usd_camera(stage, path, center, target=(0.0, 1.0, 0.0)):
-    """A UsdGeomCamera at `center` looking at `target` (independent of vdusd.cameras)."""
+    """A UsdGeomCamera at `center` looking at `target` (independent of vdusd.camera.matrix)."""
     c = np.asarray(center, float)
     fwd = np.asarray(target, float) - c
     fwd /= np.linalg.norm(fwd)

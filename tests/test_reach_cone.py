@@ -14,9 +14,8 @@ from matplotlib.path import Path as PlanarPath
 from pxr import Usd, UsdSkel
 
 import vdusd  # noqa: F401  (registers the plugin)
-from vdusd.authoring import expmap
-from vdusd.authoring.figure import figure_skeleton
-from vdusd.authoring.reach_cone import (
+from vdusd.authoring.posing import expmap
+from vdusd.authoring.posing.reach_cone import (
     JointLimit,
     ReachCone,
     automatic_visible_point,
@@ -26,7 +25,8 @@ from vdusd.authoring.reach_cone import (
     segment_axes,
     write_joint_limits,
 )
-from vdusd.authoring.skeleton import define_skeleton
+from vdusd.authoring.posing.skeleton import define_skeleton
+from vdusd.demo.figure import figure_skeleton
 from vdusd.errors import VdError
 
 

@@ -13,9 +13,9 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 
 import vdusd  # noqa: F401
 from vdusd.errors import VdError
-from vdusd.render.contact_sheet import contact_sheet, paired_sheet
-from vdusd.render.images import read_image, write_image
-from vdusd.render.raster import camera_centre, rasterize, triangulate
+from vdusd.preview.contact_sheet import contact_sheet, paired_sheet
+from vdusd.preview.images import read_image, write_image
+from vdusd.preview.raster import camera_centre, rasterize, triangulate
 
 # --------------------------------------------------------------------------------------------
 # ground-truth helpers (independent of the code under test)
@@ -177,7 +177,7 @@ def test_affine_camera_and_behind_camera():
 
 
 def test_render_through_usd_camera_matches_gf_projection():
-    from vdusd.cameras import camera_matrix_from_usd, project_with_usd_camera
+    from vdusd.camera.matrix import camera_matrix_from_usd, project_with_usd_camera
 
     stage = Usd.Stage.CreateInMemory()
     cam = UsdGeom.Camera.Define(stage, "/Cam")
@@ -272,8 +272,8 @@ def baked_shot(tmp_path_factory):
 
 
 def test_render_frames_follow_the_bake(baked_shot, tmp_path):
-    from vdusd.cameras import project_with_usd_camera
-    from vdusd.render.render_stage import render_frames
+    from vdusd.camera.matrix import project_with_usd_camera
+    from vdusd.preview.render_stage import render_frames
 
     stage = Usd.Stage.Open(str(baked_shot))
     out = tmp_path / "frames"
@@ -301,9 +301,9 @@ def test_render_frames_follow_the_bake(baked_shot, tmp_path):
 
 
 def test_render_key_views_beside_sketches(baked_shot, tmp_path):
-    from vdusd.authoring.poses import read_pose_variants
-    from vdusd.cameras import project_with_usd_camera
-    from vdusd.render.render_stage import render_key_views
+    from vdusd.camera.matrix import project_with_usd_camera
+    from vdusd.preview.render_stage import render_key_views
+    from vdusd.schema.pose_variants import read_pose_variants
 
     stage = Usd.Stage.Open(str(baked_shot))
     result = render_key_views(stage, tmp_path / "keys", size=(240, 160))
@@ -346,7 +346,7 @@ def test_render_cli(baked_shot, tmp_path, capsys):
 def test_key_views_without_sketches_in_a_grid(tmp_path):
     from see_shots import make_shot
 
-    from vdusd.render.render_stage import render_key_views
+    from vdusd.preview.render_stage import render_key_views
 
     shot = make_shot(tmp_path / "s", frames=(1, 2), sketches=False)
     result = render_key_views(Usd.Stage.Open(str(shot)), tmp_path / "k", size=(100, 80))
@@ -472,7 +472,7 @@ def test_render_key_views_with_a_bad_pose_writes_nothing(baked_shot, tmp_path, c
 def test_render_failure_while_drawing_removes_what_it_wrote(tmp_path, monkeypatch, existing):
     """A failure no check can foresee (here the rasteriser raising on the third frame): the
     frames already written are removed, a folder this run made is removed, older files stay."""
-    import vdusd.render.render_stage as rs
+    import vdusd.preview.render_stage as rs
 
     stage_path = _box_stage(tmp_path / "box.usda")
     out = tmp_path / "out"

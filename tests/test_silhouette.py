@@ -1,4 +1,4 @@
-"""Tests of vdusd.authoring.silhouette: sketch outline, mesh silhouette, proposed pairs, and
+"""Tests of vdusd.authoring.deform.silhouette: sketch outline, mesh silhouette, proposed pairs, and
 `vdusd deform --auto-silhouette`. Sketches are drawn in the tests and written with OpenImageIO."""
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ import trimesh
 from pxr import Gf, Usd, UsdGeom
 
 import vdusd  # noqa: F401  (registers the plugin before any USD work)
-from vdusd.authoring import silhouette as sil
-from vdusd.authoring.lattice import build_lattice
-from vdusd.authoring.mesh_deform import read_points_file, view_dependent_deform
-from vdusd.authoring.poses import make_rest_variant
-from vdusd.cameras import camera_matrix_from_usd, compose, look_at_matrix, project
+from vdusd.authoring.deform import silhouette as sil
+from vdusd.authoring.deform.lattice import build_lattice
+from vdusd.authoring.deform.view_deform import read_points_file, view_dependent_deform
+from vdusd.camera.matrix import camera_matrix_from_usd, compose, look_at_matrix, project
 from vdusd.cli import main
 from vdusd.errors import VdError
+from vdusd.schema.pose_variants import make_rest_variant
 
 W, H = 400, 300
 F = 500.0
@@ -175,7 +175,7 @@ def test_auto_silhouette_rounds_keep_the_radial_decay_at_the_original_points(
         tmp_path, monkeypatch) -> None:
     # every round re-proposes pairs and deforms again; points farther than r_max from all
     # input points of all rounds (at their positions before the first round) must not move
-    from vdusd.authoring import mesh_deform as md
+    from vdusd.authoring.deform import view_deform as md
 
     pts, faces, path, stage = _ball_stage(tmp_path)
     make_rest_variant(stage.GetRootLayer(), "/Ball")

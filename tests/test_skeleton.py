@@ -1,4 +1,4 @@
-"""Tests of vdusd.authoring.skeleton: FK, transforms, LBS against UsdSkel, USD round trips."""
+"""Tests of vdusd.authoring.posing.skeleton: FK, transforms, LBS against UsdSkel, round trips."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 from scipy.spatial.transform import Rotation
 
 import vdusd  # noqa: F401  (registers the plugin before any USD work)
-from vdusd.authoring import skeleton as sk
+from vdusd.authoring.posing import skeleton as sk
 from vdusd.errors import VdError
 
 # A small branching skeleton: root, a 3-joint chain and a side branch.

@@ -10,7 +10,7 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdValidation, Vt
 
 import vdusd
-from vdusd.validation import register_validators, validate_stage, validator_names
+from vdusd.schema.validators import register_validators, validate_stage, validator_names
 
 VS = "/Character/ViewSpace"
 
@@ -225,7 +225,7 @@ def test_validate_cli(shot, tmp_path, capsys):
 
 def test_validator_never_crashes_the_run(shot):
     """An exception inside a check becomes an error finding on that prim."""
-    from vdusd.validation import _typed
+    from vdusd.schema.validators import _typed
 
     stage = Usd.Stage.Open(str(shot))
 
@@ -319,7 +319,7 @@ def test_validate_unknown_validator_name_exits_2(shot, tmp_path, capsys, option)
 
 
 def test_validators_are_silent_on_the_demo_shot(tmp_path):
-    from vdusd.demo import build_demo
+    from vdusd.demo.shot import build_demo
 
     demo = build_demo(tmp_path / "demo", resolution="small", frames=(1, 12))
     shot = demo.files.shot

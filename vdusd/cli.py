@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import pkgutil
 import sys
 from collections.abc import Sequence
@@ -27,45 +26,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"vdusd {vdusd.__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
+        if info.name.startswith("_") or info.name == "console":
             continue
         module = importlib.import_module(f"vdusd.commands.{info.name}")
         module.register(sub)
     return parser
-
-
-def add_common(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the options every command takes: --json and --quiet."""
-    parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
-    parser.add_argument("--quiet", "-q", action="store_true", help="no progress or chatter")
-    return parser
-
-
-def emit(args: argparse.Namespace, summary: dict, lines: Sequence[str]) -> None:
-    """Print `summary` as JSON with --json, else the human-readable `lines` (unless --quiet)."""
-    if getattr(args, "json", False):
-        print(json.dumps(summary, indent=2, default=_json_default))
-    elif not getattr(args, "quiet", False):
-        for line in lines:
-            print(line)
-
-
-def _json_default(obj):
-    try:
-        import numpy as np
-
-        if isinstance(obj, np.ndarray):
-            return obj.tolist()
-        if isinstance(obj, np.generic):
-            return obj.item()
-    except ImportError:  # pragma: no cover
-        pass
-    return str(obj)
-
-
-def warn(message: str) -> None:
-    """Print a one-line warning on stderr."""
-    print(f"vdusd: warning: {message}", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -21,12 +21,6 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, Vt
 
 from vdusd.atomic import check_output_path, export_layer
-from vdusd.authoring.poses import (
-    check_points,
-    make_rest_variant,
-    mesh_point_count,
-    write_pose_variant,
-)
 from vdusd.authoring.viewspace import (
     DIRECTION_TOLERANCE_DEG,
     KEY_CAMERAS,
@@ -43,6 +37,12 @@ from vdusd.errors import VdError
 from vdusd.eval.data import BlendSettings
 from vdusd.eval.normals import VertexNormals
 from vdusd.schema import KeyView
+from vdusd.schema.pose_variants import (
+    check_points,
+    make_rest_variant,
+    mesh_point_count,
+    write_pose_variant,
+)
 
 CHARACTER = "character.usdc"
 VIEWSPACE = "viewspace.usda"

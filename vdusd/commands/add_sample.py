@@ -10,7 +10,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.authoring.viewspace import add_pose_sample
-from vdusd.cli import add_common, emit
+from vdusd.commands.console import add_common, emit
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import resolve_camera, sample_camera
 from vdusd.schema import KeyView, ViewSpace

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 from vdusd.atomic import export_layer
-from vdusd.cli import add_common, emit, warn
+from vdusd.commands.console import add_common, emit, warn
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import parse_frames
 from vdusd.eval.query import resolve_view_space

@@ -11,7 +11,7 @@ and the mesh's silhouette (and re-proposed in each of the ``--iterations`` round
 the points file, if it exists, win over proposals, and when it does not exist the final pairs
 are written to it so they can be edited and replayed without the sketch.
 
-Points file format: see :mod:`vdusd.authoring.mesh_deform` (pixel origin top-left, y down).
+Points file format: see :mod:`vdusd.authoring.deform.view_deform` (pixel origin top-left, y down).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import os
 import re
 from pathlib import Path
 
-from vdusd.cli import add_common, emit, warn
+from vdusd.commands.console import add_common, emit, warn
 from vdusd.errors import VdError
 from vdusd.stage_io import open_stage
 
@@ -84,7 +84,7 @@ def _image_size(text: str | None) -> tuple[int, int] | None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
-    from vdusd.authoring.mesh_deform import (
+    from vdusd.authoring.deform.view_deform import (
         deform_key_pose,
         read_points_file,
         write_key_pose_deformation,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 import vdusd
-from vdusd.cli import add_common, emit
+from vdusd.commands.console import add_common, emit
 from vdusd.errors import VdError
 
 
@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdusd.demo import build_demo
+    from vdusd.demo.shot import build_demo
 
     res = int(args.points) if str(args.points).isdigit() else args.points
     if args.frames < 2:

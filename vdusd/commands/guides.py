@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from vdusd.cli import add_common, emit
+from vdusd.commands.console import add_common, emit
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.eval.camera_sampling import parse_frames
-    from vdusd.guides import write_guides
+    from vdusd.preview.guides import write_guides
     from vdusd.stage_io import open_stage
 
     stage = open_stage(args.stage)

@@ -6,7 +6,7 @@ import argparse
 
 import numpy as np
 
-from vdusd.cli import add_common, emit
+from vdusd.commands.console import add_common, emit
 from vdusd.eval.query import ViewSpaceQuery, find_view_spaces
 from vdusd.stage_io import open_stage
 

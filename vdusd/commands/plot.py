@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from vdusd.cli import add_common, emit
+from vdusd.commands.console import add_common, emit
 from vdusd.errors import VdError
 
 
@@ -29,9 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.eval.query import resolve_view_space
-    from vdusd.guides import build_scene
+    from vdusd.preview.guides import build_scene
+    from vdusd.preview.viewspace_plot import plot_view_space
     from vdusd.stage_io import open_stage
-    from vdusd.viz.viewspace_plot import plot_view_space
 
     try:
         w, h = (float(v) for v in args.size.lower().split("x"))

@@ -27,7 +27,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from vdusd.atomic import check_output_path, export_layer
-from vdusd.cli import add_common, emit, warn
+from vdusd.commands.console import add_common, emit, warn
 from vdusd.errors import VdError
 from vdusd.stage_io import open_stage
 
@@ -196,10 +196,10 @@ def _pose_warnings(stage: Usd.Stage, skeleton, skel_prim: Usd.Prim, meshes: list
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdusd.authoring.posing import bound_meshes, pose_from_targets, write_pose
-    from vdusd.authoring.reach_cone import read_joint_limits
-    from vdusd.authoring.skeleton import read_skeleton
-    from vdusd.cameras import camera_matrix_from_usd
+    from vdusd.authoring.posing.reach_cone import read_joint_limits
+    from vdusd.authoring.posing.skeleton import read_skeleton
+    from vdusd.authoring.posing.view_pose import bound_meshes, pose_from_targets, write_pose
+    from vdusd.camera.matrix import camera_matrix_from_usd
 
     stage_file = str(Path(args.stage).absolute())
     stage = open_stage(stage_file)

@@ -24,7 +24,7 @@ import os
 from pathlib import Path
 
 from vdusd.atomic import check_output_path, export_layer
-from vdusd.cli import add_common, emit, warn
+from vdusd.commands.console import add_common, emit, warn
 from vdusd.errors import VdError
 from vdusd.stage_io import open_stage
 
@@ -139,9 +139,9 @@ def _check_key_view_is_new(char, stage_arg: str, vs_path, name: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from pxr import Sdf, Usd, UsdGeom
 
-    from vdusd.authoring.camera_recovery import get_model, recover_camera, write_key_view
-    from vdusd.authoring.correspondences import load_correspondences
-    from vdusd.cameras import usd_camera_params
+    from vdusd.authoring.camera_recovery.correspondences import load_correspondences
+    from vdusd.authoring.camera_recovery.estimate import get_model, recover_camera, write_key_view
+    from vdusd.camera.matrix import usd_camera_params
 
     out = check_output_path(args.output)
     if out.suffix not in (".usda", ".usdc", ".usd"):

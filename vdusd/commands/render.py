@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from vdusd.cli import add_common, emit
+from vdusd.commands.console import add_common, emit
 from vdusd.errors import VdError
 
 
@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.eval.camera_sampling import parse_frames
-    from vdusd.render.render_stage import (
+    from vdusd.preview.render_stage import (
         StagedOutputs,
         draw_frames,
         draw_key_views,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from vdusd.cli import add_common, emit
+from vdusd.commands.console import add_common, emit
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,13 +28,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.errors import VdError
-    from vdusd.stage_io import open_stage
-    from vdusd.validation import (
+    from vdusd.schema.validators import (
         check_validator_names,
         register_validators,
         stock_validators,
         validate_stage,
     )
+    from vdusd.stage_io import open_stage
 
     check_validator_names(args.only or [], "--only")
     check_validator_names(args.skip, "--skip")

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from vdusd.authoring.poses import DEFAULT_VARIANT_SET, read_pose_variants
 from vdusd.errors import VdError
 from vdusd.eval.data import METRICS, SELECTIONS, BlendSettings, ViewSpaceData
 from vdusd.schema import ViewDependentAPI, ViewSpace
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, read_pose_variants
 
 
 @dataclass(frozen=True)

@@ -13,15 +13,16 @@ Algorithm 3.1, made automatic (as §3.5.2 suggests):
    into its parent group when that one has DOF to spare (:func:`plan_chains`).
 2. *Back-projection.* Each end-effector's 2D target is back-projected to the point of its ray
    nearest the joint's current 3D position (eq. 3.8 in closed form,
-   :func:`vdusd.authoring.backproject.nearest_point_on_ray`).
-3. *IK* (:mod:`vdusd.authoring.ik`) moves the group's chains toward those goals with the joint
+   :func:`vdusd.camera.rays.nearest_point_on_ray`).
+3. *IK* (:mod:`vdusd.authoring.posing.ik`) moves the group's chains toward those goals with the
+   joint
    limits enforced.
 
 Two ways to run steps 2–3 (``PosingSettings.mode``):
 
 ``"ray"`` (default)
     The back-projection is redone at *every* IK iteration: each effector's residual is the
-    offset to the nearest point of its ray (:class:`vdusd.authoring.ik.Goals` with lines).
+    offset to the nearest point of its ray (:class:`vdusd.authoring.posing.ik.Goals` with lines).
     This is the limit of Algorithm 3.1's repeat loop and matters whenever the nearest ray point
     to the *starting* position is not reachable — always the case for one-bone chains, whose
     end can only move on a sphere: the effector then slides to where the ray meets its
@@ -41,7 +42,8 @@ joint cannot be met by rotations (the base is fixed); they are reported but not 
 
 All positions are in the skeleton's space (UsdSkel "skeleton space"); ``P`` maps that space to
 pixels (origin top-left, y down). Use
-``vdusd.cameras.camera_matrix_from_usd(camera, time, size, frame_xform=<Skeleton local-to-world>)``
+``vdusd.camera.matrix.camera_matrix_from_usd(camera, time, size,
+frame_xform=<Skeleton local-to-world>)``
 for a USD camera.
 """
 
@@ -54,14 +56,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
-from vdusd.authoring.backproject import nearest_point_on_ray, pixel_rays
-from vdusd.authoring.expmap import (
+from vdusd.authoring.posing.expmap import (
     expmap_to_matrix,
     from_swing_twist,
     matrix_to_expmap,
     quat_to_matrix,
 )
-from vdusd.authoring.ik import (
+from vdusd.authoring.posing.ik import (
     Goals,
     IKProblem,
     IKResult,
@@ -72,22 +73,23 @@ from vdusd.authoring.ik import (
     params_from_local,
     solve_ik,
 )
-from vdusd.authoring.poses import (
-    DEFAULT_VARIANT_SET,
-    REST_VARIANT,
-    base_normals,
-    base_points,
-    write_pose_variant,
-)
-from vdusd.authoring.reach_cone import JointLimit
-from vdusd.authoring.skeleton import (
+from vdusd.authoring.posing.reach_cone import JointLimit
+from vdusd.authoring.posing.skeleton import (
     LbsDeformer,
     Skeleton,
     read_skeleton,
     read_skin_binding,
     write_skel_animation,
 )
+from vdusd.camera.rays import nearest_point_on_ray, pixel_rays
 from vdusd.errors import VdError
+from vdusd.schema.pose_variants import (
+    DEFAULT_VARIANT_SET,
+    REST_VARIANT,
+    base_normals,
+    base_points,
+    write_pose_variant,
+)
 
 __all__ = [
     "ChainGroup",
@@ -124,7 +126,8 @@ class PosingSettings:
     ambiguity of a single view — and keep the better of the two (each such trial gets at most
     ``flip_iterations`` IK iterations and no restarts); ``merge``: merge groups with
     fewer DOF than constraints into their parent group (:func:`plan_chains`); ``ik``: the IK
-    solver's settings; ``solver``: replaces :func:`vdusd.authoring.ik.solve_ik` (same signature)
+    solver's settings; ``solver``: replaces :func:`vdusd.authoring.posing.ik.solve_ik` (same
+    signature)
     — the book's point that other IK variants plug in without changing the algorithm (used by
     benchmarks/posing.py to run scipy's least_squares on the same sub-problems)."""
 
@@ -230,7 +233,7 @@ class ViewDependentPoser:
     """Algorithm 3.1 with interactive refinement.
 
     ``skeleton`` and camera ``P`` (3×4, skeleton space → pixels); ``limits`` (joint → JointLimit,
-    see :mod:`vdusd.authoring.reach_cone`; ``use_limits=False`` ignores them); ``pose`` the
+    see :mod:`vdusd.authoring.posing.reach_cone`; ``use_limits=False`` ignores them); ``pose`` the
     starting local transforms (J, 4, 4) (default: the rest pose). Set targets with
     :meth:`set_targets`, run :meth:`solve`; then :meth:`move_target` re-solves only what a moved
     target affects, starting from the current pose, and :meth:`pose_chain` drags any chain to a

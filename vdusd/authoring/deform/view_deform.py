@@ -1,14 +1,15 @@
 """The view-dependent mesh deformation algorithm (book §3.5.4, Algorithm 3.2, eq. 3.11).
 
 Input: the posed mesh of a key pose, its control lattice (the barycentric embedding of the mesh
-points, :mod:`vdusd.authoring.lattice`), the key camera P (3×4, pixels) and *input points*:
+points, :mod:`vdusd.authoring.deform.lattice`), the key camera P (3×4, pixels) and *input points*:
 mesh point indices paired with 2D points of the sketch. Then, repeated until the deformation
 is achieved:
 
 1. each sketch point is back-projected through P as a ray (eq. 3.7);
 2. the point of the ray nearest to its mesh point's current position is its *target*
-   (eq. 3.8, :func:`vdusd.authoring.backproject.nearest_point_on_ray`);
-3. DFFD (:mod:`vdusd.authoring.dffd`) moves the input points to their targets: the minimal-norm
+   (eq. 3.8, :func:`vdusd.camera.rays.nearest_point_on_ray`);
+3. DFFD (:mod:`vdusd.authoring.deform.dffd`) moves the input points to their targets: the
+   minimal-norm
    least-squares lattice displacement ΔS, and every mesh point follows through its barycentric
    coordinates. Clamped points are input points whose target is their own position.
 
@@ -38,7 +39,7 @@ Points file (JSON) pairing mesh points with sketch pixels — :func:`read_points
 
 Pixel coordinates are continuous, origin at the top-left corner of the image, x right, y down
 (the centre of the top-left pixel is (0.5, 0.5)). Extra keys are ignored (``"source"`` marks
-pairs proposed by :mod:`vdusd.authoring.silhouette`).
+pairs proposed by :mod:`vdusd.authoring.deform.silhouette`).
 """
 
 from __future__ import annotations
@@ -54,10 +55,10 @@ import scipy.sparse as sp
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 from vdusd.atomic import atomic_output
-from vdusd.authoring.backproject import nearest_point_on_ray
-from vdusd.authoring.dffd import DffdSolution, apply_dffd, radial_decay_weights, solve_dffd
-from vdusd.authoring.lattice import Lattice
-from vdusd.cameras import camera_matrix_from_usd, project
+from vdusd.authoring.deform.dffd import DffdSolution, apply_dffd, radial_decay_weights, solve_dffd
+from vdusd.authoring.deform.lattice import Lattice
+from vdusd.camera.matrix import camera_matrix_from_usd, project
+from vdusd.camera.rays import nearest_point_on_ray
 from vdusd.errors import VdError
 
 __all__ = [
@@ -305,7 +306,7 @@ def view_dependent_deform(
     vertices can satisfy), the default 1e6 makes clamps practically hard constraints (they
     move by about 1e-6 of the conflict) and the moves give way; 1 treats both alike.
     damping: λ of damped least squares in the DFFD solve
-    (:func:`vdusd.authoring.dffd.solve_dffd`; 0 = plain pseudoinverse).
+    (:func:`vdusd.authoring.deform.dffd.solve_dffd`; 0 = plain pseudoinverse).
     decay_origin: (N, 3) positions at which the radial decay is measured — its centres (the
     moved input points) and every point's distance to them — in every iteration (default:
     `points`, the positions before the first iteration). Measuring at fixed positions and not
@@ -505,8 +506,8 @@ def rest_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
     """The mesh's rest (bind) points (N, 3) float64 in its local frame: its points authored
     outside the pose variant set `variant_set`, else those of its ``rest`` variant, else the
     composed points — whatever variant is selected (the base points `vdusd pose` skins,
-    :func:`vdusd.authoring.poses.base_points`)."""
-    from vdusd.authoring.poses import base_points
+    :func:`vdusd.schema.pose_variants.base_points`)."""
+    from vdusd.schema.pose_variants import base_points
 
     pts = base_points(prim, variant_set)
     if pts.ndim != 2 or pts.shape[0] == 0:
@@ -521,8 +522,8 @@ def mesh_lattice(prim: Usd.Prim, rest: np.ndarray, triangles: np.ndarray, *,
     its rest points and, when the mesh is UsdSkel-bound, its skeleton and skin weights."""
     from pxr import UsdSkel
 
-    from vdusd.authoring.lattice import lattice_for_mesh, read_lattice
-    from vdusd.authoring.skeleton import read_skin_binding
+    from vdusd.authoring.deform.lattice import lattice_for_mesh, read_lattice
+    from vdusd.authoring.posing.skeleton import read_skin_binding
 
     stage = prim.GetStage()
     lat = read_lattice(stage, prim.GetPath(), variant_set=_variant_set_of(prim))
@@ -534,7 +535,7 @@ def mesh_lattice(prim: Usd.Prim, rest: np.ndarray, triangles: np.ndarray, *,
     skeleton = binding = None
     if UsdSkel.BindingAPI(prim).GetInheritedSkeleton():
         binding = read_skin_binding(stage, prim.GetPath())
-        from vdusd.authoring.skeleton import read_skeleton
+        from vdusd.authoring.posing.skeleton import read_skeleton
 
         skeleton = read_skeleton(stage, binding.skeleton_path)
     return lattice_for_mesh(rest, triangles, skeleton, binding, target_cells=target_cells), True
@@ -600,8 +601,8 @@ def deform_key_pose(
     given, must equal the points file's ``image_size`` (and the sketch's and key view's sizes)
     when those are known; the variant may not be ``rest`` (the base pose). Nothing is written;
     see :func:`write_key_pose_deformation`."""
-    from vdusd.authoring.poses import REST_VARIANT, pose_variant_names, read_pose_variants
-    from vdusd.render.raster import triangulate
+    from vdusd.preview.raster import triangulate
+    from vdusd.schema.pose_variants import REST_VARIANT, pose_variant_names, read_pose_variants
 
     file = _stage_file(stage)
     prim = find_mesh(stage, mesh_path, camera_path)
@@ -634,13 +635,13 @@ def deform_key_pose(
         warnings.append(f"{mp} has points outside its {vset!r} variants: that opinion is "
                         "stronger than every variant (LIVRPS) and hides the pose variants; "
                         "move the base points into a 'rest' variant "
-                        "(vdusd.authoring.poses.make_rest_variant)")
+                        "(vdusd.schema.pose_variants.make_rest_variant)")
     q0 = rest.copy() if created else read_pose_variants(prim, [variant], vset)[1][0].astype(
         np.float64)
 
     outline = None
     if sketch is not None:
-        from vdusd.authoring.silhouette import sketch_outline
+        from vdusd.authoring.deform.silhouette import sketch_outline
 
         outline, sketch_size = sketch_outline(sketch)
         if image_size is not None and tuple(image_size) != sketch_size:
@@ -673,7 +674,11 @@ def deform_key_pose(
                                     clamp_weight=clamp_weight)
         q = res.points
     else:
-        from vdusd.authoring.silhouette import mesh_silhouette, outline_distance, propose_pairs
+        from vdusd.authoring.deform.silhouette import (
+            mesh_silhouette,
+            outline_distance,
+            propose_pairs,
+        )
 
         for _ in range(rounds):
             ms = mesh_silhouette(q, triangles, P, size)
@@ -694,7 +699,7 @@ def deform_key_pose(
     rms_after = reprojection_rms(P, q[used.indices], used.pixels)
     sil = None
     if outline is not None:
-        from vdusd.authoring.silhouette import mesh_silhouette, outline_distance
+        from vdusd.authoring.deform.silhouette import mesh_silhouette, outline_distance
 
         sil = (float(sil_before), outline_distance(mesh_silhouette(q, triangles, P, size).outline,
                                                    outline))
@@ -722,8 +727,8 @@ def write_key_pose_deformation(deformation: KeyPoseDeformation, stage_path: str 
     ``deformation.variant`` (points, extent, normals) — stronger than the input's own variant
     of that name — plus the lattice when it was built here. Written atomically."""
     from vdusd.atomic import check_output_path, export_layer
-    from vdusd.authoring.lattice import write_lattice
-    from vdusd.authoring.poses import write_pose_variant
+    from vdusd.authoring.deform.lattice import write_lattice
+    from vdusd.schema.pose_variants import write_pose_variant
 
     src = Path(stage_path).absolute()
     out = check_output_path(out_path)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vdusd.errors import VdError
-from vdusd.render.images import to_rgb
+from vdusd.preview.images import to_rgb
 
 
 @dataclass

@@ -203,7 +203,7 @@ def make_rest_variant(layer: Sdf.Layer, mesh_path: str | Sdf.Path,
 def _base_value(prim: Usd.Prim, variant_set: str, name: str):
     """The mesh's own (unposed) value of attribute ``name``: the strongest default authored
     outside the pose variant set, or else in its ``rest`` variant (where
-    :func:`vdusd.authoring.poses.make_rest_variant` moves the base pose) — read from the
+    :func:`vdusd.schema.pose_variants.make_rest_variant` moves the base pose) — read from the
     variant specs directly, so the current selection does not matter. None when neither
     exists."""
     rest = None

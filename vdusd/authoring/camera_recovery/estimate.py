@@ -33,7 +33,7 @@ plane and refined again (if no camera in front fits, VdError); too few points ra
 naming the minimum; optional RANSAC rejects mis-clicked points and reports them.
 
 All 3D points are in the view space frame (frame units); pixels have their origin at the
-top-left corner, y down (see vdusd.cameras).
+top-left corner, y down (see vdusd.camera.matrix).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from vdusd import cameras
+from vdusd.camera import matrix as cameras
 from vdusd.errors import VdError
 
 
@@ -448,7 +448,7 @@ class CameraEstimate:
 
     model:          the CameraModel used.
     P:              3×4 camera matrix after refinement (canonical scale, see
-                    vdusd.cameras.normalize_matrix); for the projective model the zero-skew
+                    vdusd.camera.matrix.normalize_matrix); for the projective model the zero-skew
                     (10-DOF) camera refined from the 11-DOF one, which a UsdGeomCamera
                     reproduces exactly (what is written).
     P_linear:       the linear estimate refinement started from.
@@ -459,10 +459,10 @@ class CameraEstimate:
                     σ·sqrt(1 − k/2n) refers to; the RMS of the 2D distances is √2 larger).
     P_11dof:        projective model only: the full 11-DOF (skewed) refined camera, else None.
     rms_px_11dof:   its RMS over the inliers (≤ rms_px), else None.
-    decomposition:  vdusd.cameras.CameraDecomposition of P.
+    decomposition:  vdusd.camera.matrix.CameraDecomposition of P.
     view_direction: unit v (eq. 3.12), camera centre -> look-at.
     center:         finite camera centre or None (affine family, centre at infinity).
-    look_at:        eq. 3.13 by the rule of vdusd.cameras.look_at_point.
+    look_at:        eq. 3.13 by the rule of vdusd.camera.matrix.look_at_point.
     distance:       |C - look_at|, None at infinity.
     flipped:        the camera is the reflection of the linear solution through the points'
                     plane (§3.4 fix of a camera behind the points, or the better Necker flip).
@@ -772,7 +772,7 @@ def write_key_view(
     names: Sequence[str] | None = None,
 ):
     """Write the recovered camera as ``<view space>/KeyCameras/<name>`` (a UsdGeomCamera under a
-    UsdGeom.Scope; see vdusd.cameras.define_usd_camera_from_matrix) and a VdKeyView
+    UsdGeom.Scope; see vdusd.camera.matrix.define_usd_camera_from_matrix) and a VdKeyView
     ``<view space>/<name>`` (direction, look-at, P, image size, projection token, sketch) in the
     stage's edit target. Defines the VdViewSpace prim (with vd:target when ``target`` is given)
     if it does not exist. Provenance (model, RMS, distance, focal length, rejected points) goes

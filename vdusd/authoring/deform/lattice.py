@@ -521,8 +521,9 @@ def build_lattice(
 
 def lattice_for_mesh(points: np.ndarray, triangles: np.ndarray | None = None, skeleton=None,
                      binding=None, **kwargs) -> Lattice:
-    """:func:`build_lattice` for a mesh and an optional :class:`vdusd.authoring.skeleton.Skeleton`
-    (bind pose joint positions) and :class:`~vdusd.authoring.skeleton.SkinBinding` (its
+    """:func:`build_lattice` for a mesh and an optional
+    :class:`vdusd.authoring.posing.skeleton.Skeleton`
+    (bind pose joint positions) and :class:`~vdusd.authoring.posing.skeleton.SkinBinding` (its
     geomBindTransform is applied to the points; its influences pick the cells' bones)."""
     p = np.asarray(points, dtype=np.float64)
     si = sw = None
@@ -722,12 +723,12 @@ def write_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path, lattice: Lattice,
 
 
 def _bind_space_rest_points(prim: Usd.Prim, variant_set: str | None) -> np.ndarray:
-    """(N, 3) float64: the mesh's base points (:func:`vdusd.authoring.poses.base_points`,
+    """(N, 3) float64: the mesh's base points (:func:`vdusd.schema.pose_variants.base_points`,
     independent of the selected pose variant) times its geomBindTransform when authored —
     the points a lattice built by :func:`lattice_for_mesh` embeds."""
     from pxr import UsdSkel
 
-    from vdusd.authoring.poses import DEFAULT_VARIANT_SET, base_points
+    from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, base_points
 
     if variant_set is None:
         attr = prim.GetAttribute("vd:poseVariantSet")

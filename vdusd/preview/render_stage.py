@@ -3,8 +3,8 @@ pose through its key camera beside its sketch (book Fig. 3.12).
 
 Meshes are read from the composed stage at each time code (so a bake layer's time-sampled
 ``points`` are what is drawn), transformed to world space with their local-to-world transform at
-that time, and rasterised with :mod:`vdusd.render.raster` through the camera matrix of the USD
-camera at that time (:func:`vdusd.cameras.camera_matrix_from_usd`, world frame). Drawn: every
+that time, and rasterised with :mod:`vdusd.preview.raster` through the camera matrix of the USD
+camera at that time (:func:`vdusd.camera.matrix.camera_matrix_from_usd`, world frame). Drawn: every
 visible Mesh whose computed purpose is ``default`` or ``render`` (guides and proxies are left
 out), in its constant ``displayColor`` when authored. Topology is read and triangulated once per
 mesh.
@@ -30,10 +30,10 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.errors import VdError
+from vdusd.preview.contact_sheet import contact_sheet, paired_sheet
+from vdusd.preview.images import read_image, write_image
+from vdusd.preview.raster import rasterize, shade_triangles, to_uint8, triangulate
 from vdusd.progress import Progress
-from vdusd.render.contact_sheet import contact_sheet, paired_sheet
-from vdusd.render.images import read_image, write_image
-from vdusd.render.raster import rasterize, shade_triangles, to_uint8, triangulate
 
 DEFAULT_WIDTH = 640
 DEFAULT_COLOR = (0.78, 0.76, 0.72)
@@ -90,10 +90,11 @@ def _plain(values) -> str:
 
 def checked_camera_matrix(camera: UsdGeom.Camera, time: Usd.TimeCode,
                           image_size: tuple[int, int]) -> np.ndarray:
-    """The camera's 3×4 world-to-pixel matrix at `time` (vdusd.cameras.camera_matrix_from_usd),
+    """The camera's 3×4 world-to-pixel matrix at `time`
+    (vdusd.camera.matrix.camera_matrix_from_usd),
     after checking its world transform is finite (USD would only warn) and that the result is
     finite; VdError naming the stage's root layer, the camera and the time otherwise."""
-    from vdusd.cameras import camera_matrix_from_usd
+    from vdusd.camera.matrix import camera_matrix_from_usd
 
     prim = camera.GetPrim()
     file = prim.GetStage().GetRootLayer().identifier
@@ -477,10 +478,10 @@ def plan_key_views(stage: Usd.Stage, *, size: tuple[int, int] | None = None) -> 
     Key poses are read straight from the variant specs (no selection is switched); sketches
     (vd:sketch) that exist are read. VdError (naming the file and prim) on the first problem;
     samples without a camera are skipped and listed."""
-    from vdusd.authoring.poses import read_pose_variants
     from vdusd.eval.query import find_view_spaces
-    from vdusd.guides import _resolve_sketch
-    from vdusd.validation import pose_variant_set_name
+    from vdusd.preview.guides import _resolve_sketch
+    from vdusd.schema.pose_variants import read_pose_variants
+    from vdusd.schema.validators import pose_variant_set_name
 
     file = stage.GetRootLayer().identifier
     spaces = find_view_spaces(stage)

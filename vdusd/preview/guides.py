@@ -116,7 +116,7 @@ def find_shot_camera(stage: Usd.Stage, view_space: Usd.Prim) -> Usd.Prim | None:
     for this view space; else a VdCameraPath whose vd:viewSpace targets it; else the first
     animated (then the first) Camera that is no key camera (not a vd:camera target and not under
     a KeyCameras scope)."""
-    from vdusd.validation import bake_provenance
+    from vdusd.schema.validators import bake_provenance
 
     vs_path = view_space.GetPath()
     for layer in stage.GetLayerStack(includeSessionLayers=False):
@@ -392,7 +392,7 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
     target. Returns a summary (prim counts, camera, frames, ``warnings``: one line per sketch
     card whose texture file is missing)."""
     warnings: list[str] = []
-    from vdusd.authoring.poses import read_pose_variants
+    from vdusd.schema.pose_variants import read_pose_variants
 
     vs_prim = stage.GetPrimAtPath(scene.path)
     root = Sdf.Path(scene.path).AppendChild(GUIDES)
@@ -483,7 +483,7 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
                 if pose:
                     try:
                         if pose not in poses:
-                            from vdusd.validation import pose_variant_set_name
+                            from vdusd.schema.validators import pose_variant_set_name
                             _n, arr = read_pose_variants(mesh_prim, [pose],
                                                          pose_variant_set_name(mesh_prim))
                             poses[pose] = arr[0]
@@ -510,7 +510,7 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
     path) is passed to `warn` (default: printed as one ``vdusd: warning:`` line on stderr) and
     listed in its summary's ``warnings``."""
     if warn is None:
-        from vdusd.cli import warn
+        from vdusd.commands.console import warn
     from vdusd.eval.query import find_view_spaces
 
     out_path = check_output_path(out)

@@ -2,7 +2,7 @@
 
 A joint's limit lives in the joint's *rest frame*: the frame of the joint in the skeleton's rest
 pose, before the joint's own rotation ``v`` (an exponential map, see
-:mod:`vdusd.authoring.expmap`). The joint's posed local rotation is ``R = R_rest · E(v)`` in
+:mod:`vdusd.authoring.posing.expmap`). The joint's posed local rotation is ``R = R_rest · E(v)`` in
 column-vector form, so its longitudinal segment axis ``a`` (unit, rest frame: by default the
 direction to the joint's first child) points along ``L = E(v) a``.
 
@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pxr import Sdf, Usd, Vt
 
-from vdusd.authoring import expmap
+from vdusd.authoring.posing import expmap
 from vdusd.errors import VdError
 
 __all__ = [

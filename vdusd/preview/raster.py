@@ -4,7 +4,7 @@ The preview renderer of vdusd: no GPU, no extra package. A 3×4 camera matrix P 
 points (in whatever frame the points are given, usually world space) to pixels with the origin
 at the top-left corner of the image, x right, y down (`x ~ P @ [X, 1]`); the image spans
 [0, W] × [0, H] and pixel (i, j) (column i, row j) is sampled at its centre (i + 0.5, j + 0.5),
-the convention of `vdusd.cameras`.
+the convention of `vdusd.camera.matrix`.
 
 Occlusion is exact per pixel: every triangle is scan-converted over its screen bounding box
 (all triangles at once, in chunks bounded in memory), the depth 1/w is interpolated linearly in

@@ -2,13 +2,13 @@
 camera, and proposed (mesh point ↔ sketch pixel) pairs, so a TD does not click every point.
 
 * Sketch outline (:func:`sketch_mask`, :func:`outline`): the image is read with OpenImageIO
-  (:func:`vdusd.render.images.read_image`); its alpha channel is the figure when it varies,
+  (:func:`vdusd.preview.images.read_image`); its alpha channel is the figure when it varies,
   otherwise the grey levels are thresholded (Otsu, or a given level) and the class that covers
   less of the image border is the figure; ``cv2.findContours`` (external contours, every
   boundary pixel) gives the outline, keeping contours of at least ``min_area_fraction`` of the
   largest one.
 * Mesh silhouette (:func:`mesh_silhouette`): the mesh is rasterised through P into a coverage
-  mask and an id buffer (:func:`vdusd.render.raster.rasterize`, exact z-buffer), whose external
+  mask and an id buffer (:func:`vdusd.preview.raster.rasterize`, exact z-buffer), whose external
   contours are the silhouette as the camera sees it. Contour points are mapped back to mesh
   vertices: only endpoints of *silhouette edges* (edges between a front- and a back-facing
   triangle, or boundary edges) are candidates, and each contour point takes the nearest
@@ -17,11 +17,12 @@ camera, and proposed (mesh point ↔ sketch pixel) pairs, so a TD does not click
   contour) a line along the contour's outward normal is intersected with the sketch outline's
   segments; the nearest intersection within ``max_distance_px`` whose outline normal agrees
   with the mesh normal (angle below ``max_angle_deg``) gives the sketch pixel. The pairs can be
-  written to a points file (:func:`vdusd.authoring.mesh_deform.write_points_file`), edited and
+  written to a points file (:func:`vdusd.authoring.deform.view_deform.write_points_file`),
+  edited and
   read back.
 
 Pixels: continuous coordinates, origin at the top-left corner, x right, y down, the centre of
-pixel (column i, row j) at (i + 0.5, j + 0.5) (:mod:`vdusd.cameras`). ``cv2.findContours``
+pixel (column i, row j) at (i + 0.5, j + 0.5) (:mod:`vdusd.camera.matrix`). ``cv2.findContours``
 returns boundary pixels (inside the figure); every contour point is moved half a pixel along
 its outward normal so it lies on the boundary between figure and background, the same for
 sketch and mesh.
@@ -36,10 +37,10 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vdusd.authoring.mesh_deform import PointPairs
+from vdusd.authoring.deform.view_deform import PointPairs
 from vdusd.errors import VdError
-from vdusd.render.images import read_image
-from vdusd.render.raster import normalize_camera_matrix, rasterize
+from vdusd.preview.images import read_image
+from vdusd.preview.raster import normalize_camera_matrix, rasterize
 
 __all__ = [
     "MeshSilhouette",

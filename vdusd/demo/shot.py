@@ -1,6 +1,6 @@
 """The demo: a view space built from nothing, baked along an orbiting, dollying camera.
 
-A procedurally built, UsdSkel-skinned humanoid (vdusd.authoring.figure) gets six key views —
+A procedurally built, UsdSkel-skinned humanoid (vdusd.demo.figure) gets six key views —
 front, back, left, right, top and bottom, each with a clearly different key pose — plus two more
 samples along the front direction at other distances (the book's High Jump augmentation, §2.3).
 A shot camera orbits the character once while dollying in from 6 to 2.5 units; the bake turns it
@@ -16,12 +16,6 @@ from pathlib import Path
 import numpy as np
 from pxr import Usd
 
-from vdusd.authoring.figure import (
-    KEY_VIEW_DIRECTIONS,
-    build_figure,
-    demo_key_poses,
-    write_figure,
-)
 from vdusd.authoring.layers import (
     DEFAULT_VIEW_SPACE,
     KeySample,
@@ -30,8 +24,14 @@ from vdusd.authoring.layers import (
     write_shot_layer,
     write_view_space,
 )
-from vdusd.authoring.reach_cone import humanoid_limits, write_joint_limits
-from vdusd.authoring.skeleton import pose_points
+from vdusd.authoring.posing.reach_cone import humanoid_limits, write_joint_limits
+from vdusd.authoring.posing.skeleton import pose_points
+from vdusd.demo.figure import (
+    KEY_VIEW_DIRECTIONS,
+    build_figure,
+    demo_key_poses,
+    write_figure,
+)
 from vdusd.errors import VdError
 from vdusd.eval.bake import BakeResult, bake
 from vdusd.eval.data import BlendSettings
@@ -103,8 +103,8 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
                                extras["key poses"]))
     write_shot_layer(files, ["./bake.usdc"])
     if preview:
-        from vdusd.guides import write_guides
-        from vdusd.render.render_stage import render_frames
+        from vdusd.preview.guides import write_guides
+        from vdusd.preview.render_stage import render_frames
 
         shot = Usd.Stage.Open(str(files.shot))
         extras["guides"] = write_guides(shot, folder / "guides.usdc", camera="/ShotCamera")[0]

@@ -33,7 +33,7 @@ from pxr import Sdf, Usd, UsdGeom
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
-from vdusd.authoring.skeleton import (
+from vdusd.authoring.posing.skeleton import (
     Skeleton,
     define_skinned_mesh,
     parents_from_joint_paths,

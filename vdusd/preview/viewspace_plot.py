@@ -106,7 +106,7 @@ def check_frame(times: np.ndarray, frame: float | None, camera: str | None = Non
 def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None = None,
                     size: tuple[float, float] = (13.0, 6.0), dpi: int = 100,
                     elev: float = 22.0, azim: float = -60.0) -> dict:
-    """Draw `scene` (a vdusd.guides.ViewSpaceScene) to the PNG `out` (atomically).
+    """Draw `scene` (a vdusd.preview.guides.ViewSpaceScene) to the PNG `out` (atomically).
 
     frame: the time code whose selection is shown (nearest sampled one; default the middle);
     VdError when it lies outside the sampled frames or there is no camera (see check_frame).

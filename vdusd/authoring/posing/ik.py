@@ -7,8 +7,8 @@ Every joint j has an exponential map ``v_j`` (radians) relative to its rest tran
 row-vector form its local transform is ``diag(E(v_j)ᵀ, 1) · rest_local[j]`` with its local
 translation replaced by ``translations[j]`` (default: the rest translation). In words: the joint
 turns about its own origin, in its own rest frame (the same rule as
-:func:`vdusd.authoring.skeleton.pose_from_rotations`). ``v = 0`` is the rest pose; the reach
-cones of :mod:`vdusd.authoring.reach_cone` live in that rest frame.
+:func:`vdusd.authoring.posing.skeleton.pose_from_rotations`). ``v = 0`` is the rest pose; the reach
+cones of :mod:`vdusd.authoring.posing.reach_cone` live in that rest frame.
 
 Kinematic chains
 ----------------
@@ -61,9 +61,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import nnls
 
-from vdusd.authoring import expmap
-from vdusd.authoring.reach_cone import JointLimit
-from vdusd.authoring.skeleton import Skeleton
+from vdusd.authoring.posing import expmap
+from vdusd.authoring.posing.reach_cone import JointLimit
+from vdusd.authoring.posing.skeleton import Skeleton
 from vdusd.errors import VdError
 
 __all__ = [

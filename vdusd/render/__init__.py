@@ -1,1 +1,0 @@
-"""Preview rendering: a numpy rasteriser, image files, contact sheets, stage renders."""

@@ -1,1 +1,0 @@
-"""Pictures of view spaces (matplotlib)."""
