@@ -72,8 +72,11 @@ def test_typed_prims_and_relationships(shot_dir: Path) -> None:
         np.testing.assert_allclose(world[3, :3], -4.0 * v, atol=1e-12)
         (sample,) = kv.GetPoseSamples()
         assert sample.GetDistanceAttr().Get() == 4.0
+    # one direction for the view space -> mesh relation: vd:target (above); the mesh carries
+    # VdViewDependentAPI with its pose variant set and lists no view spaces
     api = ViewDependentAPI(stage.GetPrimAtPath(MESH))
-    assert api and api.GetViewSpacesRel().GetTargets() == [Sdf.Path(VS)]
+    assert api and api.GetPoseVariantSetAttr().Get() == "vdPose"
+    assert not stage.GetPrimAtPath(MESH).GetProperty("vd:viewSpaces")
 
 
 @pytest.mark.parametrize("ext", [".usda", ".usdc"])

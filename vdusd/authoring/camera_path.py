@@ -6,7 +6,7 @@ time. Read from a camera, d is the distance from the camera centre to the view s
 look-at point and l = C + d·v (see vdusd.eval.blend). Converted back to a camera, the camera is
 placed at l − d·v looking along v with +Y as up: a path carries no roll, so a rolled camera comes
 back unrolled (its centre, direction and focal length are reproduced); the path's sampling time
-goes to the camera's custom ``vd:samplingTime`` attribute, which the evaluator reads.
+goes to the camera's ``vd:samplingTime`` (VdSamplingTimeAPI), which the evaluator reads.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from vdusd.authoring.viewspace import look_at_matrix
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import resolve_camera, sample_camera
 from vdusd.eval.query import ViewSpaceQuery
-from vdusd.schema import CameraPath
+from vdusd.schema import CameraPath, SamplingTimeAPI
 
 
 def camera_path_from_camera(stage: Usd.Stage, camera: str | Sdf.Path,
@@ -78,8 +78,7 @@ def camera_from_camera_path(stage: Usd.Stage, path: str | Sdf.Path, camera: str 
     cam.CreateVerticalApertureAttr(float(vertical_aperture))
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 1000.0))
     op = cam.MakeMatrixXform()
-    st_attr = cam.GetPrim().CreateAttribute("vd:samplingTime", Sdf.ValueTypeNames.Double,
-                                            custom=True)
+    st_attr = SamplingTimeAPI.Apply(cam.GetPrim()).CreateSamplingTimeAttr()
     parent = cam.GetPrim().GetParent()
     cache = UsdGeom.XformCache()
     for i, t in enumerate(tlist or [None]):

@@ -23,14 +23,13 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 from vdusd.errors import VdError
 from vdusd.eval.data import BlendSettings
 from vdusd.schema import (
-    METRICS,
     PROJECTIONS,
-    SELECTIONS,
     KeyView,
     PoseSample,
     ViewDependentAPI,
     ViewSpace,
 )
+from vdusd.schema.rules import check_blend_settings
 
 KEY_CAMERAS = "KeyCameras"
 DIRECTION_TOLERANCE_DEG = 0.5
@@ -114,24 +113,16 @@ def define_view_space(stage: Usd.Stage, path: str | Sdf.Path, target: str | Sdf.
                       settings: BlendSettings | None = None,
                       look_at: Sequence[float] | None = None,
                       variant_set: str = "vdPose") -> ViewSpace:
-    """Define a VdViewSpace at `path` driving the Mesh at `target`, author its blending settings
-    and apply VdViewDependentAPI to the mesh (naming this view space and `variant_set`)."""
+    """Define a VdViewSpace at `path` driving the Mesh at `target` (its vd:target), author its
+    blending settings (VdError, nothing written, when they break vdusd.schema.rules) and apply
+    VdViewDependentAPI to the mesh (naming `variant_set`)."""
     s = settings or BlendSettings()
     file, prim = _where(stage), str(path)
     mesh = stage.GetPrimAtPath(Sdf.Path(str(target)))
     if not mesh or not mesh.IsA(UsdGeom.Mesh):
         got = (mesh.GetTypeName() or "an untyped prim") if mesh else "no prim"
         raise VdError(f"vd:target {target} must be a Mesh, found {got}", file=file, prim=prim)
-    if s.selection not in SELECTIONS:
-        raise VdError(f"selection {s.selection!r} is not one of {SELECTIONS}", file=file, prim=prim)
-    if s.metric not in METRICS:
-        raise VdError(f"metric {s.metric!r} is not one of {METRICS}", file=file, prim=prim)
-    positive(s.threshold, "threshold", file=file, prim=prim)
-    positive(s.epsilon, "epsilon", file=file, prim=prim)
-    if not (np.isfinite(s.alpha) and s.alpha >= 1.0):
-        raise VdError(f"alpha {s.alpha!r} must be >= 1 (book equation 3.14)", file=file, prim=prim)
-    if int(s.max_key_views) < 1:
-        raise VdError(f"maxKeyViews {s.max_key_views!r} must be >= 1", file=file, prim=prim)
+    check_blend_settings(s, file=file, prim=prim)  # the one rule set (vdusd.schema.rules)
     la = finite_point(look_at, "look-at point", file=file, prim=prim) if look_at is not None \
         else None
 
@@ -147,8 +138,7 @@ def define_view_space(stage: Usd.Stage, path: str | Sdf.Path, target: str | Sdf.
     if la is not None:
         vs.CreateLookAtAttr(Gf.Vec3d(*la.tolist()))
     UsdGeom.Scope.Define(stage, vs.GetPath().AppendChild(KEY_CAMERAS))
-    api = ViewDependentAPI.Apply(mesh)
-    api.CreateViewSpacesRel().AddTarget(vs.GetPath())
+    api = ViewDependentAPI.Apply(mesh)  # the mesh names no view space: vd:target points to it
     api.CreatePoseVariantSetAttr(variant_set)
     return vs
 
@@ -261,13 +251,11 @@ def find_key_view(stage: Usd.Stage, view_space_path: str | Sdf.Path, direction: 
     """The key view of the view space whose direction is within `tolerance_deg` of `direction`
     and whose look-at point equals `look_at` (to 1e-6), else None."""
     vs = ViewSpace.Get(stage, view_space_path)
-    shared = vs.GetLookAtAttr().Get() if vs and vs.GetLookAtAttr().HasAuthoredValue() else None
     cos_tol = np.cos(np.radians(tolerance_deg))
     best, best_cos = None, cos_tol
     for kv in vs.GetKeyViews() if vs else []:
         dv = np.asarray(kv.GetDirectionAttr().Get(), dtype=np.float64)
-        la_attr = kv.GetLookAtAttr()
-        la = la_attr.Get() if la_attr.HasAuthoredValue() or shared is None else shared
+        la = kv.ComputeLookAt()  # unset: the view space's
         c = float(np.dot(dv / np.linalg.norm(dv), direction))
         if c >= best_cos and np.allclose(np.asarray(la), look_at, atol=1e-6):
             best, best_cos = kv, c

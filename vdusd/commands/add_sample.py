@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         cam = resolve_camera(stage, cam_path)
         t = Usd.TimeCode(args.time) if args.time is not None else Usd.TimeCode.Default()
         s = sample_camera(cam, vs.GetPrim(), [t])
-        look = np.asarray(kv.GetLookAtAttr().Get(), dtype=np.float64)
+        look = np.asarray(kv.ComputeLookAt(), dtype=np.float64)
         if distance is None:
             distance = float(np.linalg.norm(look - s.centers[0]))
         if focal is None:

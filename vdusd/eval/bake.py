@@ -4,10 +4,10 @@ The bake layer holds an ``over`` of the driven mesh with time-sampled ``points``
 (and recomputed ``normals`` or ``primvars:normals``, whichever the mesh authors),
 timeCodesPerSecond / framesPerSecond / start and end time codes, and provenance in
 ``customLayerData['vdusd']``. It composes as the strongest sublayer over the authoring layers
-and changes nothing else. With ``weights=True`` the mesh also gets ``vd:keyViewNames`` /
-``vd:keyWeights`` and ``vd:poseNames`` / ``vd:poseWeights`` (custom attributes, weights
-time-sampled), so a TD can see why a frame looks as it does. The layer is written to a
-temporary file and renamed into place.
+and changes nothing else. With ``weights=True`` the mesh also gets the applied API schema
+VdBakeWeightsAPI: ``vd:keyViewNames`` / ``vd:keyWeights`` and ``vd:poseNames`` /
+``vd:poseWeights`` (weights time-sampled), so a TD can see why a frame looks as it does. The
+layer is written to a temporary file and renamed into place.
 """
 
 from __future__ import annotations
@@ -213,18 +213,16 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
     if normals is not None and normals.block_indices:
         idx_spec = Sdf.AttributeSpec(spec, f"{normals.name}:indices", Sdf.ValueTypeNames.IntArray)
         idx_spec.default = Sdf.ValueBlock()
-    if weights:
+    if weights:  # declared by VdBakeWeightsAPI, applied in the over's apiSchemas
+        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["VdBakeWeightsAPI"]))
         kn = Sdf.AttributeSpec(spec, "vd:keyViewNames", Sdf.ValueTypeNames.TokenArray,
                                Sdf.VariabilityUniform)
-        kn.custom = True
         kn.default = Vt.TokenArray(list(data.key_names))
         pn = Sdf.AttributeSpec(spec, "vd:poseNames", Sdf.ValueTypeNames.TokenArray,
                                Sdf.VariabilityUniform)
-        pn.custom = True
         pn.default = Vt.TokenArray(list(data.pose_names))
         kw_spec = Sdf.AttributeSpec(spec, "vd:keyWeights", Sdf.ValueTypeNames.FloatArray)
         pw_spec = Sdf.AttributeSpec(spec, "vd:poseWeights", Sdf.ValueTypeNames.FloatArray)
-        kw_spec.custom = pw_spec.custom = True
 
     buffer = np.empty((min(BLEND_CHUNK, len(times)), data.num_points, 3), dtype=np.float32)
 

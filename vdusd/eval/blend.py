@@ -27,9 +27,10 @@ from functools import cached_property
 import numpy as np
 
 from vdusd.errors import VdError
-from vdusd.eval.data import METRICS, SELECTIONS, ViewSpaceData
+from vdusd.eval.data import ViewSpaceData
 from vdusd.eval.selection import KeySelector, Selection
 from vdusd.eval.tuples import TupleBlend, TupleTable
+from vdusd.schema.rules import check_blend_settings
 
 try:  # BLAS axpy accumulates in place: no gathered (n, N, 3) copy, no temporaries
     from scipy.linalg.blas import saxpy as _saxpy
@@ -186,19 +187,7 @@ class Evaluator:
         return f"key view {names[k]!r}" if k < len(names) else f"key view {k}"
 
     def _check(self, data: ViewSpaceData) -> None:
-        s = data.settings
-        if s.selection not in SELECTIONS:
-            raise VdError(f"vd:selection is {s.selection!r}, expected one of {SELECTIONS}")
-        if s.metric not in METRICS:
-            raise VdError(f"vd:metric is {s.metric!r}, expected one of {METRICS}")
-        if int(s.max_key_views) < 1:
-            raise VdError(f"vd:maxKeyViews is {s.max_key_views}, expected >= 1")
-        if not (np.isfinite(s.alpha) and s.alpha > 0.0):
-            raise VdError(f"vd:alpha is {s.alpha}, expected a finite value > 0 (book: >= 1)")
-        if not (np.isfinite(s.epsilon) and s.epsilon >= 0.0):
-            raise VdError(f"vd:epsilon is {s.epsilon}, expected a finite value >= 0")
-        if np.isnan(s.threshold) or s.threshold < 0.0:
-            raise VdError(f"vd:threshold is {s.threshold}, expected >= 0")
+        check_blend_settings(data.settings)  # the one rule set (vdusd.schema.rules)
         dirs = np.asarray(data.directions, dtype=np.float64)
         k = dirs.shape[0] if dirs.ndim == 2 else 0
         if dirs.ndim != 2 or dirs.shape[1] != 3 or k == 0:

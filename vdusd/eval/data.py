@@ -4,6 +4,10 @@
 kernels in vdusd.eval (selection, weights, tuples, blend) never touch USD. All positions and
 directions are in the view space prim's local frame (the character's frame); distances in its
 units; focal lengths in UsdGeomCamera.focalLength units (mm by convention).
+
+BlendSettings and the valid selection and metric names live with the schema, in
+:mod:`vdusd.schema.rules` (one rule set, derived from the schema registry); they are re-exported
+here for the kernels.
 """
 
 from __future__ import annotations
@@ -12,21 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-SELECTIONS = ("radial", "kNearest", "barycentric")
-METRICS = ("geodesic", "chordal", "envelope")
+from vdusd.schema.rules import METRICS, SELECTIONS, BlendSettings
 
-
-@dataclass(frozen=True)
-class BlendSettings:
-    """The blending settings of a VdViewSpace (see plugInfo/schema.usda for their meaning)."""
-
-    selection: str = "radial"
-    metric: str = "geodesic"
-    threshold: float = float(np.pi / 2)
-    max_key_views: int = 4
-    alpha: float = 2.0
-    epsilon: float = 1e-6
-    use_sampling_order: bool = False
+__all__ = ["METRICS", "SELECTIONS", "BlendSettings", "ViewSpaceData"]
 
 
 @dataclass(frozen=True)

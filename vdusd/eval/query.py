@@ -14,9 +14,10 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.errors import VdError
-from vdusd.eval.data import METRICS, SELECTIONS, BlendSettings, ViewSpaceData
+from vdusd.eval.data import BlendSettings, ViewSpaceData
 from vdusd.schema import ViewDependentAPI, ViewSpace
 from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, read_pose_variants
+from vdusd.schema.rules import read_blend_settings
 
 
 @dataclass(frozen=True)
@@ -97,9 +98,7 @@ class ViewSpaceQuery:
             if not np.isfinite(n) or n < 1e-12:
                 raise VdError(f"vd:direction {dv.tolist()} must be a finite non-zero unit "
                               "vector", **kh)
-            la_attr = kv.GetLookAtAttr()
-            la = la_attr.Get() if (la_attr.HasAuthoredValue() or shared is None) else shared
-            la = np.asarray(la, dtype=np.float64)
+            la = np.asarray(kv.ComputeLookAt(), dtype=np.float64)  # unset: the view space's
             if not np.all(np.isfinite(la)):
                 raise VdError(f"vd:lookAt {la.tolist()} is not finite", **kh)
             directions.append(dv / n)
@@ -183,34 +182,10 @@ class ViewSpaceQuery:
 
     @staticmethod
     def _read_settings(vs: ViewSpace) -> BlendSettings:
+        """The settings through the one rule set (vdusd.schema.rules); a VdError names the layer
+        authoring the offending attribute."""
         prim = vs.GetPrim()
-
-        def here(name: str) -> dict[str, str]:
-            return {"file": _file_of(prim, name), "prim": str(prim.GetPath())}
-
-        sel = vs.GetSelectionAttr().Get()
-        met = vs.GetMetricAttr().Get()
-        if sel not in SELECTIONS:
-            raise VdError(f"vd:selection {sel!r} is not one of {SELECTIONS}",
-                          **here("vd:selection"))
-        if met not in METRICS:
-            raise VdError(f"vd:metric {met!r} is not one of {METRICS}", **here("vd:metric"))
-        thr = float(vs.GetThresholdAttr().Get())
-        alpha = float(vs.GetAlphaAttr().Get())
-        eps = float(vs.GetEpsilonAttr().Get())
-        r = int(vs.GetMaxKeyViewsAttr().Get())
-        if not np.isfinite(thr) or thr <= 0:
-            raise VdError(f"vd:threshold {thr} must be finite and > 0", **here("vd:threshold"))
-        if not np.isfinite(alpha) or alpha < 1:
-            raise VdError(f"vd:alpha {alpha} must be >= 1 (book equation 3.14)",
-                          **here("vd:alpha"))
-        if not np.isfinite(eps) or eps <= 0:
-            raise VdError(f"vd:epsilon {eps} must be finite and > 0", **here("vd:epsilon"))
-        if r < 1:
-            raise VdError(f"vd:maxKeyViews {r} must be >= 1", **here("vd:maxKeyViews"))
-        return BlendSettings(selection=sel, metric=met, threshold=thr, max_key_views=r,
-                             alpha=alpha, epsilon=eps,
-                             use_sampling_order=bool(vs.GetUseSamplingOrderAttr().Get()))
+        return read_blend_settings(prim, file_of=lambda name: _file_of(prim, name))
 
     def frame_to_world(self, time: Usd.TimeCode | float = Usd.TimeCode.Default(),
                        cache: UsdGeom.XformCache | None = None) -> np.ndarray:

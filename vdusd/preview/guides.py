@@ -7,7 +7,7 @@ view space frame, the character's frame, and moves with it):
 * ``KeyViewpoints/<key>_<sample>``: a small Sphere at each key camera centre
   C = l_k − d_s v_k, one colour per key view; per frame (time-sampled) ``displayColor`` is the
   key view's colour while the key view is among the r-closest selection and grey otherwise, and
-  the custom primvar ``primvars:vd:weight`` holds its blend weight (eq. 3.14).
+  the primvar ``primvars:vd:weight`` (VdKeyViewWeightAPI) holds its blend weight (eq. 3.14).
 * ``ViewDirections``: BasisCurves (linear), one segment per key viewpoint from C to l_k.
 * ``Envelope/Sphere_<i>``: translucent view spheres (``displayOpacity`` 0.12), one per distinct
   look-at point, radius = the mean distance of the key samples looking at it (book §2.2: the
@@ -38,6 +38,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 import vdusd  # noqa: F401  (registers the schema plugin)
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.errors import VdError
+from vdusd.schema.classes import KeyViewWeightAPI
 
 GUIDES = "vdGuides"
 UNSELECTED = (0.35, 0.35, 0.38)
@@ -411,6 +412,7 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
         sph.GetPrim().SetCustomDataByKey("vdusd:keyView", scene.key_names[ki])
         if sel is not None:
             col = sph.GetDisplayColorAttr()
+            KeyViewWeightAPI.Apply(sph.GetPrim())  # declares primvars:vd:weight
             wpv = UsdGeom.PrimvarsAPI(sph).CreatePrimvar("vd:weight", Sdf.ValueTypeNames.Float,
                                                          UsdGeom.Tokens.constant)
             for f, t in enumerate(scene.times):

@@ -1,7 +1,23 @@
 """Python surface of the vdusd USD schema (plugInfo/schema.usda)."""
 
-from vdusd.schema.classes import CameraPath, KeyView, PoseSample, ViewDependentAPI, ViewSpace
+from vdusd.schema.classes import (
+    SCHEMA_CLASSES,
+    BakeWeightsAPI,
+    CameraPath,
+    KeyView,
+    KeyViewWeightAPI,
+    LatticeAPI,
+    LatticeBindingAPI,
+    PoseSample,
+    ReachConeAPI,
+    SamplingTimeAPI,
+    ViewDependentAPI,
+    ViewSpace,
+)
+from vdusd.schema.rules import BlendSettings, check_blend_settings
 from vdusd.schema.tokens import METRICS, PROJECTIONS, SELECTIONS, Tokens
 
-__all__ = ["METRICS", "PROJECTIONS", "SELECTIONS", "CameraPath", "KeyView", "PoseSample",
-           "Tokens", "ViewDependentAPI", "ViewSpace"]
+__all__ = ["METRICS", "PROJECTIONS", "SCHEMA_CLASSES", "SELECTIONS", "BakeWeightsAPI",
+           "BlendSettings", "CameraPath", "KeyView", "KeyViewWeightAPI", "LatticeAPI",
+           "LatticeBindingAPI", "PoseSample", "ReachConeAPI", "SamplingTimeAPI", "Tokens",
+           "ViewDependentAPI", "ViewSpace", "check_blend_settings"]

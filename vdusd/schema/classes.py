@@ -3,23 +3,34 @@
 Every class wraps a Usd.Prim and offers ``Define(stage, path)``, ``Get(stage, path)``,
 ``GetSchemaAttributeNames()`` and, for each schema property ``vd:fooBar``,
 ``GetFooBarAttr()`` / ``CreateFooBarAttr(defaultValue=None, writeSparsely=False)`` (attributes)
-or ``GetFooBarRel()`` / ``CreateFooBarRel()`` (relationships). Property types, defaults and
-docs come from the schema registry (plugInfo/generatedSchema.usda), so they cannot drift from
-schema.usda.
+or ``GetFooBarRel()`` / ``CreateFooBarRel()`` (relationships). Deeper namespaces are joined in
+camel case, and a leading ``primvars:`` is dropped: ``vd:reachCone:joints`` gives
+``GetReachConeJointsAttr``, ``primvars:vd:lattice:cell`` gives ``GetLatticeCellAttr``. API
+schema classes also offer ``Apply(prim)`` and ``CanApply(prim)`` (which honours the schema's
+``apiSchemaCanOnlyApplyTo``). Property types, defaults and docs come from the schema registry
+(plugInfo/generatedSchema.usda), so they cannot drift from schema.usda.
 """
 
 from __future__ import annotations
 
 from typing import Any, ClassVar
 
-from pxr import Sdf, Usd
+from pxr import Gf, Sdf, Usd
 
 import vdusd  # registers the plugin before the schema registry is used
 
 
+def _is_vd_property(prop_name: str) -> bool:
+    """Whether `prop_name` is a vdusd property: ``vd:...`` or the primvar ``primvars:vd:...``."""
+    return prop_name.removeprefix("primvars:").startswith("vd:")
+
+
 def _accessor_name(prop_name: str) -> str:
-    base = prop_name.split(":", 1)[1] if ":" in prop_name else prop_name
-    return base[0].upper() + base[1:]
+    """``vd:foo:barBaz`` -> ``FooBarBaz``, ``primvars:vd:x`` -> ``X``."""
+    parts = prop_name.removeprefix("primvars:").split(":")
+    if len(parts) > 1 and parts[0] == "vd":
+        parts = parts[1:]
+    return "".join(p[0].upper() + p[1:] for p in parts if p)
 
 
 class _SchemaBase:
@@ -65,7 +76,7 @@ class _SchemaBase:
     def GetSchemaAttributeNames(cls, includeInherited: bool = True) -> list[str]:
         names = list(cls._definition().GetPropertyNames())
         if not includeInherited:
-            names = [n for n in names if n.startswith("vd:")]
+            names = [n for n in names if _is_vd_property(n)]
         return names
 
     @classmethod
@@ -99,20 +110,38 @@ class _APIBase(_SchemaBase):
 
     @classmethod
     def Apply(cls, prim: Usd.Prim):
-        """Apply this single-apply API schema to `prim` (authors apiSchemas)."""
+        """Apply this single-apply API schema to `prim` (authors apiSchemas in the current edit
+        target). VdError naming the prim when the schema cannot apply to its type
+        (``apiSchemaCanOnlyApplyTo``), which ``Usd.Prim.ApplyAPI`` itself does not check."""
+        ok, why = cls._can_apply(prim)
+        if not ok:
+            layer = prim.GetStage().GetEditTarget().GetLayer() if prim else None
+            raise vdusd.VdError(f"cannot apply {cls.schemaType}: {why}",
+                                file=layer.identifier if layer else None,
+                                prim=str(prim.GetPath()) if prim else None)
         prim.ApplyAPI(cls.schemaType)
         return cls(prim)
 
     @classmethod
     def CanApply(cls, prim: Usd.Prim) -> bool:
-        return bool(prim.CanApplyAPI(cls.schemaType))
+        """Whether this API schema may be applied to `prim` (its apiSchemaCanOnlyApplyTo)."""
+        return cls._can_apply(prim)[0]
+
+    @classmethod
+    def _can_apply(cls, prim: Usd.Prim) -> tuple[bool, str]:
+        if not (prim and prim.IsValid()):
+            return False, "no valid prim"
+        result = prim.CanApplyAPI(cls.schemaType)
+        if isinstance(result, tuple):
+            return bool(result[0]), str(result[1])
+        return bool(result), ""
 
 
 def _install_accessors(cls: type[_SchemaBase]) -> type[_SchemaBase]:
     """Add Get<X>Attr/Create<X>Attr (or Get<X>Rel/Create<X>Rel) for every `vd:` property."""
     d = cls._definition()
     for name in d.GetPropertyNames():
-        if not name.startswith("vd:"):
+        if not _is_vd_property(name):
             continue
         acc = _accessor_name(name)
         doc = d.GetPropertyDocumentation(name) or ""
@@ -166,6 +195,24 @@ class KeyView(_TypedBase):
         """The VdPoseSample children, in namespace order."""
         return [PoseSample(c) for c in self._prim.GetChildren() if c.IsA(PoseSample.schemaType)]
 
+    def ComputeLookAt(self) -> Gf.Vec3d:
+        """The effective look-at point of this key view, in the view space frame: its own
+        authored ``vd:lookAt``, else the enclosing VdViewSpace's authored ``vd:lookAt``, else
+        the origin of the view space frame (``vd:lookAt`` has no fallback: unset means "the
+        view space's"). A blocked value counts as not authored."""
+        own = self.GetLookAtAttr()
+        if own and own.HasAuthoredValue():
+            return own.Get()
+        parent = self._prim.GetParent()
+        while parent and not parent.IsPseudoRoot():
+            if parent.IsA(ViewSpace.schemaType):
+                shared = parent.GetAttribute("vd:lookAt")
+                if shared and shared.HasAuthoredValue():
+                    return shared.Get()
+                break
+            parent = parent.GetParent()
+        return Gf.Vec3d(0.0, 0.0, 0.0)
+
 
 @_install_accessors
 class PoseSample(_TypedBase):
@@ -183,6 +230,54 @@ class CameraPath(_TypedBase):
 
 @_install_accessors
 class ViewDependentAPI(_APIBase):
-    """VdViewDependentAPI: applied to the driven Mesh; names its view spaces and variant set."""
+    """VdViewDependentAPI: applied to the driven Mesh; names its pose variant set."""
 
     schemaType = "VdViewDependentAPI"
+
+
+@_install_accessors
+class ReachConeAPI(_APIBase):
+    """VdReachConeAPI: joint limits (reach cones, twist limits) on a Skeleton (appendix C)."""
+
+    schemaType = "VdReachConeAPI"
+
+
+@_install_accessors
+class LatticeBindingAPI(_APIBase):
+    """VdLatticeBindingAPI: a Mesh's embedding in its tetrahedral lattice (book 3.3.1)."""
+
+    schemaType = "VdLatticeBindingAPI"
+
+
+@_install_accessors
+class LatticeAPI(_APIBase):
+    """VdLatticeAPI: a TetMesh control lattice's bones and vertex weights (book 3.3.1, 3.5.1)."""
+
+    schemaType = "VdLatticeAPI"
+
+
+@_install_accessors
+class SamplingTimeAPI(_APIBase):
+    """VdSamplingTimeAPI: the sampling time (book 2.4) of a UsdGeomCamera's path."""
+
+    schemaType = "VdSamplingTimeAPI"
+
+
+@_install_accessors
+class BakeWeightsAPI(_APIBase):
+    """VdBakeWeightsAPI: the key view and pose weights behind every frame of a baked Mesh."""
+
+    schemaType = "VdBakeWeightsAPI"
+
+
+@_install_accessors
+class KeyViewWeightAPI(_APIBase):
+    """VdKeyViewWeightAPI: the per-frame blend weight on a key viewpoint's guide glyph."""
+
+    schemaType = "VdKeyViewWeightAPI"
+
+
+#: Every schema class, typed and API.
+SCHEMA_CLASSES: tuple[type[_SchemaBase], ...] = (
+    ViewSpace, KeyView, PoseSample, CameraPath, ViewDependentAPI, ReachConeAPI,
+    LatticeBindingAPI, LatticeAPI, SamplingTimeAPI, BakeWeightsAPI, KeyViewWeightAPI)

@@ -1,6 +1,12 @@
-"""Tokens of the vdusd schema (allowed values and names), mirroring what usdGenSchema generates."""
+"""Tokens of the vdusd schema (allowed values and names), mirroring what usdGenSchema generates.
+
+The tuples of valid values (SELECTIONS, METRICS, PROJECTIONS) are not copies: they come from the
+schema registry's allowedTokens through :mod:`vdusd.schema.rules`.
+"""
 
 from __future__ import annotations
+
+from vdusd.schema.rules import METRICS, PROJECTIONS, SELECTIONS
 
 
 class Tokens:
@@ -12,6 +18,12 @@ class Tokens:
     VdPoseSample = "VdPoseSample"
     VdCameraPath = "VdCameraPath"
     VdViewDependentAPI = "VdViewDependentAPI"
+    VdReachConeAPI = "VdReachConeAPI"
+    VdLatticeBindingAPI = "VdLatticeBindingAPI"
+    VdLatticeAPI = "VdLatticeAPI"
+    VdSamplingTimeAPI = "VdSamplingTimeAPI"
+    VdBakeWeightsAPI = "VdBakeWeightsAPI"
+    VdKeyViewWeightAPI = "VdKeyViewWeightAPI"
 
     # vd:selection
     radial = "radial"
@@ -52,11 +64,24 @@ class Tokens:
     vdSamplingTime = "vd:samplingTime"
     vdPose_ = "vd:pose"
     vdViewSpace = "vd:viewSpace"
-    vdViewSpaces = "vd:viewSpaces"
     vdPoseVariantSet = "vd:poseVariantSet"
+    # VdReachConeAPI (the per-joint arrays share this prefix)
+    vdReachConePrefix = "vd:reachCone:"
+    # VdLatticeBindingAPI / VdLatticeAPI (the primvar names without "primvars:")
+    vdLattice = "vd:lattice"
+    vdLatticeCell = "vd:lattice:cell"
+    vdLatticeBary = "vd:lattice:bary"
+    vdLatticeBone = "vd:lattice:bone"
+    vdLatticeJointIndices = "vd:lattice:jointIndices"
+    vdLatticeJointWeights = "vd:lattice:jointWeights"
+    vdLatticeJoints = "vd:lattice:joints"
+    # VdBakeWeightsAPI
+    vdKeyViewNames = "vd:keyViewNames"
+    vdKeyWeights = "vd:keyWeights"
+    vdPoseNames = "vd:poseNames"
+    vdPoseWeights = "vd:poseWeights"
+    # VdKeyViewWeightAPI (primvar name without "primvars:")
+    vdWeight = "vd:weight"
 
 
-SELECTIONS = (Tokens.radial, Tokens.kNearest, Tokens.barycentric)
-METRICS = (Tokens.geodesic, Tokens.chordal, Tokens.envelope)
-PROJECTIONS = (Tokens.perspective, Tokens.affine, Tokens.weakPerspective,
-               Tokens.scaledOrthographic, Tokens.orthographic)
+__all__ = ["METRICS", "PROJECTIONS", "SELECTIONS", "Tokens"]

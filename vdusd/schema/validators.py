@@ -10,8 +10,9 @@ name (``vdusd:...``) or keyword (``vdusd``) through the registry, run inside a
 The checks (validator name → what it reports):
 
 * ``vdusd:ViewSpaceTarget`` (VdViewSpace): vd:target names exactly one existing Mesh that has
-  the pose variant set; blending settings in range (threshold, epsilon > 0, alpha >= 1,
-  maxKeyViews >= 1).
+  the pose variant set; blending settings keep the one rule set of :mod:`vdusd.schema.rules`
+  (selection and metric among the schema's allowedTokens, threshold >= 0, maxKeyViews a whole
+  number >= 1, alpha >= 1, epsilon > 0), each broken rule one error with the rule's message.
 * ``vdusd:PoseVariantPointCount`` (VdViewSpace): every variant of the target's pose variant set
   has points, as many as the base mesh (the strongest non-variant opinion, else the composed
   value), enough for the mesh topology, and finite; so does every bake time sample of the mesh.
@@ -41,6 +42,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdValidation
 
 import vdusd  # noqa: F401  (registers the schema plugin before the schema registry is used)
 from vdusd.errors import VdError
+from vdusd.schema.rules import BLEND_RULES, blend_settings_problems, fallback
 from vdusd.schema.tokens import Tokens
 
 KEYWORD = "vdusd"
@@ -167,18 +169,13 @@ def check_view_space_target(prim: Usd.Prim, time_range=None) -> list:
             if not mesh.GetVariantSets().HasVariantSet(vset):
                 out.append(_err(name, prim, f"target mesh {targets[0]} has no variant set "
                                 f"{vset!r} holding the key poses", attr=Tokens.vdTarget))
-    settings = (
-        (Tokens.vdThreshold, lambda x: math.isfinite(x) and x > 0, "finite and > 0"),
-        (Tokens.vdEpsilon, lambda x: math.isfinite(x) and x > 0, "finite and > 0"),
-        (Tokens.vdAlpha, lambda x: math.isfinite(x) and x >= 1.0, ">= 1 (equation 3.14)"),
-        (Tokens.vdMaxKeyViews, lambda x: x >= 1, ">= 1"),
-    )
-    for attr_name, ok, expected in settings:
-        attr = prim.GetAttribute(attr_name)
-        value = attr.Get() if attr else None
-        if value is not None and not ok(value):
-            out.append(_err(name, prim, f"{attr_name} is {value}, expected {expected}",
-                            attr=attr_name))
+    # the blending settings: the one rule set of vdusd.schema.rules, one error per broken rule
+    values = {}
+    for rule in BLEND_RULES:
+        attr = prim.GetAttribute(rule.attr)
+        values[rule.field] = attr.Get() if attr else fallback(Tokens.VdViewSpace, rule.attr)
+    for attr_name, message in blend_settings_problems(values):
+        out.append(_err(name, prim, message, attr=attr_name))
     return out
 
 

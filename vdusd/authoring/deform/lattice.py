@@ -38,8 +38,10 @@ multiplied by the UsdSkel geomBindTransform when there is one), in stage units. 
 coordinates are affine invariant, so the same embedding also interpolates displacements in the
 mesh's local frame.
 
-USD layout (:func:`write_lattice` / :func:`read_lattice`): a ``UsdGeom.TetMesh`` (purpose
-guide) with ``points``, ``tetVertexIndices``, ``surfaceFaceVertexIndices`` and
+USD layout (:func:`write_lattice` / :func:`read_lattice`; declared by the applied API schemas
+VdLatticeAPI on the TetMesh and VdLatticeBindingAPI on the mesh, see plugInfo/schema.usda): a
+``UsdGeom.TetMesh`` (purpose guide) with ``points``, ``tetVertexIndices``,
+``surfaceFaceVertexIndices`` and
 
 * ``primvars:vd:lattice:bone`` int[] (uniform, one per tetrahedron): index into
   ``vd:lattice:joints`` (``-1``: no bone);
@@ -62,6 +64,7 @@ import scipy.sparse as sp
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from vdusd.errors import VdError
+from vdusd.schema.classes import LatticeAPI, LatticeBindingAPI
 
 __all__ = [
     "Lattice",
@@ -676,6 +679,7 @@ def write_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path, lattice: Lattice,
                       f"{lattice.num_points}", file=_file(stage), prim=str(mp))
     lp = default_lattice_path(mp) if lattice_path is None else Sdf.Path(str(lattice_path))
     tet = UsdGeom.TetMesh.Define(stage, lp)
+    LatticeAPI.Apply(tet.GetPrim())  # declares the bones and weights below
     tet.CreatePurposeAttr(UsdGeom.Tokens.guide)
     tet.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
     tet.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(lattice.points.astype(np.float32)))
@@ -695,7 +699,7 @@ def write_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path, lattice: Lattice,
     pv.CreatePrimvar(PV_BONE, Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
         Vt.IntArray.FromNumpy(lattice.cell_bone.astype(np.int32)))
     tet.GetPrim().CreateAttribute(ATTR_JOINTS, Sdf.ValueTypeNames.TokenArray,
-                                  custom=True, variability=Sdf.VariabilityUniform).Set(
+                                  custom=False, variability=Sdf.VariabilityUniform).Set(
         Vt.TokenArray(list(lattice.joints)))
     w = lattice.vertex_weights
     k = max(1, int((w > 0).sum(axis=1).max())) if w.shape[1] else 1
@@ -713,12 +717,13 @@ def write_lattice(stage: Usd.Stage, mesh_path: str | Sdf.Path, lattice: Lattice,
     jw = pv.CreatePrimvar(PV_JOINT_WEIGHTS, Sdf.ValueTypeNames.FloatArray,
                           UsdGeom.Tokens.vertex, k)
     jw.Set(Vt.FloatArray.FromNumpy(wval.reshape(-1)))
+    LatticeBindingAPI.Apply(prim)  # declares the embedding primvars and vd:lattice
     mpv = UsdGeom.PrimvarsAPI(prim)
     mpv.CreatePrimvar(PV_CELL, Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex).Set(
         Vt.IntArray.FromNumpy(lattice.cell.astype(np.int32)))
     mpv.CreatePrimvar(PV_BARY, Sdf.ValueTypeNames.Float4Array, UsdGeom.Tokens.vertex).Set(
         Vt.Vec4fArray.FromNumpy(lattice.bary.astype(np.float32)))
-    prim.CreateRelationship(REL_LATTICE, custom=True).SetTargets([lp])
+    prim.CreateRelationship(REL_LATTICE, custom=False).SetTargets([lp])
     return tet
 
 

@@ -18,9 +18,9 @@ Three kinds of joint (``JointLimit.kind``):
 A limit can be switched off (``enabled = False``): the joint is then a free ball joint (its
 kind's DOF reduction is dropped too, so "off" really means unconstrained).
 
-USD storage (custom array attributes on the UsdSkel Skeleton prim, angles in degrees, vectors in
-each joint's rest frame; written by :func:`write_joint_limits`, read by
-:func:`read_joint_limits`):
+USD storage (the array attributes of the applied API schema VdReachConeAPI on the UsdSkel
+Skeleton prim, see plugInfo/schema.usda; angles in degrees, vectors in each joint's rest frame;
+written by :func:`write_joint_limits`, read by :func:`read_joint_limits`):
 
 ================================  ==========  ==================================================
 attribute                         type        one entry per …
@@ -51,6 +51,7 @@ from pxr import Sdf, Usd, Vt
 
 from vdusd.authoring.posing import expmap
 from vdusd.errors import VdError
+from vdusd.schema.classes import ReachConeAPI
 
 __all__ = [
     "KINDS",
@@ -661,9 +662,10 @@ def write_joint_limits(skeleton_prim: Usd.Prim, limits: Mapping[str, JointLimit]
         ("points", T.Double3Array, Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(pts))),
         ("pointTwist", T.Double2Array, _deg2(ptw)),
     ]
+    ReachConeAPI.Apply(skeleton_prim)  # declares the vd:reachCone:* attributes
     with Sdf.ChangeBlock():
         for short, typ, val in values:
-            attr = skeleton_prim.CreateAttribute(_PREFIX + short, typ, custom=True,
+            attr = skeleton_prim.CreateAttribute(_PREFIX + short, typ, custom=False,
                                                  variability=Sdf.VariabilityUniform)
             attr.Set(val)
 
@@ -683,7 +685,8 @@ def read_joint_limits(skeleton_prim: Usd.Prim) -> dict[str, JointLimit]:
     (empty when none are authored). Raises VdError naming the attribute on inconsistent data."""
     file = skeleton_prim.GetStage().GetRootLayer().identifier
     where = str(skeleton_prim.GetPath())
-    if not skeleton_prim.HasAttribute(_PREFIX + "joints"):
+    joints_attr = skeleton_prim.GetAttribute(_PREFIX + "joints")
+    if not (joints_attr and joints_attr.HasAuthoredValue()):  # VdReachConeAPI has no fallbacks
         return {}
     joints = set(_skeleton_joints(skeleton_prim))
 
