@@ -283,3 +283,14 @@ def test_schema_classes_have_accessors_for_every_property() -> None:
             getter = getattr(cls, f"Get{acc}{kind}")
             assert getattr(cls, f"Create{acc}{kind}")
             assert d.GetPropertyDocumentation(name) in getter.__doc__, (cls, name)
+
+
+def test_every_schema_type_has_a_class() -> None:
+    """plugInfo.json's types, vdusd._plugin.SCHEMA_TYPES and the Python classes are one list."""
+    from conftest import REPO
+
+    from vdusd._plugin import SCHEMA_TYPES
+
+    text = (REPO / "plugInfo" / "plugInfo.json").read_text()
+    types = json.loads(text[text.index("{"):])["Plugins"][0]["Info"]["Types"]
+    assert set(types) == set(SCHEMA_TYPES) == {cls.schemaType for cls in SCHEMA_CLASSES}

@@ -8,7 +8,9 @@ from pathlib import Path
 from vdusd.errors import PluginNotRegisteredError
 
 PLUGIN_NAME = "vdusd"
-SCHEMA_TYPES = ("VdViewSpace", "VdKeyView", "VdPoseSample", "VdCameraPath", "VdViewDependentAPI")
+SCHEMA_TYPES = ("VdViewSpace", "VdKeyView", "VdPoseSample", "VdCameraPath", "VdViewDependentAPI",
+                "VdReachConeAPI", "VdLatticeBindingAPI", "VdLatticeAPI", "VdSamplingTimeAPI",
+                "VdBakeWeightsAPI", "VdKeyViewWeightAPI")
 
 
 def plugin_dir() -> Path:
