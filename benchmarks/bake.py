@@ -84,7 +84,7 @@ def main() -> None:
     out = np.empty((args.frames, evaluator.num_points, 3), dtype=np.float32)
 
     def evaluate_all() -> None:
-        w = evaluator.weights_many(cam.centers, cam.directions, cam.focals,
+        w = evaluator.weights_many(cam.centers, cam.directions, cam.equivalent_focals,
                                    cam.sampling_times).pose_weights
         for s in range(0, args.frames, 32):
             evaluator.blend_many(w[s:s + 32], out=out[s:s + 32])

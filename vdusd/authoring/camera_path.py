@@ -3,7 +3,10 @@
 A VdCameraPath stores, per time code and in the view space frame, the unit view direction v, the
 look-at point l, the distance d (the camera centre is l − d·v), the focal length and the sampling
 time. Read from a camera, d is the distance from the camera centre to the view space's reference
-look-at point and l = C + d·v (see vdusd.eval.blend). Converted back to a camera, the camera is
+look-at point and l = C + d·v (see vdusd.eval.blend), and the focal length is the camera's
+equivalent focal length on USD's default 20.955 mm film back (a path has no film back of its
+own; vdusd.eval.tuples), so the path blends as the camera does. Converted back to a camera, the
+focal length goes onto the new camera's aperture with the same angle of view, and the camera is
 placed at l − d·v looking along v with +Y as up: a path carries no roll, so a rolled camera comes
 back unrolled (its centre, direction and focal length are reproduced); the path's sampling time
 goes to the camera's custom ``vd:samplingTime`` attribute, which the evaluator reads.
@@ -20,6 +23,7 @@ from vdusd.authoring.viewspace import look_at_matrix
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import resolve_camera, sample_camera
 from vdusd.eval.query import ViewSpaceQuery
+from vdusd.eval.tuples import DEFAULT_HORIZONTAL_APERTURE
 from vdusd.schema import CameraPath
 
 
@@ -45,7 +49,7 @@ def camera_path_from_camera(stage: Usd.Stage, camera: str | Sdf.Path,
         attrs[0].Set(Gf.Vec3d(*s.directions[i].tolist()), tc)
         attrs[1].Set(Gf.Vec3d(*look[i].tolist()), tc)
         attrs[2].Set(float(d[i]), tc)
-        attrs[3].Set(float(s.focals[i]), tc)
+        attrs[3].Set(float(s.equivalent_focals[i]), tc)  # a path's film back is USD's default
         attrs[4].Set(float(s.sampling_times[i]), tc)
     return cp
 
@@ -91,6 +95,7 @@ def camera_from_camera_path(stage: Usd.Stage, path: str | Sdf.Path, camera: str 
         local_in_frame = np.asarray(look_at_matrix(s.centers[i], s.directions[i]))
         m = local_in_frame @ frame @ np.linalg.inv(par)
         op.Set(Gf.Matrix4d(m.tolist()), tc)
-        cam.GetFocalLengthAttr().Set(float(s.focals[i]), tc)
+        cam.GetFocalLengthAttr().Set(float(s.equivalent_focals[i] * horizontal_aperture
+                                           / DEFAULT_HORIZONTAL_APERTURE), tc)
         st_attr.Set(float(s.sampling_times[i]), tc)
     return cam

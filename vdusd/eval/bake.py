@@ -137,7 +137,8 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
                       f"{_time_label(times[at[0]])} (distance 0): no view direction to the "
                       "character", file=stage.GetRootLayer().identifier, prim=cam.camera)
     t_eval = _time.perf_counter()
-    many = evaluator.weights_many(cam.centers, cam.directions, cam.focals, cam.sampling_times)
+    many = evaluator.weights_many(cam.centers, cam.directions, cam.equivalent_focals,
+                                  cam.sampling_times)
     pose_w, key_w = many.pose_weights, many.key_weights
     eval_seconds = _time.perf_counter() - t_eval
 

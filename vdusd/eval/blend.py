@@ -2,7 +2,8 @@
 
 Book §2.2–2.4, §3.6.2 and Algorithm 4.1. The current state is given in the view space prim's
 frame: camera centre C (3,), view direction v (3,) (the camera's forward axis, −Z of a USD
-camera; normalised here), focal length f (UsdGeomCamera units) and, for view spaces using
+camera; normalised here), equivalent focal length f (on USD's default 20.955 mm film back:
+``CameraSamples.equivalent_focals``, see vdusd.eval.tuples) and, for view spaces using
 sampling order, the sampling time s.
 
 * Current distance and look-at (reported in `Evaluation`): d = |reference_look_at − C| and
@@ -381,7 +382,8 @@ class Evaluator:
         sampling_time: float = 0.0, *, out: np.ndarray | None = None,
     ) -> Evaluation:
         """Evaluate one camera state (view space frame): centre C (3,), view direction v (3,)
-        (camera forward axis, any non-zero length), focal length f (> 0) and sampling time.
+        (camera forward axis, any non-zero length), equivalent focal length f (> 0; the focal
+        length for a camera with USD's default aperture) and sampling time.
         Returns the Evaluation including the blended points (N, 3) float32, written into
         `out` when given (saves allocating 12 bytes per point per call)."""
         return self._evaluate(center, direction, focal_length, sampling_time, True, out)

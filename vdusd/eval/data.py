@@ -39,7 +39,7 @@ class ViewSpaceData:
     look_ats:         (K, 3) float64, look-at point of each key view.
     sample_key:       (S,) int64, index of the key view a sample belongs to.
     sample_distance:  (S,) float64, distance of the sample's viewpoint from its look-at (> 0).
-    sample_focal:     (S,) float64, focal length of the sample (> 0).
+    sample_focal:     (S,) float64, focal length of the sample (> 0), as authored.
     sample_time:      (S,) float64, sampling time (order) of the sample.
     sample_pose:      (S,) int64, index into `poses` of the sample's key pose.
     poses:            (P, N, 3) float32, every key pose's points, contiguous.
@@ -48,6 +48,10 @@ class ViewSpaceData:
     reference_look_at:(3,) float64, the point a shot camera's distance is measured to: the
                       shared vd:lookAt when authored, else the mean of `look_ats`.
     settings:         BlendSettings.
+    sample_aperture:  (S,) float64 horizontal aperture of each sample's camera (same units as
+                      focal lengths), or None: every sample on USD's default 20.955 mm film
+                      back. The focal blend keys on sample_focal / sample_aperture (see
+                      vdusd.eval.tuples.equivalent_focal_length).
     """
 
     directions: np.ndarray
@@ -62,6 +66,7 @@ class ViewSpaceData:
     key_names: tuple[str, ...] = ()
     reference_look_at: np.ndarray = field(default_factory=lambda: np.zeros(3))
     settings: BlendSettings = field(default_factory=BlendSettings)
+    sample_aperture: np.ndarray | None = None
 
     @property
     def num_key_views(self) -> int:

@@ -14,6 +14,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.errors import VdError
+from vdusd.eval.camera_sampling import pose_sample_apertures
 from vdusd.eval.data import METRICS, SELECTIONS, BlendSettings, ViewSpaceData
 from vdusd.schema import ViewDependentAPI, ViewSpace
 from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, read_pose_variants
@@ -179,6 +180,7 @@ class ViewSpaceQuery:
             key_names=tuple(key_names),
             reference_look_at=ref,
             settings=self.settings,
+            sample_aperture=pose_sample_apertures(stage, [i.path for i in infos], s_focal),
         )
 
     @staticmethod

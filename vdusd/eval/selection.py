@@ -7,8 +7,8 @@ Metrics (distance between the current view and key view k):
 
 * ``geodesic``: the great-circle angle between the unit view directions, in radians,
   ``atan2(|v × v_k|, v · v_k)`` (accurate near 0 and near π, unlike ``arccos``).
-* ``chordal``: ``|v − v_k|``, the straight line between the unit directions (≈ geodesic for
-  close views; Algorithm 4.1's d(q_v, q_v̄) up to the camera distance, see ``weights``).
+* ``chordal``: ``|v − v_k|`` = 2 sin(θ/2), the straight line between the unit directions
+  (≈ geodesic for close views; not Algorithm 4.1's d(q_v, q_v̄) = d sin θ, see ``weights``).
 * ``envelope``: for view spaces whose key look-at points differ (book §2.2 case 2, §4.3.3). Each
   viewpoint is placed on the unit view sphere around its own look-at point, the key view's at
   ``l_k − v_k`` and the current one at ``l − v``, and the metric is ``|(l − v) − (l_k − v_k)|``
@@ -20,7 +20,8 @@ Metrics (distance between the current view and key view k):
 
 Selections (``BlendSettings.selection``):
 
-* ``radial``: key views with distance ≤ threshold, nearest first, at most r = max_key_views.
+* ``radial``: key views with distance ≤ threshold, nearest first, at most r = max_key_views
+  (the cap is vdusd's; §3.6.2 takes every key view within the threshold).
 * ``kNearest``: the r nearest key views.
 * ``barycentric``: Rademacher's view-dependent geometry (§2.2): the convex hull of the unit key
   directions triangulates the view sphere; the current direction's spherical triangle is the

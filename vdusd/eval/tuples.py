@@ -9,12 +9,21 @@ f_s, sampling time t_s, pose). For a current state with projected distance x (se
   (``np.searchsorted``) finds d¹ ≤ x < d², β = (x − d¹)/(d² − d¹) and the pose is
   (1 − β) m¹ + β m². Beyond either end β is clamped to [0, 1] (the first/last pose); a singleton
   list gives its pose for every x.
-* Focal length (tensor-product rule): the samples are grouped into focal levels (distinct focal
-  lengths). f is bracketed between two consecutive levels f_a ≤ f < f_b (clamped at the ends,
-  a single level is used alone), γ = (f − f_a)/(f_b − f_a), and the pose is
+* Focal length (tensor-product rule), keyed on the angle of view: what a focal length does to
+  the picture depends on the film back, so the key is the focal length in units of the
+  horizontal aperture, f / A_h = 1 / (2 tan(θ_h / 2)) with θ_h the horizontal angle of view.
+  It is carried as the *equivalent focal length* on USD's default film back,
+  f_eq = f · A₀ / A_h with A₀ = ``DEFAULT_HORIZONTAL_APERTURE`` (20.955 mm): the same key up to
+  the constant A₀, so a camera with twice the focal length and twice the aperture gets the same
+  blend, and a camera with USD's default aperture keys on its focal length unchanged
+  (``equivalent_focal_length``). The samples are grouped into focal levels (distinct f_eq). The
+  current f_eq is bracketed between two consecutive levels f_a ≤ f_eq < f_b (clamped at the
+  ends, a single level is used alone), γ = (f_eq − f_a)/(f_b − f_a), and the pose is
   (1 − γ) M(f_a) + γ M(f_b), where M(f_a) is the distance blend above over the samples of
   level f_a only. A zoom at a fixed position thus blends between the poses drawn for the
-  bracketing focal lengths, each at the current distance.
+  bracketing angles of view, each at the current distance. γ is linear in f_eq, and f_eq is
+  f times a constant when every camera has the same aperture, so such a view space blends
+  exactly as it did when the key was the focal length itself.
 * Sampling order (only with ``BlendSettings.use_sampling_order``): sampling time becomes the
   outermost axis. The samples are grouped into time levels (distinct sampling times), s is
   bracketed t_a ≤ s < t_b (clamped), τ = (s − t_a)/(t_b − t_a), and the pose is
@@ -36,10 +45,40 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vdusd.errors import VdError
 from vdusd.eval.data import ViewSpaceData
 
 _REL_TOL = 1e-9  # relative tolerance for equal distances / focal lengths / sampling times
 _SNAP = 1e-12  # interpolation parameters this close to 0 or 1 are snapped (exact key poses)
+
+DEFAULT_HORIZONTAL_APERTURE = float(np.float32(20.955))
+"""UsdGeomCamera's fallback ``horizontalAperture`` (20.955 mm, as the float32 USD stores it):
+the film back of a camera that authors none and of a pose sample without a camera, and the film
+back on which the blend expresses every focal length (``equivalent_focal_length``)."""
+
+
+def equivalent_focal_length(focal_length: np.ndarray | float,
+                            horizontal_aperture: np.ndarray | float | None = None,
+                            ) -> np.ndarray:
+    """The focal length giving the same horizontal angle of view on USD's default film back:
+    f_eq = f · A₀ / A_h with A₀ = DEFAULT_HORIZONTAL_APERTURE, i.e. A₀ times the focal length
+    in units of the aperture, f / A_h = 1 / (2 tan(θ_h / 2)).
+
+    focal_length and horizontal_aperture are in the same units (UsdGeomCamera's, mm by
+    convention) and broadcast together; horizontal_aperture None means A₀ (f is returned
+    unchanged, bit for bit, as it is for an aperture equal to A₀). Returns float64 in those
+    units. VdError when an aperture is not finite and > 0.
+    """
+    f = np.asarray(focal_length, dtype=np.float64)
+    if horizontal_aperture is None:
+        return f.copy()
+    a = np.asarray(horizontal_aperture, dtype=np.float64)
+    bad = ~(np.isfinite(a) & (a > 0.0))
+    if bad.any():
+        value = float(a[bad].ravel()[0])
+        raise VdError(f"horizontal aperture {value!r} must be finite and > 0 (it sets the angle "
+                      "of view a focal length is keyed on)")
+    return f * (DEFAULT_HORIZONTAL_APERTURE / a)
 
 
 def group_values(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -119,7 +158,7 @@ class TupleBlend:
     tau:       (Q,) time parameter (weight of time level b); 0 without sampling order.
     times:     (Q, 2) bracketing sampling times (t_a, t_b); (0, 0) without sampling order.
     gamma:     (Q, 2) focal parameter within time level a and b.
-    focals:    (Q, 2, 2) bracketing focal lengths (f_a, f_b) per time level.
+    focals:    (Q, 2, 2) bracketing equivalent focal lengths (f_a, f_b) per time level.
     beta:      (Q, 2, 2) distance parameter per (time level, focal level).
     distances: (Q, 2, 2, 2) bracketing sample distances (d¹, d²) per (time, focal) level.
     poses:     (Q, M) int64 pose indices, weights (Q, M) float64 their weights (≥ 0, each row
@@ -196,11 +235,21 @@ class TupleTable:
 
     @classmethod
     def from_data(cls, data: ViewSpaceData) -> TupleTable:
-        """The tables of a ViewSpaceData (uses its settings.use_sampling_order)."""
+        """The tables of a ViewSpaceData (uses its settings.use_sampling_order), focal levels
+        keyed on the samples' equivalent focal lengths (their vd:focalLength on the horizontal
+        aperture of their camera, ``sample_aperture``; USD's default aperture when that is
+        None). Queries to ``blend`` then take equivalent focal lengths too."""
+        aperture = data.sample_aperture
+        if aperture is not None:
+            aperture = np.asarray(aperture, dtype=np.float64)
+            want = np.shape(data.sample_focal)
+            if aperture.shape != want:
+                raise VdError(f"sample_aperture has shape {aperture.shape}, expected {want} "
+                              "like sample_focal")
         return cls(
             data.sample_key,
             data.sample_distance,
-            data.sample_focal,
+            equivalent_focal_length(data.sample_focal, aperture),
             data.sample_time,
             data.sample_pose,
             data.num_key_views,
@@ -217,8 +266,10 @@ class TupleTable:
         """Blend each query's key view samples.
 
         keys (Q,) key view indices (≥ 0); distance (Q,) projected distance along the key
-        direction (view-space units); focal_length (Q,) (UsdGeomCamera units); sampling_time
-        (Q,) (ignored without sampling order). Returns the TupleBlend of the Q queries.
+        direction (view-space units); focal_length (Q,) equivalent focal lengths
+        (``equivalent_focal_length``: the focal length itself for a camera with USD's default
+        aperture); sampling_time (Q,) (ignored without sampling order). Returns the
+        TupleBlend of the Q queries (its ``focals`` are equivalent focal lengths).
         """
         keys = np.asarray(keys, dtype=np.int64).ravel()
         q = keys.size

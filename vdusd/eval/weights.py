@@ -6,11 +6,13 @@ where d_k is the distance between the current view and the selected key view k *
 selection metric* (vdusd uses the same distance for selecting and for weighting: radians for
 'geodesic', view-space units for 'chordal' and 'envelope').
 
-Relation to Algorithm 4.1 (line 9), which weights with d(q_v, q_v̄): the current viewpoint is
-q_v = d·v and, taking q_v̄ at the camera's distance along the key direction, q_v̄ = d·v̄, so
-d(q_v, q_v̄) = |d·v − d·v̄| = d·|v − v̄|, the chordal distance times the common factor d. A common
-factor cancels in the normalisation (and in the cut-off below), so the 'chordal' metric gives
-exactly Algorithm 4.1's weights.
+Relation to Algorithm 4.1 (line 9), which weights with d(q_v, q_v̄): none of vdusd's metrics is
+that distance. In the book q_v = d·v is the current viewpoint and q_v̄ the point eq. 2.2 locates
+on the key direction, the projection (d v·v̄) v̄ of q_v, so d(q_v, q_v̄) = d·sin θ (θ the angle
+between v and v̄): the distance from the viewpoint to the key view's axis; the common factor d
+cancels in the normalisation. sin θ is not proportional to 'chordal' (|v − v̄| = 2 sin(θ/2)) nor
+to 'geodesic' (θ); the three agree to first order for close views, and sin θ is 0 again for the
+opposite view (θ = π), so vdusd weights with §3.6.2's distance on the envelope instead.
 
 Rules (all vectorised over a leading batch axis, no Python loop per frame):
 
@@ -19,14 +21,16 @@ Rules (all vectorised over a leading batch axis, no Python loop per frame):
 * Cut-off: the selection keeps only the r closest key views (and, radially, only those within
   the threshold). Plain eq. 3.14 then jumps whenever a key view enters or leaves the selected set,
   because it enters with the non-zero weight (1/d)^alpha. vdusd subtracts the weight a key view
-  has where it leaves the set (the modified Shepard method of Franke & Nielson):
+  has where it leaves the set (a term of vdusd's own, not the book's):
 
       w_k = (1 / d_k)^alpha − (1 / d_c)^alpha,   d_c = the cut-off distance,
 
   d_c being the threshold (radial) or the distance of the nearest key view *not* selected,
   whichever is smaller. Weights are then zero exactly at the edge of the selection and the
   blended pose is continuous along any camera path. When nothing is cut off (every key view is
-  selected, d_c = ∞) this is eq. 3.14 unchanged.
+  selected, d_c = ∞) this is eq. 3.14 unchanged. It is not Franke & Nielson's modified Shepard
+  weight (1/d − 1/R)², which also has zero slope at the radius R; this one keeps eq. 3.14's
+  exponent and reaches 0 at d_c with a non-zero slope (continuous, not smooth, there).
 * Degenerate rows: if every selected key view lies exactly at the cut-off (all raw weights 0),
   the nearest alone gets weight 1. Weights are never NaN and never divide by zero.
 """
