@@ -110,11 +110,11 @@ def default_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim, *,
                    clip: bool = True) -> list[float]:
     """The union of the time samples of the camera's transform (its own xform ops and its
     ancestors'), its focal length and horizontal aperture (or a VdCameraPath's attributes), its
-    vd:samplingTime and the
-    view space frame's transform, plus every whole frame between the first and the last of them
-    (a camera keyed at frames 1 and 25 moves on every frame in between, and a bake of the keys
-    alone would make USD interpolate points linearly between two poses), clipped to the stage's
-    start/end when those are authored (and `clip`). Empty when nothing is animated."""
+    vd:samplingTime and the view space frame's transform, plus every whole frame between the
+    first and the last of them (a camera keyed at frames 1 and 25 moves on every frame in
+    between, and a bake of the keys alone would make USD interpolate points linearly between two
+    poses), clipped to the stage's start/end when those are authored (and `clip`). Empty when
+    nothing is animated."""
     times = xform_time_samples(camera) | xform_time_samples(frame_prim)
     if camera.IsA(UsdGeom.Camera):
         times.update(UsdGeom.Camera(camera).GetFocalLengthAttr().GetTimeSamples())
