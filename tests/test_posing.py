@@ -355,12 +355,12 @@ def test_written_pose_equals_usdskel_skinning(tmp_path, figure):
     del stage
     fresh = open_fresh(path)
     _, pts = read_pose_variants(fresh.GetPrimAtPath(mesh_path), ["keyA"])
-    ref = usdskel_points(fresh, skel_path, mesh_path, info["animation"])
+    ref = usdskel_points(fresh, skel_path, mesh_path, info.animation)
     assert np.abs(pts[0] - ref).max() < 1e-5
     # the animation holds the pose
-    anim = UsdSkel.Animation(fresh.GetPrimAtPath(info["animation"]))
+    anim = UsdSkel.Animation(fresh.GetPrimAtPath(info.animation))
     assert list(anim.GetJointsAttr().Get()) == list(SK.joints)
-    assert info["meshes"] == [mesh_path]
+    assert info.meshes == [mesh_path]
 
 
 def test_write_pose_skins_the_base_pose_whatever_is_selected(tmp_path, figure):
@@ -384,7 +384,7 @@ def test_write_pose_skins_the_base_pose_whatever_is_selected(tmp_path, figure):
     del stage, layer
     fresh = open_fresh(path)
     _, pts = read_pose_variants(fresh.GetPrimAtPath(mesh_path), ["keyB"])
-    ref = usdskel_points(fresh, skel_path, mesh_path, info["animation"], select="rest")
+    ref = usdskel_points(fresh, skel_path, mesh_path, info.animation, select="rest")
     assert np.abs(pts[0] - ref).max() < 1e-5
 
 

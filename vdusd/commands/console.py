@@ -7,10 +7,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Iterable, Sequence
 
 import numpy as np
+from pxr import Sdf, Usd
+
+from vdusd.errors import VdError
 
 
 def add_common(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -46,3 +50,26 @@ def warn_all(messages: Iterable[str]) -> None:
     """Print each of a result's warnings as one line on stderr."""
     for message in messages:
         warn(message)
+
+
+def parse_image_size(text: str, option: str = "--image-size") -> tuple[int, int]:
+    """``'1280x720'`` -> (1280, 720): an image size W×H in pixels, both positive integers;
+    VdError naming `option` otherwise."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m or int(m.group(1)) <= 0 or int(m.group(2)) <= 0:
+        raise VdError(f"{option} {text!r} is not WxH with positive integers (e.g. 1280x720)")
+    return int(m.group(1)), int(m.group(2))
+
+
+def stage_file(stage: Usd.Stage) -> str:
+    """The file of `stage`'s root layer (its identifier when it has none), for error messages."""
+    layer = stage.GetRootLayer()
+    return layer.realPath or layer.identifier
+
+
+def prim_at(stage: Usd.Stage, path: str) -> Usd.Prim:
+    """The prim at the path string `path` of a command's argument; an invalid Usd.Prim when
+    there is none or `path` is not a prim path."""
+    if not Sdf.Path.IsValidPathString(path) or not Sdf.Path(path).IsAbsoluteRootOrPrimPath():
+        return Usd.Prim()
+    return stage.GetPrimAtPath(Sdf.Path(path))

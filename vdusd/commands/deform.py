@@ -11,17 +11,23 @@ and the mesh's silhouette (and re-proposed in each of the ``--iterations`` round
 the points file, if it exists, win over proposals, and when it does not exist the final pairs
 are written to it so they can be edited and replayed without the sketch.
 
-Points file format: see :mod:`vdusd.authoring.deform.view_deform` (pixel origin top-left, y down).
+Points file format: see :mod:`vdusd.authoring.deform.pairs` (pixel origin top-left, y down).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import re
 from pathlib import Path
 
-from vdusd.commands.console import add_common, emit, warn
+from vdusd.commands.console import (
+    add_common,
+    emit,
+    parse_image_size,
+    prim_at,
+    stage_file,
+    warn_all,
+)
 from vdusd.errors import VdError
 from vdusd.stage_io import open_stage
 
@@ -73,25 +79,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _image_size(text: str | None) -> tuple[int, int] | None:
-    if text is None:
-        return None
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if not m or int(m.group(1)) <= 0 or int(m.group(2)) <= 0:
-        raise VdError(f"--image-size {text!r} is not WxH with positive integers (e.g. 1280x720)")
-    return int(m.group(1)), int(m.group(2))
-
-
 def run(args: argparse.Namespace) -> int:
+    # the library is imported here, not at the top: building the parser imports every command
     from vdusd.atomic import check_output_path
-    from vdusd.authoring.deform.view_deform import (
-        deform_key_pose,
-        read_points_file,
-        write_key_pose_deformation,
-        write_points_file,
-    )
+    from vdusd.authoring.deform.pairs import read_points_file, write_points_file
+    from vdusd.authoring.deform.view_deform import deform_key_pose, write_key_pose_deformation
 
-    size = _image_size(args.image_size)
+    size = parse_image_size(args.image_size) if args.image_size is not None else None
     if args.variant == "rest":
         raise VdError(f"--variant {args.variant!r} must be a valid identifier other than "
                       "'rest' (the base pose)", file=args.stage)
@@ -135,15 +129,18 @@ def run(args: argparse.Namespace) -> int:
                       "another file)", file=args.points)
 
     stage = open_stage(str(stage_path))
+    camera = prim_at(stage, args.camera)
+    if not camera:
+        raise VdError("no camera prim here (expected a Camera or VdKeyView)",
+                      file=stage_file(stage), prim=args.camera)
     d = deform_key_pose(
-        stage, args.camera, args.variant, pairs=pairs, mesh_path=args.mesh, image_size=size,
+        camera, args.variant, pairs=pairs, mesh=args.mesh, image_size=size,
         radius=args.radius, sketch=args.auto_silhouette,
         iterations=1 if args.propose_only else args.iterations, damping=args.damping,
         method=args.method, target_cells=args.cells, max_pairs=args.max_pairs,
         pairs_file=args.points)
     if not args.quiet:
-        for w in d.warnings:
-            warn(w)
+        warn_all(d.warnings)
     wrote = []
     if not args.propose_only:
         write_key_pose_deformation(d, stage_path, out,

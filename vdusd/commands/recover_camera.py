@@ -23,12 +23,14 @@ import math
 import os
 from pathlib import Path
 
-from vdusd.atomic import check_output_path, export_layer
-from vdusd.commands.console import add_common, emit, warn
+from pxr import Sdf, Tf
+
+from vdusd.atomic import check_output_path
+from vdusd.commands.console import add_common, emit, warn_all
 from vdusd.errors import VdError
 from vdusd.stage_io import open_stage
 
-DEFAULT_VIEW_SPACE = "/Character/ViewSpace"
+DEFAULT_VIEW_SPACE = "/Character/ViewSpace"  # = vdusd.authoring.camera_recovery.key_view's
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -62,33 +64,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _default_name(path: str) -> str:
-    from pxr import Tf
-
     return Tf.MakeValidIdentifier(Path(path).stem) or "KeyView"
 
 
 def view_space_path(text: str):
     """The Sdf.Path of ``--viewspace``: an absolute prim path without variant selections
     (``/Character/ViewSpace``); VdError otherwise."""
-    from pxr import Sdf
-
     path = Sdf.Path(text) if Sdf.Path.IsValidPathString(text) else Sdf.Path()
     if path.isEmpty or not path.IsAbsolutePath() or not path.IsPrimPath() \
             or path.ContainsPrimVariantSelection() or path == Sdf.Path.absoluteRootPath:
         raise VdError(f"--viewspace {text!r} is not an absolute prim path (expected e.g. "
                       f"{DEFAULT_VIEW_SPACE}, without properties or variant selections)")
     return path
-
-
-def layer_stack_metadata(stage, key: str):
-    """The value of layer metadata `key` (upAxis, metersPerUnit) from the strongest layer of
-    `stage`'s layer stack (session layer excluded) that authors it, else None. Stage metadata
-    is only read from the root layer, so a root layer that sublayers the character would
-    otherwise report USD's fallback rather than the character's value."""
-    for layer in stage.GetLayerStack(includeSessionLayers=False):
-        if layer.pseudoRoot.HasInfo(key):
-            return layer.pseudoRoot.GetInfo(key)
-    return None
 
 
 def _same_file(a: Path, b: str) -> bool:
@@ -118,7 +105,7 @@ def _check_key_view_is_new(char, stage_arg: str, vs_path, name: str) -> None:
     """VdError unless the prim at `vs_path` in the --stage stage is a VdViewSpace or absent
     (a typeless ``over`` counts as absent) and the key view `name` (and its key camera) does
     not exist there yet."""
-    from vdusd.authoring.viewspace import KEY_CAMERAS
+    from vdusd.authoring.viewspace import KEY_CAMERAS  # the library, imported as in run()
 
     prim = char.GetPrimAtPath(vs_path)
     if prim and (prim.IsDefined() or prim.GetTypeName()) and prim.GetTypeName() != "VdViewSpace":
@@ -137,11 +124,10 @@ def _check_key_view_is_new(char, stage_arg: str, vs_path, name: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pxr import Sdf, Usd, UsdGeom
-
+    # the library is imported here, not at the top: building the parser imports every command
     from vdusd.authoring.camera_recovery.correspondences import load_correspondences
-    from vdusd.authoring.camera_recovery.estimate import get_model, recover_camera, write_key_view
-    from vdusd.camera.matrix import usd_camera_params
+    from vdusd.authoring.camera_recovery.estimate import get_model
+    from vdusd.authoring.camera_recovery.key_view import recover_key_view
 
     out = check_output_path(args.output)
     if out.suffix not in (".usda", ".usdc", ".usd"):
@@ -163,49 +149,15 @@ def run(args: argparse.Namespace) -> int:
         _check_key_view_is_new(char, args.stage, vs_path, name)
     corr = load_correspondences(args.correspondences, stage=char,
                                 view_space_path=str(vs_path))
-    scale = ppu if ppu is not None else corr.pixels_per_unit
-    est = recover_camera(corr.points3d, corr.pixels, model, image_size=corr.image_size,
-                         scale=scale, ransac=args.ransac, ransac_threshold_px=thr,
-                         source=corr.file, names=corr.names)
+    kvl = recover_key_view(
+        corr, out, name=name, model=model, view_space_path=vs_path, character=char,
+        pixels_per_unit=ppu, ransac=args.ransac, ransac_threshold_px=thr,
+        provenance={"command": "recover-camera",
+                    **({"stage": str(args.stage)} if args.stage else {})},
+        comment=f"vdusd recover-camera {Path(corr.file).name} --model {model.name}")
 
-    stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    target = corr.mesh_path
-    meters = UsdGeom.LinearUnits.meters  # the vdusd convention when nothing says otherwise
-    if char is not None:
-        if target is None:
-            meshes = [p for p in Usd.PrimRange(char.GetPseudoRoot()) if p.IsA(UsdGeom.Mesh)]
-            target = str(meshes[0].GetPath()) if len(meshes) == 1 else None
-        up = layer_stack_metadata(char, UsdGeom.Tokens.upAxis)
-        if up in (UsdGeom.Tokens.y, UsdGeom.Tokens.z):
-            UsdGeom.SetStageUpAxis(stage, up)
-        mpu = layer_stack_metadata(char, UsdGeom.Tokens.metersPerUnit)
-        if isinstance(mpu, (int, float)) and math.isfinite(mpu) and mpu > 0:
-            meters = float(mpu)
-    UsdGeom.SetStageMetersPerUnit(stage, meters)
-    for anc in reversed(vs_path.GetParentPath().GetPrefixes()):
-        # typeless def, with or without --stage: the layer always composes over a character,
-        # whose layer gives the type (an Xform here would hide a SkelRoot)
-        stage.DefinePrim(anc)
-    sketch = None
-    if corr.image_file is not None:
-        sketch = Path(os.path.relpath(corr.image_file, out.parent)).as_posix()
-    kv, cam = write_key_view(stage, str(vs_path), name, est, corr.image_size,
-                             points3d=corr.points3d[est.inliers], sketch=sketch, target=target,
-                             names=corr.names)
-    stage.SetDefaultPrim(stage.GetPrimAtPath(vs_path.GetPrefixes()[0]))
-    params = usd_camera_params(est.P, corr.image_size, model.token,
-                               points=corr.points3d[est.inliers])
-    stage.GetRootLayer().customLayerData = {
-        "vdusd": {"command": "recover-camera", "correspondences": str(Path(corr.file).name),
-                  "model": model.name, "rmsPx": est.rms_px,
-                  **({"stage": str(args.stage)} if args.stage else {})}}
-    export_layer(stage.GetRootLayer(), out,
-                 comment=f"vdusd recover-camera {Path(corr.file).name} --model {model.name}")
-
-    d = est.decomposition
-    rejected = [{"index": i, "name": corr.names[i], "error_px": float(est.residuals_px[i])}
-                for i in est.rejected]
+    est, d = kvl.estimate, kvl.estimate.decomposition
+    rejected = [{"index": i, "name": n, "error_px": e} for i, n, e in kvl.rejected]
     summary = {
         "model": model.name,
         "projection": model.token,
@@ -219,21 +171,20 @@ def run(args: argparse.Namespace) -> int:
         "focal_px": None if d.focal_px is None else list(d.focal_px),
         "pixels_per_unit": None if d.pixels_per_unit is None else list(d.pixels_per_unit),
         "principal_point": None if d.principal_point is None else d.principal_point.tolist(),
-        "focal_length_mm": float(params.focal_length) if d.focal_px is not None else None,
-        "skew_error_px": params.skew_error_px,
+        "focal_length_mm": kvl.focal_length_mm,
+        "skew_error_px": kvl.skew_error_px,
         "camera_matrix": est.P.tolist(),
         "camera_matrix_11dof": None if est.P_11dof is None else est.P_11dof.tolist(),
-        "image_size": list(corr.image_size),
-        "camera_prim": str(cam.GetPath()),
-        "key_view_prim": str(kv.GetPath()),
+        "image_size": list(kvl.image_size),
+        "camera_prim": kvl.camera,
+        "key_view_prim": kvl.key_view,
         "flipped": est.flipped,
         "rejected": rejected,
-        "warnings": est.warnings,
+        "warnings": kvl.warnings,
         "output": str(out),
     }
     if not args.quiet:
-        for w in est.warnings:
-            warn(w)
+        warn_all(kvl.warnings)
     v = est.view_direction
     lines = [
         f"{corr.file}: {model.name} camera from {int(est.inliers.sum())} of {len(corr.names)} "
@@ -245,17 +196,17 @@ def run(args: argparse.Namespace) -> int:
     ]
     if d.focal_px is not None:
         lines.append(f"  focal length {d.focal_px[0]:.1f} x {d.focal_px[1]:.1f} px "
-                     f"({params.focal_length:.2f} mm on a {params.horizontal_aperture:.2f} mm "
+                     f"({kvl.focal_length_mm:.2f} mm on a {kvl.horizontal_aperture_mm:.2f} mm "
                      f"back), principal point ({d.principal_point[0]:.1f}, "
                      f"{d.principal_point[1]:.1f})")
     else:
         lines.append(f"  scale {d.pixels_per_unit[0]:.3f} x {d.pixels_per_unit[1]:.3f} px per "
                      "unit (camera centre at infinity)")
-    if params.skew_error_px > 0.01:
+    if kvl.skew_error_px > 0.01:
         lines.append(f"  skew {d.skew:.3g} dropped in the USD camera: up to "
-                     f"{params.skew_error_px:.3f} px")
+                     f"{kvl.skew_error_px:.3f} px")
     for r in rejected:
         lines.append(f"  rejected point {r['index']} ({r['name']}): {r['error_px']:.1f} px")
-    lines.append(f"  wrote {cam.GetPath()} and {kv.GetPath()} to {out}")
+    lines.append(f"  wrote {kvl.camera} and {kvl.key_view} to {out}")
     emit(args, summary, lines)
     return 0

@@ -17,9 +17,8 @@ camera, and proposed (mesh point ↔ sketch pixel) pairs, so a TD does not click
   contour) a line along the contour's outward normal is intersected with the sketch outline's
   segments; the nearest intersection within ``max_distance_px`` whose outline normal agrees
   with the mesh normal (angle below ``max_angle_deg``) gives the sketch pixel. The pairs can be
-  written to a points file (:func:`vdusd.authoring.deform.view_deform.write_points_file`),
-  edited and
-  read back.
+  written to a points file (:func:`vdusd.authoring.deform.pairs.write_points_file`), edited
+  and read back.
 
 Pixels: continuous coordinates, origin at the top-left corner, x right, y down, the centre of
 pixel (column i, row j) at (i + 0.5, j + 0.5) (:mod:`vdusd.camera.matrix`). ``cv2.findContours``
@@ -37,7 +36,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vdusd.authoring.deform.view_deform import PointPairs
+from vdusd.authoring.deform.pairs import PointPairs
 from vdusd.errors import VdError
 from vdusd.preview.images import read_image
 from vdusd.preview.raster import normalize_camera_matrix, rasterize

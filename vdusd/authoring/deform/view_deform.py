@@ -24,42 +24,49 @@ Frames and units: mesh points, targets, ΔS and r_max are in the frame P maps fr
 the mesh's local frame, see :func:`key_camera_matrix`), in its units; pixels have their origin
 at the top-left of the image, x right, y down.
 
-Points file (JSON) pairing mesh points with sketch pixels — :func:`read_points_file`::
-
-    {
-      "version": 1,
-      "image_size": [1280, 720],          # optional: W, H in pixels of the sketch
-      "radius": 0.15,                     # optional: r_max of eq. 3.11, mesh units
-      "pairs": [                          # input points: mesh point index <-> sketch pixel
-        {"point": 1234, "pixel": [612.5, 201.0]},
-        ...
-      ],
-      "clamp": [17, 18, 19]               # optional: mesh points that must not move
-    }
-
-Pixel coordinates are continuous, origin at the top-left corner of the image, x right, y down
-(the centre of the top-left pixel is (0.5, 0.5)). Extra keys are ignored (``"source"`` marks
-pairs proposed by :mod:`vdusd.authoring.deform.silhouette`).
+Points file format (mesh point index <-> sketch pixel pairs, clamps, image size, radius):
+see :mod:`vdusd.authoring.deform.pairs`.
 """
 
 from __future__ import annotations
 
-import json
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 
-from vdusd.atomic import atomic_output
+from vdusd.atomic import check_output_path, export_layer
 from vdusd.authoring.deform.dffd import DffdSolution, apply_dffd, radial_decay_weights, solve_dffd
-from vdusd.authoring.deform.lattice import Lattice
+from vdusd.authoring.deform.lattice import Lattice, lattice_for_mesh, read_lattice, write_lattice
+from vdusd.authoring.deform.pairs import (
+    PointPairs,
+    merge_pairs,
+    read_points_file,
+    write_points_file,
+)
+from vdusd.authoring.deform.silhouette import (
+    mesh_silhouette,
+    outline_distance,
+    propose_pairs,
+    sketch_outline,
+)
+from vdusd.authoring.posing.skeleton import read_skeleton, read_skin_binding
 from vdusd.camera.matrix import camera_matrix_from_usd, project
 from vdusd.camera.rays import nearest_point_on_ray
 from vdusd.errors import VdError
+from vdusd.eval.normals import VertexNormals
+from vdusd.preview.raster import triangulate
+from vdusd.schema import KeyView
+from vdusd.schema.pose_variants import (
+    REST_VARIANT,
+    base_points,
+    pose_variant_names,
+    read_pose_variants,
+    write_pose_variant,
+)
 
 __all__ = [
     "DeformResult",
@@ -77,167 +84,6 @@ __all__ = [
     "write_key_pose_deformation",
     "write_points_file",
 ]
-
-
-# ----------------------------------------------------------------------------------------------
-# Input points
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PointPairs:
-    """Input points of Algorithm 3.2.
-
-    indices: (m,) int64 mesh point indices; pixels: (m, 2) float64 sketch points (pixels,
-    origin top-left, y down); clamp: (c,) int64 mesh points held in place; image_size: (W, H)
-    of the sketch when known; radius: r_max of eq. 3.11 when given (mesh units); source: (m,)
-    where each pair came from ("manual" or "silhouette")."""
-
-    indices: np.ndarray
-    pixels: np.ndarray
-    clamp: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    image_size: tuple[int, int] | None = None
-    radius: float | None = None
-    source: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        idx = np.asarray(self.indices, dtype=np.int64).reshape(-1)
-        pix = np.asarray(self.pixels, dtype=np.float64).reshape(-1, 2)
-        clamp = np.unique(np.asarray(self.clamp, dtype=np.int64).reshape(-1))
-        if pix.shape[0] != idx.shape[0]:
-            raise VdError(f"{idx.shape[0]} point indices for {pix.shape[0]} pixels")
-        src = tuple(self.source) if self.source else ("manual",) * len(idx)
-        if len(src) != len(idx):
-            raise VdError(f"{len(src)} pair sources for {len(idx)} pairs")
-        object.__setattr__(self, "indices", idx)
-        object.__setattr__(self, "pixels", pix)
-        object.__setattr__(self, "clamp", clamp)
-        object.__setattr__(self, "source", src)
-
-    def __len__(self) -> int:
-        return int(self.indices.shape[0])
-
-    def check(self, num_points: int, *, file: str | None = None) -> None:
-        """Raise VdError (naming `file` and the offending value) unless every index is a point
-        of an N-point mesh, every pixel is finite, no point is paired twice and no clamped
-        point is also paired."""
-        for what, arr in (("pair point", self.indices), ("clamp point", self.clamp)):
-            bad = np.flatnonzero((arr < 0) | (arr >= num_points))
-            if bad.size:
-                raise VdError(f"{what} index {int(arr[bad[0]])} is not a mesh point "
-                              f"(expected 0..{num_points - 1})", file=file)
-        if not np.all(np.isfinite(self.pixels)):
-            i = int(np.flatnonzero(~np.all(np.isfinite(self.pixels), axis=1))[0])
-            raise VdError(f"pair {i} has a non-finite pixel {self.pixels[i].tolist()}", file=file)
-        uniq, counts = np.unique(self.indices, return_counts=True)
-        if np.any(counts > 1):
-            raise VdError(f"mesh point {int(uniq[counts > 1][0])} is paired more than once "
-                          "(expected one sketch point per mesh point)", file=file)
-        both = np.intersect1d(self.indices, self.clamp)
-        if both.size:
-            raise VdError(f"mesh point {int(both[0])} is both paired and clamped", file=file)
-
-
-def _as_int(value, what: str, file: str) -> int:
-    if (isinstance(value, bool) or not isinstance(value, int | float)
-            or not float(value).is_integer()):
-        raise VdError(f"{what} is {value!r}, expected an integer", file=file)
-    return int(value)
-
-
-def read_points_file(path: str | os.PathLike[str]) -> PointPairs:
-    """Read a points file (format in the module docstring). Raises VdError with the file name
-    and the offending value on malformed JSON or entries."""
-    file = str(path)
-    try:
-        with open(file, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except FileNotFoundError:
-        raise VdError("points file does not exist", file=file) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise VdError(f"cannot read points file: {exc}", file=file) from None
-    except json.JSONDecodeError as exc:
-        raise VdError(f"points file is not valid JSON: {exc.msg} at line {exc.lineno}",
-                      file=file) from None
-    if not isinstance(data, dict):
-        raise VdError("points file must hold a JSON object with a 'pairs' list", file=file)
-    pairs = data.get("pairs", [])
-    if not isinstance(pairs, list):
-        raise VdError("'pairs' must be a list of {\"point\": i, \"pixel\": [x, y]}", file=file)
-    idx, pix, src = [], [], []
-    for n, pair in enumerate(pairs):
-        if not isinstance(pair, dict) or "point" not in pair or "pixel" not in pair:
-            raise VdError(f"pair {n} is {pair!r}, expected {{\"point\": i, \"pixel\": [x, y]}}",
-                          file=file)
-        idx.append(_as_int(pair["point"], f"pair {n} point", file))
-        px = pair["pixel"]
-        if (not isinstance(px, list | tuple) or len(px) != 2
-                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in px)
-                or not all(math.isfinite(float(v)) for v in px)):
-            raise VdError(f"pair {n} pixel is {px!r}, expected two finite numbers [x, y]",
-                          file=file)
-        pix.append([float(px[0]), float(px[1])])
-        src.append(str(pair.get("source", "manual")))
-    clamp_raw = data.get("clamp", [])
-    if not isinstance(clamp_raw, list):
-        raise VdError(f"'clamp' is {clamp_raw!r}, expected a list of mesh point indices",
-                      file=file)
-    clamp = [_as_int(v, f"clamp entry {n}", file) for n, v in enumerate(clamp_raw)]
-    size = data.get("image_size")
-    image_size = None
-    if size is not None:
-        if (not isinstance(size, list | tuple) or len(size) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0
-                           for v in size)):
-            raise VdError(f"'image_size' is {size!r}, expected [width, height] in pixels",
-                          file=file)
-        image_size = (int(size[0]), int(size[1]))
-    radius = data.get("radius")
-    if radius is not None:
-        if (isinstance(radius, bool) or not isinstance(radius, int | float)
-                or not math.isfinite(radius) or radius <= 0):
-            raise VdError(f"'radius' is {radius!r}, expected a positive number", file=file)
-        radius = float(radius)
-    return PointPairs(np.array(idx, np.int64), np.array(pix, np.float64).reshape(-1, 2),
-                      np.array(clamp, np.int64), image_size, radius, tuple(src))
-
-
-def write_points_file(path: str | os.PathLike[str], pairs: PointPairs) -> Path:
-    """Write `pairs` as a points file (atomically), editable and readable by
-    :func:`read_points_file`."""
-    data: dict = {"version": 1}
-    if pairs.image_size is not None:
-        data["image_size"] = [int(pairs.image_size[0]), int(pairs.image_size[1])]
-    if pairs.radius is not None:
-        data["radius"] = float(pairs.radius)
-    data["pairs"] = [{"point": int(i), "pixel": [round(float(x), 4), round(float(y), 4)],
-                      "source": s}
-                     for i, (x, y), s in zip(pairs.indices, pairs.pixels, pairs.source,
-                                             strict=True)]
-    data["clamp"] = [int(i) for i in pairs.clamp]
-    with atomic_output(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
-    return Path(path).absolute()
-
-
-def merge_pairs(manual: PointPairs | None, proposed: PointPairs | None) -> PointPairs:
-    """Manual pairs and clamps plus proposed pairs for the other points (a manual pair or a
-    clamp of the same mesh point wins). Image size and radius come from `manual` when set."""
-    if manual is None and proposed is None:
-        raise VdError("no input points (expected a points file or --auto-silhouette)")
-    if proposed is None:
-        return manual  # type: ignore[return-value]
-    if manual is None:
-        return proposed
-    keep = ~np.isin(proposed.indices, np.concatenate([manual.indices, manual.clamp]))
-    return PointPairs(
-        np.concatenate([manual.indices, proposed.indices[keep]]),
-        np.concatenate([manual.pixels, proposed.pixels[keep]]),
-        manual.clamp,
-        manual.image_size or proposed.image_size,
-        manual.radius if manual.radius is not None else proposed.radius,
-        manual.source + tuple(np.array(proposed.source, dtype=object)[keep].tolist()),
-    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -507,8 +353,6 @@ def rest_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
     outside the pose variant set `variant_set`, else those of its ``rest`` variant, else the
     composed points — whatever variant is selected (the base points `vdusd pose` skins,
     :func:`vdusd.schema.pose_variants.base_points`)."""
-    from vdusd.schema.pose_variants import base_points
-
     pts = base_points(prim, variant_set)
     if pts.ndim != 2 or pts.shape[0] == 0:
         raise VdError("mesh has no points", file=_stage_file(prim.GetStage()),
@@ -520,11 +364,6 @@ def mesh_lattice(prim: Usd.Prim, rest: np.ndarray, triangles: np.ndarray, *,
                  target_cells: int = 3000) -> tuple[Lattice, bool]:
     """(lattice, built): the mesh's stored lattice (:func:`read_lattice`), or one built from
     its rest points and, when the mesh is UsdSkel-bound, its skeleton and skin weights."""
-    from pxr import UsdSkel
-
-    from vdusd.authoring.deform.lattice import lattice_for_mesh, read_lattice
-    from vdusd.authoring.posing.skeleton import read_skin_binding
-
     stage = prim.GetStage()
     lat = read_lattice(stage, prim.GetPath(), variant_set=_variant_set_of(prim))
     if lat is not None:
@@ -535,8 +374,6 @@ def mesh_lattice(prim: Usd.Prim, rest: np.ndarray, triangles: np.ndarray, *,
     skeleton = binding = None
     if UsdSkel.BindingAPI(prim).GetInheritedSkeleton():
         binding = read_skin_binding(stage, prim.GetPath())
-        from vdusd.authoring.posing.skeleton import read_skeleton
-
         skeleton = read_skeleton(stage, binding.skeleton_path)
     return lattice_for_mesh(rest, triangles, skeleton, binding, target_cells=target_cells), True
 
@@ -573,12 +410,17 @@ class KeyPoseDeformation:
         return int(np.count_nonzero(d > tol))
 
 
+def _as_prim(obj) -> Usd.Prim:
+    """The Usd.Prim of a prim or a schema object (UsdGeom.Camera, vdusd.schema.KeyView, ...)."""
+    return obj if isinstance(obj, Usd.Prim) else obj.GetPrim()
+
+
 def deform_key_pose(
-    stage: Usd.Stage,
-    camera_path: str,
+    camera: Usd.Prim | UsdGeom.Camera | KeyView | Usd.Stage,
     variant: str,
-    *,
+    *legacy: str,
     pairs: PointPairs | None = None,
+    mesh: Usd.Prim | UsdGeom.Mesh | str | None = None,
     mesh_path: str | None = None,
     image_size: tuple[int, int] | None = None,
     radius: float | None = None,
@@ -591,19 +433,41 @@ def deform_key_pose(
     clamp_weight: float = 1e6,
     pairs_file: str | None = None,
 ) -> KeyPoseDeformation:
-    """Algorithm 3.2 on key pose `variant` of a character stage, seen through the key camera
-    `camera_path` (a Camera or VdKeyView): the pose's points (the rest points when the variant
-    does not exist yet), the mesh's lattice (stored or built), the input points `pairs`
-    and/or pairs proposed from the `sketch` image's outline (re-proposed from the new
-    silhouette in every round; manual pairs and clamps win). `iterations`: rounds of
+    """Algorithm 3.2 on key pose `variant` of a character, seen through the key camera
+    `camera` (a UsdGeomCamera or VdKeyView prim, or its schema object): the pose's points (the
+    rest points when the variant does not exist yet), the mesh's lattice (stored or built), the
+    input points `pairs` and/or pairs proposed from the `sketch` image's outline (re-proposed
+    from the new silhouette in every round; manual pairs and clamps win). `mesh`: the Mesh to
+    deform (default: the ``vd:target`` of the key view's view space, else the stage's only
+    posed mesh, else its only mesh; see :func:`find_mesh`). `iterations`: rounds of
     Algorithm 3.2 (default 5; without a sketch they stop once the input points are within
     1e-3 px of their sketch points, which with damping takes 2–4 rounds). `image_size`, when
     given, must equal the points file's ``image_size`` (and the sketch's and key view's sizes)
     when those are known; the variant may not be ``rest`` (the base pose). Nothing is written;
-    see :func:`write_key_pose_deformation`."""
-    from vdusd.preview.raster import triangulate
-    from vdusd.schema.pose_variants import REST_VARIANT, pose_variant_names, read_pose_variants
+    see :func:`write_key_pose_deformation`.
 
+    The older form ``deform_key_pose(stage, camera_path, variant, ..., mesh_path=...)`` (paths
+    as strings) is accepted too."""
+    if isinstance(camera, Usd.Stage):
+        if len(legacy) != 1:
+            raise TypeError("deform_key_pose(stage, camera_path, variant, ...) takes the variant "
+                            "as its third argument")
+        stage, camera_path, variant = camera, str(variant), legacy[0]
+    else:
+        if legacy:
+            raise TypeError("deform_key_pose(camera, variant, ...) takes two positional "
+                            "arguments")
+        cam_prim = _as_prim(camera)
+        if not cam_prim or not cam_prim.IsValid():
+            raise VdError("the key camera prim is not valid (expected a Camera or VdKeyView)")
+        stage, camera_path = cam_prim.GetStage(), str(cam_prim.GetPath())
+    if mesh is not None and not isinstance(mesh, str):
+        mesh_prim = _as_prim(mesh)
+        if not mesh_prim or not mesh_prim.IsValid():
+            raise VdError("the mesh prim is not valid (expected a Mesh)", file=_stage_file(stage))
+        mesh_path = str(mesh_prim.GetPath())
+    elif mesh is not None:
+        mesh_path = mesh
     file = _stage_file(stage)
     prim = find_mesh(stage, mesh_path, camera_path)
     mp = str(prim.GetPath())
@@ -619,9 +483,9 @@ def deform_key_pose(
         raise VdError(f"image size {image_size[0]}x{image_size[1]} differs from the points "
                       f"file's image_size {pairs.image_size[0]}x{pairs.image_size[1]}",
                       file=pairs_file)
-    mesh = UsdGeom.Mesh(prim)
-    counts = mesh.GetFaceVertexCountsAttr().Get()
-    indices = mesh.GetFaceVertexIndicesAttr().Get()
+    geom = UsdGeom.Mesh(prim)
+    counts = geom.GetFaceVertexCountsAttr().Get()
+    indices = geom.GetFaceVertexIndicesAttr().Get()
     if not counts or not indices:
         raise VdError("mesh has no faces", file=file, prim=mp)
     triangles = triangulate(np.array(counts), np.array(indices))
@@ -641,8 +505,6 @@ def deform_key_pose(
 
     outline = None
     if sketch is not None:
-        from vdusd.authoring.deform.silhouette import sketch_outline
-
         outline, sketch_size = sketch_outline(sketch)
         if image_size is not None and tuple(image_size) != sketch_size:
             raise VdError(f"the sketch is {sketch_size[0]}x{sketch_size[1]} pixels, the image "
@@ -674,12 +536,6 @@ def deform_key_pose(
                                     clamp_weight=clamp_weight)
         q = res.points
     else:
-        from vdusd.authoring.deform.silhouette import (
-            mesh_silhouette,
-            outline_distance,
-            propose_pairs,
-        )
-
         for _ in range(rounds):
             ms = mesh_silhouette(q, triangles, P, size)
             if sil_before is None:
@@ -699,19 +555,15 @@ def deform_key_pose(
     rms_after = reprojection_rms(P, q[used.indices], used.pixels)
     sil = None
     if outline is not None:
-        from vdusd.authoring.deform.silhouette import mesh_silhouette, outline_distance
-
         sil = (float(sil_before), outline_distance(mesh_silhouette(q, triangles, P, size).outline,
                                                    outline))
     normals = None
-    if mesh.GetNormalsAttr().HasAuthoredValue():
-        from vdusd.eval.normals import VertexNormals
-
-        interp = mesh.GetNormalsInterpolation()
+    if geom.GetNormalsAttr().HasAuthoredValue():
+        interp = geom.GetNormalsInterpolation()
         nrm = VertexNormals(np.array(counts), np.array(indices), len(q),
                             "faceVarying" if interp == UsdGeom.Tokens.faceVarying else "vertex")
         normals = nrm.compute(q)
-        if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
+        if geom.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
             normals = -normals
     if radius is None and pairs is not None and pairs.radius is not None:
         r = pairs.radius
@@ -720,17 +572,21 @@ def deform_key_pose(
                               used, rms_before, rms_after, rounds, normals, sil, warnings)
 
 
-def write_key_pose_deformation(deformation: KeyPoseDeformation, stage_path: str | os.PathLike[str],
+def write_key_pose_deformation(deformation: KeyPoseDeformation,
+                               stage: Usd.Stage | str | os.PathLike[str],
                                out_path: str | os.PathLike[str], *, comment: str = "") -> Path:
     """Write the deformed key pose as a layer `out_path` that sublayers the character stage
-    `stage_path` (relative path) and holds an ``over`` of the mesh with variant
-    ``deformation.variant`` (points, extent, normals) — stronger than the input's own variant
-    of that name — plus the lattice when it was built here. Written atomically."""
-    from vdusd.atomic import check_output_path, export_layer
-    from vdusd.authoring.deform.lattice import write_lattice
-    from vdusd.schema.pose_variants import write_pose_variant
-
-    src = Path(stage_path).absolute()
+    (relative path to the file of `stage`'s root layer, or to the file `stage` names) and
+    holds an ``over`` of the mesh with variant ``deformation.variant`` (points, extent,
+    normals) — stronger than the input's own variant of that name — plus the lattice when it
+    was built here. Written atomically; returns the absolute output path."""
+    if isinstance(stage, Usd.Stage):
+        root = stage.GetRootLayer()
+        if root.anonymous or not root.realPath:
+            raise VdError("the character stage has no file to sublayer (expected a stage "
+                          "opened from disk)", file=root.identifier)
+        stage = root.realPath
+    src = Path(stage).absolute()
     out = check_output_path(out_path)
     if out.resolve() == src.resolve():
         raise VdError("output would overwrite the input stage (expected another file)",

@@ -96,6 +96,7 @@ __all__ = [
     "PoseResult",
     "PosingSettings",
     "ViewDependentPoser",
+    "WrittenPose",
     "bound_meshes",
     "plan_chains",
     "pose_from_targets",
@@ -505,9 +506,18 @@ def _gf(m) -> Array:
     return np.array(m, dtype=np.float64).reshape(4, 4)
 
 
+@dataclass(frozen=True)
+class WrittenPose:
+    """Where :func:`write_pose` wrote a key pose: the SkelAnimation prim path and the paths of
+    the meshes given the pose variant."""
+
+    animation: str
+    meshes: list[str]
+
+
 def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, local: ArrayLike,
                *, mesh_paths: Sequence[str] | None = None, anim_path: str | Sdf.Path | None = None,
-               variant_set: str = DEFAULT_VARIANT_SET) -> dict[str, object]:
+               variant_set: str = DEFAULT_VARIANT_SET) -> WrittenPose:
     """Write a key pose into the stage's current edit target:
 
     * a UsdSkel SkelAnimation at ``anim_path`` (default ``<Skeleton's parent>/VdPoses/<variant>``,
@@ -519,7 +529,7 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
       base points (authored outside the pose variant set, or in its ``rest`` variant), whatever
       variant is selected.
 
-    Returns {"animation": path, "meshes": [paths]}. Raises VdError on bad names or bindings."""
+    Returns a :class:`WrittenPose`. Raises VdError on bad names or bindings."""
     file = stage.GetRootLayer().identifier
     spath = Sdf.Path(str(skeleton_path))
     if not Sdf.Path.IsValidIdentifier(variant):
@@ -578,4 +588,4 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
     for mp, pts, nrm in computed:
         write_pose_variant(stage, mp, variant, pts.astype(np.float32), normals=nrm,
                            variant_set=variant_set)
-    return {"animation": str(anim_path), "meshes": meshes}
+    return WrittenPose(str(anim_path), list(meshes))
