@@ -442,3 +442,23 @@ def orbit_camera(stage: Usd.Stage, path: str = "/ShotCamera", *, frames: tuple[i
     layer.startTimeCode, layer.endTimeCode = float(f0), float(f1)
     layer.timeCodesPerSecond = layer.framesPerSecond = fps
     return cam
+
+
+def insert_sublayer(layer_file: str | os.PathLike[str], sublayer: str | os.PathLike[str]) -> Path:
+    """Make the file `sublayer` the strongest sublayer of the layer file `layer_file` (by a
+    path relative to it; an existing entry for the same file is moved to the front), rewriting
+    `layer_file` atomically; nothing else in it changes. Returns its absolute path. VdError when
+    `layer_file` is not an existing USD layer."""
+    target = Path(layer_file).absolute()
+    layer = Sdf.Layer.FindOrOpen(str(target)) if target.is_file() else None
+    if layer is None:
+        raise VdError("expected an existing USD layer file to add the sublayer to",
+                      file=str(target))
+    rel = Path(os.path.relpath(sublayer, target.parent)).as_posix()
+    rel = rel if rel.startswith(".") else f"./{rel}"
+    paths = [p for p in layer.subLayerPaths
+             if Path(target.parent, p).resolve() != Path(sublayer).resolve()]
+    copy = Sdf.Layer.CreateAnonymous(target.suffix)
+    copy.TransferContent(layer)
+    copy.subLayerPaths = [rel, *paths]
+    return export_layer(copy, target, comment="")

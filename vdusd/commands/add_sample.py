@@ -5,15 +5,8 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-from pxr import Sdf, Usd, UsdGeom
-
-from vdusd.atomic import check_output_path, export_layer
-from vdusd.authoring.viewspace import add_pose_sample
-from vdusd.commands.console import add_common, emit
+from vdusd.commands.console import add_common, emit, prim_at
 from vdusd.errors import VdError
-from vdusd.eval.camera_sampling import resolve_camera, sample_camera
-from vdusd.schema import KeyView, ViewSpace
 from vdusd.stage_io import open_stage
 
 
@@ -37,56 +30,27 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = check_output_path(args.output)
+    # the library is imported here, not at the top: building the parser imports every command
+    from vdusd.atomic import check_output_path
+    from vdusd.authoring.augment import add_sample_layer
+    from vdusd.eval.camera_sampling import resolve_camera
+    from vdusd.schema import KeyView
+
+    check_output_path(args.output)
     stage = open_stage(args.stage)
     file = stage.GetRootLayer().identifier
-    kv = KeyView.Get(stage, args.key_view) if Sdf.Path.IsValidPathString(args.key_view) \
-        else KeyView()
+    kv = KeyView(prim_at(stage, args.key_view))
     if not kv:
         raise VdError("expected a VdKeyView", file=file, prim=args.key_view)
-    vs = ViewSpace(kv.GetPrim().GetParent())
-    if not vs:
-        raise VdError("the key view is not a child of a VdViewSpace", file=file,
-                      prim=args.key_view)
-    targets = vs.GetTargetRel().GetForwardedTargets()
-    mesh = stage.GetPrimAtPath(targets[0]) if targets else None
-    if not mesh or not mesh.IsA(UsdGeom.Mesh):
-        raise VdError("the view space's vd:target is not a Mesh", file=file,
-                      prim=str(vs.GetPath()))
-    vset_name = mesh.GetAttribute("vd:poseVariantSet").Get() or "vdPose"
-    vsets = mesh.GetVariantSets()
-    names = vsets.GetVariantSet(vset_name).GetVariantNames() if vsets.HasVariantSet(
-        vset_name) else []
-    if args.pose not in names:
-        raise VdError(f"pose variant {args.pose!r} does not exist in {vset_name!r} (has: "
-                      f"{', '.join(names) or 'none'})", file=file, prim=str(mesh.GetPath()))
-    distance, focal, cam_path = args.distance, args.focal_length, args.camera
-    if distance is None or focal is None:
-        if cam_path is None:
-            cams = kv.GetCameraRel().GetForwardedTargets()
-            if not cams:
-                raise VdError("no --camera and the key view has no vd:camera: give --distance "
-                              "and --focal-length", file=file, prim=args.key_view)
-            cam_path = str(cams[0])
-        cam = resolve_camera(stage, cam_path)
-        t = Usd.TimeCode(args.time) if args.time is not None else Usd.TimeCode.Default()
-        s = sample_camera(cam, vs.GetPrim(), [t])
-        look = np.asarray(kv.GetLookAtAttr().Get(), dtype=np.float64)
-        if distance is None:
-            distance = float(np.linalg.norm(look - s.centers[0]))
-        if focal is None:
-            focal = float(s.focals[0])
-    layer = Sdf.Layer.CreateAnonymous(".usda")
-    root = Sdf.Layer.CreateAnonymous(".usda")
-    root.subLayerPaths = [layer.identifier, stage.GetRootLayer().identifier]
-    composed = Usd.Stage.Open(root)
-    with Usd.EditContext(composed, Usd.EditTarget(layer)):
-        sp = add_pose_sample(composed, args.key_view, distance=distance, focal_length=focal,
-                             pose=args.pose, sampling_time=args.sampling_time,
-                             camera_path=cam_path)
-    export_layer(layer, out, comment="vdusd add-sample: compose above the view space layer")
-    summary = {"output": str(out), "sample": str(sp.GetPath()), "distance": distance,
-               "focalLength": focal, "samplingTime": args.sampling_time, "pose": args.pose}
-    emit(args, summary, [f"wrote {out}: {sp.GetPath()} (d = {distance:.4g}, f = {focal:.4g}, "
-                         f"t = {args.sampling_time:g}, pose {args.pose})"])
+    camera = resolve_camera(stage, args.camera) if args.camera is not None else None
+    added = add_sample_layer(
+        kv, args.pose, args.output, camera=camera, distance=args.distance,
+        focal_length=args.focal_length, sampling_time=args.sampling_time, time=args.time,
+        comment="vdusd add-sample: compose above the view space layer")
+    summary = {"output": str(added.output), "sample": added.sample, "distance": added.distance,
+               "focalLength": added.focal_length, "samplingTime": added.sampling_time,
+               "pose": added.pose}
+    emit(args, summary, [f"wrote {added.output}: {added.sample} (d = {added.distance:.4g}, "
+                         f"f = {added.focal_length:.4g}, t = {added.sampling_time:g}, "
+                         f"pose {added.pose})"])
     return 0

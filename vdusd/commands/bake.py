@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 from pathlib import Path
 
-from vdusd.atomic import export_layer
-from vdusd.commands.console import add_common, emit, warn
+from vdusd.commands.console import add_common, emit, warn_all
 from vdusd.errors import VdError
-from vdusd.eval.camera_sampling import parse_frames
+from vdusd.eval.camera_sampling import parse_frames, resolve_camera
 from vdusd.eval.query import resolve_view_space
 from vdusd.stage_io import open_stage
 
@@ -33,37 +31,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def add_sublayer(into: str, layer_path: Path) -> None:
-    """Make `layer_path` the strongest sublayer of the layer file `into` (by a path relative to
-    it; an existing entry for the same file is moved to the front), rewriting it atomically."""
-    from pxr import Sdf
-
-    target = Path(into).absolute()
-    layer = Sdf.Layer.FindOrOpen(str(target)) if target.is_file() else None
-    if layer is None:
-        raise VdError("--into must name an existing USD layer file", file=str(target))
-    rel = Path(os.path.relpath(layer_path, target.parent)).as_posix()
-    rel = rel if rel.startswith(".") else f"./{rel}"
-    paths = [p for p in layer.subLayerPaths
-             if Path(target.parent, p).resolve() != Path(layer_path).resolve()]
-    copy = Sdf.Layer.CreateAnonymous(target.suffix)
-    copy.TransferContent(layer)
-    copy.subLayerPaths = [rel, *paths]
-    export_layer(copy, target, comment="")
-
-
 def run(args: argparse.Namespace) -> int:
+    # the library is imported here, not at the top: building the parser imports every command
+    from vdusd.authoring.layers import insert_sublayer
     from vdusd.eval.bake import bake
 
+    if args.into and not Path(args.into).is_file():  # checked before anything is written
+        raise VdError("--into must name an existing USD layer file",
+                      file=str(Path(args.into).absolute()))
     stage = open_stage(args.stage)
-    vs = str(resolve_view_space(stage, args.viewspace).GetPath())
+    view_space = resolve_view_space(stage, args.viewspace)
+    vs = str(view_space.GetPath())
     frames = parse_frames(args.frames) if args.frames else None
-    result = bake(stage, vs, args.camera, args.output, frames=frames, weights=args.weights,
+    camera = resolve_camera(stage, args.camera)
+    result = bake(view_space, camera, args.output, frames=frames, weights=args.weights,
                   quiet=args.quiet or args.json)
-    for w in result.warnings:
-        warn(w)
+    warn_all(result.warnings)
     if args.into:
-        add_sublayer(args.into, result.path)
+        insert_sublayer(args.into, result.path)
     n = len(result.frames)
     first, last = (float(result.frames[0]), float(result.frames[-1]))
     summary = {"output": str(result.path), "viewspace": vs, "camera": args.camera,

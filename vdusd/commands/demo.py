@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 import vdusd
-from vdusd.commands.console import add_common, emit
+from vdusd.commands.console import add_common, emit, warn_all
 from vdusd.errors import VdError
 
 
@@ -20,6 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # the library is imported here, not at the top: building the parser imports every command
     from vdusd.demo.shot import build_demo
 
     res = int(args.points) if str(args.points).isdigit() else args.points
@@ -27,6 +28,7 @@ def run(args: argparse.Namespace) -> int:
         raise VdError(f"--frames {args.frames} must be at least 2")
     demo = build_demo(args.out, resolution=res, frames=(1, int(args.frames)),
                       quiet=args.quiet or args.json)
+    warn_all(demo.warnings)
     f, b = demo.files, demo.bake
     written = {"shot": f.shot, "character": f.character, "viewspace": f.viewspace,
                "camera": f.camera, "bake": b.path, **demo.extras}

@@ -35,6 +35,8 @@ from vdusd.demo.figure import (
 from vdusd.errors import VdError
 from vdusd.eval.bake import BakeResult, bake
 from vdusd.eval.data import BlendSettings
+from vdusd.preview.guides import write_guides
+from vdusd.preview.render_stage import render_frames
 
 KEY_VIEWS = {  # key view name -> (view direction, pose name, distance)
     pose.capitalize(): (KEY_VIEW_DIRECTIONS[pose], pose, 4.0)
@@ -47,12 +49,15 @@ FOCAL = 35.0
 
 @dataclass
 class DemoResult:
-    """What the demo wrote."""
+    """What the demo wrote: the shot's files, the bake, the figure's point count, the preview
+    files (guides, contact sheet, the shot without its bake) and the warnings of the bake and
+    the guides."""
 
     files: ShotFiles
     bake: BakeResult
     points: int
     extras: dict[str, Path] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
 
 def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default",
@@ -94,8 +99,9 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
                                              radius=(6.0, 2.5), height=(1.6, 1.2),
                                              focal_length=FOCAL))
     stage = Usd.Stage.Open(str(files.shot))
-    result = bake(stage, DEFAULT_VIEW_SPACE, "/ShotCamera", folder / "bake.usdc", weights=True,
-                  quiet=quiet)
+    result = bake(stage.GetPrimAtPath(DEFAULT_VIEW_SPACE), stage.GetPrimAtPath("/ShotCamera"),
+                  folder / "bake.usdc", weights=True, quiet=quiet)
+    warnings = list(result.warnings)
     extras: dict[str, Path] = {"key poses": files.folder / "keyposes.usda"}
     # the shot without the bake: a bake's time samples hide every pose variant, so this is
     # where switching /Character/Body's vdPose variant shows each key pose
@@ -103,15 +109,14 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
                                extras["key poses"]))
     write_shot_layer(files, ["./bake.usdc"])
     if preview:
-        from vdusd.preview.guides import write_guides
-        from vdusd.preview.render_stage import render_frames
-
         shot = Usd.Stage.Open(str(files.shot))
-        extras["guides"] = write_guides(shot, folder / "guides.usdc", camera="/ShotCamera")[0]
+        extras["guides"], guides = write_guides(shot, folder / "guides.usdc",
+                                                camera="/ShotCamera")
+        warnings += [w for g in guides for w in g["warnings"]]
         step = max(1, (frames[1] - frames[0] + 1) // 12)
         summary = render_frames(shot, "/ShotCamera", folder / "preview",
                                 frames=[float(f) for f in range(frames[0], frames[1] + 1, step)],
                                 size=(480, 320), quiet=quiet)
         extras["contact sheet"] = folder / "preview" / "contact_sheet.png"
         del summary
-    return DemoResult(files, result, len(fig.points), extras)
+    return DemoResult(files, result, len(fig.points), extras, warnings)

@@ -29,6 +29,7 @@ from vdusd.eval.extent import chunk_bounds
 from vdusd.eval.normals import VertexNormals
 from vdusd.eval.query import ViewSpaceQuery
 from vdusd.progress import Progress
+from vdusd.schema import CameraPath, ViewSpace
 
 
 @dataclass
@@ -102,17 +103,36 @@ def _provenance(query: ViewSpaceQuery, cam: CameraSamples, stage: Usd.Stage,
     }}
 
 
-def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
-         out: str | os.PathLike[str], *, frames: list[float] | None = None,
+def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeom.Camera |
+         CameraPath | str | Sdf.Path, out: str | os.PathLike[str] | None = None,
+         *legacy: str | os.PathLike[str], frames: list[float] | None = None,
          weights: bool = False, quiet: bool = True) -> BakeResult:
-    """Evaluate the view space for `camera` at every frame and write the bake layer to `out`
-    (.usdc/.usd crate or .usda by extension). Returns the weights and where it wrote."""
+    """Evaluate `view_space` (a VdViewSpace prim or its schema object) for `camera` (a
+    UsdGeomCamera or VdCameraPath prim, or its schema object) at every frame and write the bake
+    layer to `out` (.usdc/.usd crate or .usda by extension), like
+    ``UsdSkel.BakeSkinning(root, interval)``. Returns the weights and where it wrote.
+
+    The older form ``bake(stage, view_space_path, camera_path, out, ...)`` (paths as strings)
+    is accepted too."""
     t0 = _time.perf_counter()
+    if isinstance(view_space, Usd.Stage):
+        if len(legacy) != 1:
+            raise TypeError("bake(stage, view_space_path, camera_path, out, ...) takes four "
+                            "positional arguments")
+        stage, view_space, camera, out = view_space, camera, out, legacy[0]
+        vs_prim = stage.GetPrimAtPath(Sdf.Path(str(view_space))) \
+            if Sdf.Path.IsValidPathString(str(view_space)) else None
+    else:
+        if legacy or out is None:
+            raise TypeError("bake(view_space, camera, out, ...) takes three positional "
+                            "arguments")
+        vs_prim = view_space if isinstance(view_space, Usd.Prim) else view_space.GetPrim()
+        if not vs_prim or not vs_prim.IsValid():
+            raise VdError("the view space prim is not valid (expected a VdViewSpace)")
+        stage = vs_prim.GetStage()
     out_path = check_output_path(out)
     if out_path.suffix not in (".usd", ".usda", ".usdc"):
         raise VdError("output must end in .usd, .usda or .usdc", file=str(out_path))
-    vs_prim = stage.GetPrimAtPath(Sdf.Path(str(view_space))) if Sdf.Path.IsValidPathString(
-        str(view_space)) else None
     if not vs_prim:
         raise VdError("no prim at the view space path (expected a VdViewSpace)",
                       file=stage.GetRootLayer().identifier, prim=str(view_space))
@@ -120,6 +140,16 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
         if not layer.anonymous and layer.realPath and Path(layer.realPath).absolute() == out_path:
             raise VdError("the output is a layer of the input stage (expected a new file, or a "
                           "bake layer no other opinion comes from)", file=str(out_path))
+    if not isinstance(camera, str | Sdf.Path):
+        cam = camera if isinstance(camera, Usd.Prim) else camera.GetPrim()
+        if not cam or not cam.IsValid():
+            raise VdError("the camera prim is not valid (expected a Camera or VdCameraPath)",
+                          file=stage.GetRootLayer().identifier)
+        if cam.GetStage() != stage:
+            raise VdError("the camera is on another stage than the view space (expected both "
+                          "on the shot stage)", file=stage.GetRootLayer().identifier,
+                          prim=str(cam.GetPath()))
+        camera = cam.GetPath()
     query = ViewSpaceQuery(vs_prim)
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)

@@ -507,10 +507,8 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
     only, to be added to a shot's subLayers. Returns (path, per view space summaries).
 
     Each warning (a sketch card whose texture file is missing, naming the key view and the
-    path) is passed to `warn` (default: printed as one ``vdusd: warning:`` line on stderr) and
-    listed in its summary's ``warnings``."""
-    if warn is None:
-        from vdusd.commands.console import warn
+    path) is listed in its summary's ``warnings`` and, when given, passed to `warn` as it
+    happens; nothing is printed (``vdusd guides`` prints them)."""
     from vdusd.eval.query import find_view_spaces
 
     out_path = check_output_path(out)
@@ -531,7 +529,7 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
     for vs in spaces:
         scene = build_scene(stage, vs, camera=camera, frames=frames)
         summaries.append(author_scene(work, scene, out_path.parent))
-        for w in summaries[-1]["warnings"]:
+        for w in summaries[-1]["warnings"] if warn is not None else ():
             warn(w)
     if stage.HasAuthoredTimeCodeRange():
         layer.startTimeCode, layer.endTimeCode = stage.GetStartTimeCode(), stage.GetEndTimeCode()
