@@ -319,3 +319,46 @@ def test_cli_add_sample_as_a_layer(shot_dir: Path, tmp_path: Path) -> None:
                          capture_output=True, text=True, check=False, cwd=REPO)
     assert bad.returncode == 2 and "'nope' does not exist" in bad.stderr
     assert not (tmp_path / "x.usda").exists()
+
+
+def test_add_sample_layer_on_a_key_view_prim(shot_dir: Path, tmp_path: Path, capsys) -> None:
+    """The library behind `vdusd add-sample`, given the KeyView schema object and the camera
+    prim: distance and focal length measured on the camera (checked against Gf's frustum in the
+    view space frame), only the new sample in the layer, nothing printed."""
+    from vdusd.authoring.augment import AddedSample, add_sample_layer
+
+    stage = _open(shot_dir)
+    kv = KeyView.Get(stage, f"{VS}/Front")
+    cam = stage.GetPrimAtPath("/ShotCamera")
+    out = tmp_path / "augment.usda"
+    res = add_sample_layer(kv, "poseBack", out, camera=cam, time=5.0)
+    assert isinstance(res, AddedSample) and capsys.readouterr() == ("", "")
+    centre = np.array(UsdGeom.Camera(cam).GetCamera(5.0).frustum.GetPosition())
+    vs_world = np.array(UsdGeom.XformCache(5.0).GetLocalToWorldTransform(
+        stage.GetPrimAtPath(VS)))
+    centre_vs = np.append(centre, 1.0) @ np.linalg.inv(vs_world)
+    look = np.array(kv.GetLookAtAttr().Get())
+    assert res.distance == pytest.approx(np.linalg.norm(look - centre_vs[:3]), rel=1e-9)
+    assert res.focal_length == pytest.approx(
+        UsdGeom.Camera(cam).GetFocalLengthAttr().Get(5.0), rel=1e-6)
+    assert (res.output, res.sample, res.key_view, res.pose, res.camera) == (
+        out, f"{VS}/Front/S1", f"{VS}/Front", "poseBack", "/ShotCamera")
+    alone = Usd.Stage.Open(str(out))
+    sp = alone.GetPrimAtPath(res.sample)
+    assert sp.GetAttribute("vd:distance").Get() == pytest.approx(res.distance)
+    assert sp.GetRelationship("vd:camera").GetTargets() == [Sdf.Path("/ShotCamera")]
+    layer = Sdf.Layer.FindOrOpen(str(out))  # overs down to the one new (def) sample
+    specs: list[Sdf.Path] = []
+    layer.Traverse(Sdf.Path.absoluteRootPath, specs.append)
+    prims = sorted(str(q) for q in specs if q.IsPrimPath())
+    assert prims == sorted(["/Character", VS, f"{VS}/Front", res.sample])
+    assert [layer.GetPrimAtPath(q).specifier for q in prims] == [
+        Sdf.SpecifierDef if q == res.sample else Sdf.SpecifierOver for q in prims]
+    # an explicit distance and focal length need no camera; a missing pose is refused
+    res2 = add_sample_layer(kv.GetPrim(), "poseLeft", tmp_path / "b.usda", distance=3.0,
+                            focal_length=20.0, sampling_time=2.0)
+    assert (res2.distance, res2.focal_length, res2.sampling_time, res2.camera) == (
+        3.0, 20.0, 2.0, None)
+    with pytest.raises(VdError, match="'nope' does not exist"):
+        add_sample_layer(kv, "nope", tmp_path / "c.usda", distance=3.0, focal_length=20.0)
+    assert not (tmp_path / "c.usda").exists()

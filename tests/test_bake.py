@@ -399,3 +399,34 @@ def test_nan_pose_variant_is_rejected(shot_dir: Path, tmp_path: Path) -> None:
     with pytest.raises(VdError, match=r"'poseTop' point 3 is \[nan, nan, nan\]"):
         bake(stage, VS, "/ShotCamera", tmp_path / "x.usdc")
     assert not (tmp_path / "x.usdc").exists()
+
+
+def test_bake_takes_prims_and_schema_objects(shot_dir: Path, tmp_path: Path) -> None:
+    """bake(view_space, camera, out) with a ViewSpace schema object / prim and a camera prim,
+    like UsdSkel.BakeSkinning(root, interval): the key-view tour gives every key pose exactly,
+    and the same points as the (stage, path, path) form."""
+    from vdusd.schema import ViewSpace
+
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    dirs = np.array(list(AXES.values()), dtype=float)
+    cam = _camera(stage, "/KeyTour", -4.0 * dirs, np.zeros_like(dirs), list(range(1, 7)))
+    res = bake(ViewSpace.Get(stage, VS), cam.GetPrim(), tmp_path / "prims.usdc")
+    assert res.path == tmp_path / "prims.usdc"
+    truth = axis_samples(box_mesh())
+    for frame, s in zip(range(1, 7), truth, strict=True):
+        np.testing.assert_allclose(_baked_points(res.path, frame), s.points, atol=1e-6)
+    legacy = bake(stage, VS, "/KeyTour", tmp_path / "paths.usdc")
+    for frame in range(1, 7):
+        np.testing.assert_array_equal(_baked_points(res.path, frame),
+                                      _baked_points(legacy.path, frame))
+    np.testing.assert_array_equal(res.pose_weights, legacy.pose_weights)
+    # a camera prim of another stage, an invalid prim and a non-camera are refused
+    other = Usd.Stage.CreateInMemory()
+    UsdGeom.Camera.Define(other, "/KeyTour")
+    with pytest.raises(VdError, match="another stage"):
+        bake(stage.GetPrimAtPath(VS), other.GetPrimAtPath("/KeyTour"), tmp_path / "x.usdc")
+    with pytest.raises(VdError, match="not valid"):
+        bake(stage.GetPrimAtPath("/Nope"), cam, tmp_path / "x.usdc")
+    with pytest.raises(VdError, match="expected a Camera or VdCameraPath"):
+        bake(stage.GetPrimAtPath(VS), stage.GetPrimAtPath(MESH), tmp_path / "x.usdc")
+    assert not (tmp_path / "x.usdc").exists()

@@ -859,3 +859,73 @@ def test_cli_warns_about_a_poor_fit(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert [r["index"] for r in summary["rejected"]] == [4]
     assert not any("poor fit" in w for w in summary["warnings"])
+
+
+# ------------------------------------------------------------------ Python API (key_view.py)
+
+def test_recover_key_view_returns_what_it_wrote(tmp_path, capsys):
+    """recover_key_view on a character stage: the result carries the written camera's
+    focalLength / aperture and skew error — equal to the USD camera reopened from disk and to
+    usd_camera_params of the estimate (computed independently here) — the prim paths, the
+    rejected points and the warnings; it prints nothing, and its layer equals the CLI's."""
+    from vdusd.authoring.camera_recovery.key_view import KeyViewLayer, recover_key_view
+
+    f, char_path, _, _, _ = _sketch_case(tmp_path, noise=0.3, skew=1.5)
+    doc = json.loads(Path(f).read_text())
+    doc["points"][4]["pixel"][0] += 90.0  # a mis-click for RANSAC to reject
+    f2 = _write_json(tmp_path / "misclick.json", doc)
+    char = Usd.Stage.Open(char_path)
+    corr = load_correspondences(f2, stage=char)
+    out = tmp_path / "front_view.usda"
+    res = recover_key_view(corr, out, name="Front", character=char, ransac=True)
+    assert isinstance(res, KeyViewLayer)
+    assert capsys.readouterr() == ("", "")
+    assert (res.output, res.key_view, res.camera) == (
+        out, "/Character/ViewSpace/Front", "/Character/ViewSpace/KeyCameras/Front")
+    assert res.target == "/Character/Body" and res.image_size == (W, H)
+    assert [(i, n) for i, n, _ in res.rejected] == [(4, list(JOINTS)[4])]
+    assert res.rejected[0][2] > 50.0  # the 90 px mis-click, seen through the recovered camera
+    assert res.warnings == res.estimate.warnings
+    params = C.usd_camera_params(res.estimate.P, (W, H), "perspective",
+                                 points=corr.points3d[res.estimate.inliers])
+    fresh = Usd.Stage.Open(str(out))
+    cam = UsdGeom.Camera(fresh.GetPrimAtPath(res.camera))
+    assert res.focal_length_mm == cam.GetFocalLengthAttr().Get() == pytest.approx(
+        params.focal_length, rel=1e-7)
+    assert res.horizontal_aperture_mm == cam.GetHorizontalApertureAttr().Get()
+    assert res.skew_error_px == pytest.approx(params.skew_error_px, abs=1e-9)
+    assert fresh.GetPrimAtPath("/Character/ViewSpace").GetTypeName() == "VdViewSpace"
+    assert fresh.GetPrimAtPath("/Character/ViewSpace").GetRelationship(
+        "vd:target").GetTargets() == [Sdf.Path("/Character/Body")]
+    data = Sdf.Layer.FindOrOpen(str(out)).customLayerData["vdusd"]
+    assert data["correspondences"] == "misclick.json" and data["model"] == "projective"
+    # the CLI writes the same key view (its summary is this result)
+    out_cli = tmp_path / "cli.usda"
+    assert cli_main(["recover-camera", f2, "--stage", char_path, "--name", "Front",
+                     "--ransac", "-o", str(out_cli), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["focal_length_mm"] == res.focal_length_mm
+    assert summary["skew_error_px"] == res.skew_error_px
+    cli_stage = Usd.Stage.Open(str(out_cli))
+    kv_cli = cli_stage.GetPrimAtPath(res.key_view)
+    np.testing.assert_array_equal(np.array(kv_cli.GetAttribute("vd:cameraMatrix").Get()),
+                                  np.array(fresh.GetPrimAtPath(res.key_view).GetAttribute(
+                                      "vd:cameraMatrix").Get()))
+
+
+def test_write_key_view_defines_the_view_space_with_the_schema_class():
+    from vdusd.authoring.camera_recovery.key_view import write_key_view
+    from vdusd.schema import ViewSpace
+
+    X, _ = _skeleton_points()
+    P = _camera(np.random.default_rng(5), "projective", X)
+    est = cr.recover_camera(X, C.project(P, X), "projective", image_size=(W, H))
+    stage = Usd.Stage.CreateInMemory()
+    kv, cam = write_key_view(stage, "/VS", "Side", est, (W, H), target="/Body")
+    vs = ViewSpace.Get(stage, "/VS")
+    assert vs and vs.GetTargetRel().GetTargets() == [Sdf.Path("/Body")]
+    assert [k.GetPath() for k in vs.GetKeyViews()] == [kv.GetPath()]
+    assert C.relative_difference(C.camera_matrix_from_usd(cam, image_size=(W, H)), P) < 1e-5
+    stage.DefinePrim("/Mesh", "Mesh")
+    with pytest.raises(vdusd.VdError, match="expected a VdViewSpace"):
+        write_key_view(stage, "/Mesh", "Side", est, (W, H))

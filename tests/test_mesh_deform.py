@@ -179,50 +179,6 @@ def test_bad_pairs_raise(figure, lattice) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def test_points_file_round_trip(tmp_path) -> None:
-    pairs = md.PointPairs([4, 9, 12], [[10.5, 20.25], [30.0, 40.0], [1.0, 2.0]], clamp=[7, 1],
-                          image_size=(640, 480), radius=0.2,
-                          source=("manual", "silhouette", "manual"))
-    path = md.write_points_file(tmp_path / "p.json", pairs)
-    back = md.read_points_file(path)
-    assert back.indices.tolist() == [4, 9, 12]
-    np.testing.assert_allclose(back.pixels, pairs.pixels)
-    assert back.clamp.tolist() == [1, 7]
-    assert back.image_size == (640, 480) and back.radius == 0.2
-    assert back.source == pairs.source
-    data = json.loads(Path(path).read_text())
-    assert data["pairs"][0] == {"point": 4, "pixel": [10.5, 20.25], "source": "manual"}
-
-
-@pytest.mark.parametrize("content, message", [
-    ("{not json", "not valid JSON"),
-    ('{"pairs": [{"point": 1.5, "pixel": [1, 2]}]}', "expected an integer"),
-    ('{"pairs": [{"point": 1, "pixel": [1]}]}', "two finite numbers"),
-    ('{"pairs": [{"pixel": [1, 2]}]}', "expected"),
-    ('{"pairs": [], "image_size": [0, 5]}', "image_size"),
-    ('{"pairs": [], "radius": -1}', "radius"),
-    ('{"pairs": [], "clamp": "all"}', "clamp"),
-    ("[1, 2]", "JSON object"),
-])
-def test_points_file_errors_name_the_file(tmp_path, content, message) -> None:
-    path = tmp_path / "bad.json"
-    path.write_text(content)
-    with pytest.raises(VdError, match=message) as exc:
-        md.read_points_file(path)
-    assert "bad.json" in str(exc.value)
-
-
-def test_merge_pairs_manual_wins() -> None:
-    manual = md.PointPairs([1, 2], [[0, 0], [1, 1]], clamp=[5], radius=0.3)
-    proposed = md.PointPairs([2, 3, 5, 6], [[9, 9], [3, 3], [5, 5], [6, 6]],
-                             source=("silhouette",) * 4, image_size=(10, 10))
-    m = md.merge_pairs(manual, proposed)
-    assert m.indices.tolist() == [1, 2, 3, 6]
-    np.testing.assert_allclose(m.pixels[1], [1, 1])
-    assert m.clamp.tolist() == [5] and m.radius == 0.3 and m.image_size == (10, 10)
-    assert m.source == ("manual", "manual", "silhouette", "silhouette")
-
-
 # ----------------------------------------------------------------------------------------------
 # USD: key camera, key pose variant
 # ----------------------------------------------------------------------------------------------
@@ -319,6 +275,45 @@ def test_deform_key_pose_writes_an_over_of_the_variant(tmp_path, figure) -> None
     # a second run on the output reads the stored lattice
     d2 = md.deform_key_pose(fresh, "/KeyCam", "key", pairs=pairs)
     assert not d2.lattice_built and d2.rms_before_px < 0.5
+
+
+def test_deform_key_pose_on_prims_equals_the_path_form_and_the_cli(tmp_path, figure,
+                                                                    capsys) -> None:
+    """The documented form takes the key camera (and mesh) as prims or schema objects; it gives
+    the path form's result, writes the CLI's points, and its points meet the sketch."""
+    path, posed = _character(tmp_path, figure)
+    stage = Usd.Stage.Open(str(path))
+    body = stage.GetPrimAtPath("/Character/Body")
+    frame = np.array(UsdGeom.Xformable(body).ComputeLocalToWorldTransform(0)).reshape(4, 4)
+    P = camera_matrix_from_usd(stage.GetPrimAtPath("/KeyCam"), image_size=IMAGE,
+                               frame_xform=frame)
+    q_true = posed + _bump(posed)
+    idx = np.random.default_rng(9).choice(np.flatnonzero(posed[:, 1] > 0.8), 25, replace=False)
+    pairs = md.PointPairs(idx, project(P, q_true[idx]), image_size=IMAGE)
+    d = md.deform_key_pose(UsdGeom.Camera(stage.GetPrimAtPath("/KeyCam")), "key", pairs=pairs,
+                           mesh=UsdGeom.Mesh(body), iterations=3)
+    assert capsys.readouterr() == ("", "")  # library code never prints
+    legacy = md.deform_key_pose(stage, "/KeyCam", "key", pairs=pairs, iterations=3)
+    np.testing.assert_array_equal(d.points_after, legacy.points_after)
+    assert d.mesh_path == "/Character/Body" and d.warnings == [] and d.rounds == 3
+    np.testing.assert_allclose(d.P, P)
+    assert np.linalg.norm(project(P, d.points_after[idx]) - pairs.pixels, axis=1).max() < 0.5
+    with pytest.raises(VdError, match="not valid"):
+        md.deform_key_pose(stage.GetPrimAtPath("/Nope"), "key", pairs=pairs)
+    out = md.write_key_pose_deformation(d, stage, tmp_path / "api.usda")  # the stage object
+    assert out == tmp_path / "api.usda"
+    pts_file = _points_json(tmp_path, idx, pairs.pixels, image_size=list(IMAGE))
+    assert main(["deform", "--stage", str(path), "--camera", "/KeyCam", "--variant", "key",
+                 "--points", str(pts_file), "--iterations", "3", "-o",
+                 str(tmp_path / "cli.usda"), "-q"]) == 0
+    got = []
+    for name in ("api.usda", "cli.usda"):
+        fresh = Usd.Stage.Open(str(tmp_path / name))
+        prim = fresh.GetPrimAtPath("/Character/Body")
+        prim.GetVariantSets().GetVariantSet("vdPose").SetVariantSelection("key")
+        got.append(np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=np.float64))
+    np.testing.assert_allclose(got[0], got[1], atol=1e-6)
+    np.testing.assert_allclose(got[0], d.points_after, atol=1e-6)
 
 
 # ----------------------------------------------------------------------------------------------

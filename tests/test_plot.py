@@ -67,8 +67,9 @@ def test_plot_shows_selection_at_frame(shot_with_test_camera, tmp_path):
     scene = build_scene(stage, "/Character/ViewSpace", camera="/TestCam")
     out = tmp_path / "vs.png"
     summary = plot_view_space(scene, out, frame=2, size=(10, 5), dpi=80)
-    assert summary["frame"] == 2.0 and summary["camera"] == "/TestCam"
-    sel = {s["keyView"]: s["weight"] for s in summary["selected"]}
+    assert summary.frame == 2.0 and summary.camera == "/TestCam"
+    assert summary.path == out.absolute() and summary.view_space == "/Character/ViewSpace"
+    sel = dict(summary.selected)
     assert sel.keys() == {"Front", "Left"}
     assert np.allclose(list(sel.values()), [0.5, 0.5])
     img = read_image(out)
@@ -83,7 +84,8 @@ def test_plot_shows_selection_at_frame(shot_with_test_camera, tmp_path):
     assert count("#1f5bd6") > 50   # selected key views
     assert count("#d62728") > 20   # unselected key views
     one = plot_view_space(scene, tmp_path / "f1.png", frame=1)
-    assert [s["keyView"] for s in one["selected"]] == ["Front"]
+    assert [name for name, _ in one.selected] == ["Front"]
+    assert one.as_dict()["selected"] == [{"keyView": "Front", "weight": one.selected[0][1]}]
 
 
 def test_plot_without_camera_and_cli(shot_with_test_camera, tmp_path):
@@ -94,7 +96,7 @@ def test_plot_without_camera_and_cli(shot_with_test_camera, tmp_path):
     stage = Usd.Stage.Open(str(shot_with_test_camera))
     scene = build_scene(stage, "/Character/ViewSpace", auto_camera=False)
     summary = plot_view_space(scene, tmp_path / "static.png")
-    assert summary["camera"] is None and summary["selected"] == []
+    assert summary.camera is None and summary.selected == [] and summary.frame is None
     assert read_image(tmp_path / "static.png").shape[:2] == (600, 1300)
     with pytest.raises(VdError):
         plot_view_space(scene, tmp_path / "x.jpg")
@@ -133,8 +135,8 @@ def test_plot_frame_between_samples_and_without_camera(shot_with_test_camera, tm
     stage = Usd.Stage.Open(str(shot_with_test_camera))
     scene = build_scene(stage, "/Character/ViewSpace", camera="/TestCam")
     # inside the range, between samples: the nearest sample is shown (documented)
-    assert plot_view_space(scene, tmp_path / "a.png", frame=2.4, size=(4, 3))["frame"] == 2.0
-    assert plot_view_space(scene, tmp_path / "b.png", frame=3.0, size=(4, 3))["frame"] == 3.0
+    assert plot_view_space(scene, tmp_path / "a.png", frame=2.4, size=(4, 3)).frame == 2.0
+    assert plot_view_space(scene, tmp_path / "b.png", frame=3.0, size=(4, 3)).frame == 3.0
     with pytest.raises(VdError, match=r"outside the frames 1\.\.3"):
         plot_view_space(scene, tmp_path / "c.png", frame=3.5)
     static = build_scene(stage, "/Character/ViewSpace", auto_camera=False)

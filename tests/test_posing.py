@@ -473,3 +473,123 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, figure, capsys, case
     assert _digest(path) == before
     assert not out.exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+# ------------------------------------------------------------------------ Python API on prims
+
+def _cli_targets(tmp_path, path, rng_seed=11):
+    """Targets file of a random valid pose's joint projections through /Cam (ground truth from
+    Gf), keyed by unique joint names; returns (file, {name: pixel}, names)."""
+    cam = gf_matrix(path)
+    offset = np.array([0.4, 0.0, -0.6])
+    V = random_valid_pose(np.random.default_rng(rng_seed), 0.3)
+    px = gf_pixels(cam, SK.joint_positions(ik.local_from_params(SK, V)) + offset)
+    names = ["Chest", "Head", "LeftLowerArm", "LeftHand", "RightHand", "LeftFoot", "RightFoot"]
+    targets = {n: px[SK.index(n)].tolist() for n in names}
+    tfile = tmp_path / "targets.json"
+    tfile.write_text(json.dumps({"image": {"width": SIZE[0], "height": SIZE[1]},
+                                 "targets": targets}))
+    return tfile, targets, cam, offset
+
+
+def test_author_key_pose_on_prims_equals_the_cli_pose(tmp_path, figure, capsys):
+    """The library entry point, given the Skeleton and Camera prims, writes the same
+    SkelAnimation as `vdusd pose` (both reopened in fresh stages), and its joints land on the
+    targets seen through the USD camera (Gf ground truth)."""
+    from vdusd.authoring.posing.key_pose import KeyPoseResult, author_key_pose
+    from vdusd.authoring.posing.targets import read_targets_file
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    cli_path, lib_path = tmp_path / "a" / "character.usda", tmp_path / "b" / "character.usda"
+    mesh_path, skel_path = make_character(cli_path, figure)
+    make_character(lib_path, figure)
+    tfile, targets, cam, offset = _cli_targets(tmp_path, cli_path)
+    assert main(["pose", "--stage", str(cli_path), "--camera", "/Cam", "--targets", str(tfile),
+                 "--variant", "k", "-o", str(tmp_path / "a" / "pose.usda"), "--json"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+
+    stage = Usd.Stage.Open(str(lib_path))
+    result = author_key_pose(UsdSkel.Skeleton(stage.GetPrimAtPath(skel_path)),
+                             stage.GetPrimAtPath("/Cam"), read_targets_file(tfile), "k",
+                             output=tmp_path / "b" / "pose.usda")
+    assert isinstance(result, KeyPoseResult)
+    assert capsys.readouterr() == ("", "")  # library code never prints
+    assert result.output == tmp_path / "b" / "pose.usda"
+    assert (result.skeleton, result.meshes) == (skel_path, [mesh_path])
+    assert result.animation == cli["animation"] == "/Character/VdPoses/k"
+    assert len(result.solution.limits) == len(LIMITS) == cli["limits"]
+    assert result.warnings == result.solution.warnings
+    assert set(result.solution.pose.errors_px) == {
+        next(j for j in SK.joints if j.endswith("/" + n) or j == n) for n in targets}
+
+    fresh_cli, fresh_lib = (open_fresh(tmp_path / d / "pose.usda") for d in ("a", "b"))
+    anim_cli = read_skel_animation(fresh_cli, cli["animation"], SK)
+    anim_lib = read_skel_animation(fresh_lib, result.animation, SK)
+    np.testing.assert_allclose(anim_lib, anim_cli, atol=1e-12)
+    seen = gf_pixels(cam, SK.joint_positions(anim_lib) + offset)
+    for n, px in targets.items():
+        assert np.linalg.norm(seen[SK.index(n)] - px) <= 0.5
+    # the pose variant equals UsdSkel's skinning by the written animation
+    _, pts = read_pose_variants(fresh_lib.GetPrimAtPath(mesh_path), ["k"])
+    ref = usdskel_points(fresh_lib, skel_path, mesh_path, result.animation)
+    assert np.abs(pts[0] - ref).max() < 1e-5
+    assert list(Sdf.Layer.FindOrOpen(str(result.output)).subLayerPaths) == ["character.usda"]
+
+
+def test_solve_key_pose_writes_nothing_and_returns_its_warnings(tmp_path, figure):
+    """solve_key_pose with a targets mapping (joint suffixes and an index) authors nothing; its
+    warnings name what hides the pose variant (the figure's points are authored on the mesh)."""
+    from vdusd.authoring.posing.key_pose import solve_key_pose, write_key_pose
+
+    path = tmp_path / "character.usda"
+    mesh_path, skel_path = make_character(path, figure)
+    _, targets, _, _ = _cli_targets(tmp_path, path)
+    mapping = {"Neck/Head": targets["Head"], SK.index("LeftHand"): targets["LeftHand"]}
+    stage = Usd.Stage.Open(str(path))
+    before = stage.GetRootLayer().ExportToString()
+    sol = solve_key_pose(stage.GetPrimAtPath(skel_path), stage.GetPrimAtPath("/Cam"), mapping,
+                         image_size=SIZE, use_limits=False)
+    assert stage.GetRootLayer().ExportToString() == before
+    assert sol.limits == {} and sol.meshes == [mesh_path]
+    assert sorted(sol.targets) == sorted([SK.index("Head"), SK.index("LeftHand")])
+    expected = cameras.camera_matrix_from_usd(
+        stage.GetPrimAtPath("/Cam"), image_size=SIZE,
+        frame_xform=np.array(UsdGeom.XformCache().GetLocalToWorldTransform(
+            stage.GetPrimAtPath(skel_path))))
+    np.testing.assert_allclose(sol.camera_matrix, expected)
+    hidden = [w for w in sol.warnings if "authored outside the 'vdPose' variant set" in w]
+    assert len(hidden) == 1 and hidden[0].startswith(f"{mesh_path}.points")
+    # written into the stage's own file when no output is given
+    res = write_key_pose(sol, "solo")
+    assert res.output == path
+    fresh = open_fresh(path)
+    assert "solo" in fresh.GetPrimAtPath(mesh_path).GetVariantSets().GetVariantSet(
+        "vdPose").GetVariantNames()
+    np.testing.assert_allclose(read_skel_animation(fresh, res.animation, SK), sol.pose.local,
+                               atol=1e-6)
+
+
+def test_targets_file_and_joint_lookup(tmp_path):
+    from vdusd.authoring.posing.targets import read_targets_file, resolve_joint, resolve_targets
+
+    joints = list(SK.joints)
+    head = next(j for j in joints if j.endswith("/Head"))
+    assert resolve_joint(joints, head) == joints.index(head)
+    assert resolve_joint(joints, "Neck/Head") == joints.index(head)
+    with pytest.raises(VdError, match="no joint 'Tail'"):
+        resolve_joint(joints, "Tail")
+    with pytest.raises(VdError, match="ambiguous"):
+        resolve_joint(["A/Hand", "B/Hand"], "Hand")
+    f = tmp_path / "t.json"
+    f.write_text(json.dumps({"image": {"width": 640, "height": 480}, "skeleton": "/S",
+                             "points": [{"joint": "Head", "pixel": [1, 2]},
+                                        {"world": [0, 0, 0], "pixel": [3, 4]}]}))
+    t = read_targets_file(f)
+    assert (t.targets, t.image_size, t.skeleton, t.file) == (
+        {"Head": [1.0, 2.0]}, (640, 480), "/S", str(f))
+    got = resolve_targets(joints, t.targets, file=str(f))
+    assert list(got) == [joints.index(head)] and got[joints.index(head)].tolist() == [1.0, 2.0]
+    with pytest.raises(VdError, match="finite pixel") as exc:
+        resolve_targets(joints, {"Head": [1.0, "x"]}, file="t.json")
+    assert "t.json" in str(exc.value)

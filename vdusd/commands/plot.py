@@ -27,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # the library is imported here, not at the top: building the parser imports every command
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.eval.query import resolve_view_space
     from vdusd.preview.guides import build_scene
@@ -43,10 +44,10 @@ def run(args: argparse.Namespace) -> int:
     vs = str(resolve_view_space(stage, args.viewspace).GetPath())
     frames = parse_frames(args.frames) if args.frames else None
     scene = build_scene(stage, vs, camera=args.camera, frames=frames)
-    summary = plot_view_space(scene, args.output, frame=args.frame, size=(w, h), dpi=args.dpi)
-    sel = ", ".join(f"{s['keyView']} {s['weight']:.2f}" for s in summary["selected"])
-    lines = [f"wrote {summary['path']}"]
-    if summary["camera"]:
-        lines.append(f"frame {summary['frame']}: selected {sel or 'none'}")
-    emit(args, summary, lines)
+    plot = plot_view_space(scene, args.output, frame=args.frame, size=(w, h), dpi=args.dpi)
+    sel = ", ".join(f"{name} {weight:.2f}" for name, weight in plot.selected)
+    lines = [f"wrote {plot.path}"]
+    if plot.camera:
+        lines.append(f"frame {plot.frame}: selected {sel or 'none'}")
+    emit(args, plot.as_dict(), lines)
     return 0

@@ -32,6 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # the library is imported here, not at the top: building the parser imports every command
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.preview.render_stage import (
         StagedOutputs,

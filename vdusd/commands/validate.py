@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+from pxr import UsdValidation
+
 from vdusd.commands.console import add_common, emit
+from vdusd.errors import VdError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdusd.errors import VdError
+    # the library is imported here, not at the top: building the parser imports every command
     from vdusd.schema.validators import (
         check_validator_names,
         register_validators,
@@ -39,8 +42,6 @@ def run(args: argparse.Namespace) -> int:
     check_validator_names(args.only or [], "--only")
     check_validator_names(args.skip, "--skip")
     if args.list:
-        from pxr import UsdValidation
-
         reg = UsdValidation.ValidationRegistry()
         names = register_validators()
         rows = [{"name": n, "doc": reg.GetValidatorMetadata(n).doc, "vdusd": True}

@@ -18,6 +18,7 @@ current viewpoint.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -103,15 +104,35 @@ def check_frame(times: np.ndarray, frame: float | None, camera: str | None = Non
                       "widen --frames")
 
 
+@dataclass(frozen=True)
+class ViewSpacePlot:
+    """What :func:`plot_view_space` drew: the PNG `path` (absolute), the view space and shot
+    camera prim paths (camera None without one), the time code shown (None when there is no
+    camera or it is the default time) and the key views selected there with their weights,
+    heaviest first."""
+
+    path: Path
+    view_space: str
+    camera: str | None
+    frame: float | None
+    selected: list[tuple[str, float]]
+
+    def as_dict(self) -> dict:
+        """The JSON summary ``vdusd plot --json`` prints."""
+        return {"path": str(self.path), "viewSpace": self.view_space, "camera": self.camera,
+                "frame": self.frame,
+                "selected": [{"keyView": n, "weight": w} for n, w in self.selected]}
+
+
 def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None = None,
                     size: tuple[float, float] = (13.0, 6.0), dpi: int = 100,
-                    elev: float = 22.0, azim: float = -60.0) -> dict:
+                    elev: float = 22.0, azim: float = -60.0) -> ViewSpacePlot:
     """Draw `scene` (a vdusd.preview.guides.ViewSpaceScene) to the PNG `out` (atomically).
 
     frame: the time code whose selection is shown (nearest sampled one; default the middle);
     VdError when it lies outside the sampled frames or there is no camera (see check_frame).
-    Returns a summary: the frame shown, the selected key views and their weights."""
-    import matplotlib
+    Returns what was drawn: the frame shown, the selected key views and their weights."""
+    import matplotlib  # lazily: matplotlib is slow to import and only this module draws
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -145,10 +166,8 @@ def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None =
             fig.savefig(str(tmp), format="png", dpi=dpi)
     finally:
         plt.close(fig)
-    return {"path": str(out_path.absolute()), "viewSpace": scene.path, "camera": scene.camera,
-            "frame": (float(scene.times[fi]) if fi is not None and np.isfinite(scene.times[fi])
-                      else None),
-            "selected": [{"keyView": n, "weight": w} for n, w in selected]}
+    shown = float(scene.times[fi]) if fi is not None and np.isfinite(scene.times[fi]) else None
+    return ViewSpacePlot(out_path.absolute(), scene.path, scene.camera, shown, selected)
 
 
 def _sphere_mesh(c: np.ndarray, r: float, n: int = 24):
