@@ -30,6 +30,7 @@ from vdusd.authoring.viewspace import (
     define_view_space,
     find_key_view,
     finite_point,
+    look_at_matrix,
     positive,
     unit_direction,
 )
@@ -428,8 +429,6 @@ def orbit_camera(stage: Usd.Stage, path: str = "/ShotCamera", *, frames: tuple[i
     op = cam.MakeMatrixXform()
     la = np.asarray(look_at, dtype=np.float64)
     f0, f1 = frames
-    from vdusd.authoring.viewspace import look_at_matrix
-
     for f in range(f0, f1 + 1):
         u = (f - f0) / max(f1 - f0, 1)
         ang = 2 * np.pi * turns * u

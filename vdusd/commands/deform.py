@@ -133,8 +133,11 @@ def run(args: argparse.Namespace) -> int:
     if not camera:
         raise VdError("no camera prim here (expected a Camera or VdKeyView)",
                       file=stage_file(stage), prim=args.camera)
+    mesh = prim_at(stage, args.mesh) if args.mesh is not None else None
+    if mesh is not None and not mesh:
+        raise VdError("expected a Mesh, found no prim", file=stage_file(stage), prim=args.mesh)
     d = deform_key_pose(
-        camera, args.variant, pairs=pairs, mesh=args.mesh, image_size=size,
+        camera, args.variant, pairs=pairs, mesh=mesh, image_size=size,
         radius=args.radius, sketch=args.auto_silhouette,
         iterations=1 if args.propose_only else args.iterations, damping=args.damping,
         method=args.method, target_cells=args.cells, max_pairs=args.max_pairs,

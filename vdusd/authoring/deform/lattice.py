@@ -59,9 +59,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.ndimage as ndi
 import scipy.sparse as sp
-from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from vdusd.errors import VdError
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, base_points
 
 __all__ = [
     "Lattice",
@@ -726,10 +727,6 @@ def _bind_space_rest_points(prim: Usd.Prim, variant_set: str | None) -> np.ndarr
     """(N, 3) float64: the mesh's base points (:func:`vdusd.schema.pose_variants.base_points`,
     independent of the selected pose variant) times its geomBindTransform when authored —
     the points a lattice built by :func:`lattice_for_mesh` embeds."""
-    from pxr import UsdSkel
-
-    from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, base_points
-
     if variant_set is None:
         attr = prim.GetAttribute("vd:poseVariantSet")
         value = attr.Get() if attr else None
