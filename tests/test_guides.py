@@ -235,18 +235,19 @@ def test_missing_sketch_texture_warns_naming_the_key_view(tmp_path, capsys):
     shot = make_shot(tmp_path / "s", frames=(1, 3), sketches=True)
     missing = tmp_path / "s" / "sketch_Top.png"
     missing.unlink()
+    # the library returns the warning in its result and prints nothing
     out, summaries = write_guides(Usd.Stage.Open(str(shot)), tmp_path / "g.usda")
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1, err
-    assert err[0].startswith("vdusd: warning: key view /Character/ViewSpace/Top: sketch texture")
-    assert str(missing) in err[0] and "does not exist" in err[0]
-    assert summaries[0]["warnings"] == [err[0].removeprefix("vdusd: warning: ")]
+    assert capsys.readouterr().err == ""
+    assert len(summaries[0]["warnings"]) == 1, summaries[0]["warnings"]
+    warning = summaries[0]["warnings"][0]
+    assert warning.startswith("key view /Character/ViewSpace/Top: sketch texture")
+    assert str(missing) in warning and "does not exist" in warning
     assert summaries[0]["sketchCards"] == 5  # the card is still written
     assert Usd.Stage.Open(str(out)).GetPrimAtPath(f"{G}/Sketches/Top/Card")
-    # through the CLI: the same single warning line, exit status 0
+    # through the CLI: that warning as a single line on stderr, exit status 0
     assert main(["guides", str(shot), "-o", str(tmp_path / "cli.usda"), "--quiet"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "key view /Character/ViewSpace/Top" in err[0]
+    assert err == [f"vdusd: warning: {warning}"]
     # a caller can collect the warnings instead
     got = []
     write_guides(Usd.Stage.Open(str(shot)), tmp_path / "g2.usda", warn=got.append)

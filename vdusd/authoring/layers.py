@@ -38,6 +38,7 @@ from vdusd.eval.data import BlendSettings
 from vdusd.eval.normals import VertexNormals
 from vdusd.schema import KeyView
 from vdusd.schema.pose_variants import (
+    DEFAULT_VARIANT_SET,
     check_points,
     make_rest_variant,
     mesh_point_count,
@@ -298,7 +299,7 @@ def _validate_sample(s: KeySample, count: int, file: str, character_file: str = 
 def add_key_sample(shot: ShotAuthoring, sample: KeySample, *,
                    view_space_path: str = DEFAULT_VIEW_SPACE, mesh_path: str = DEFAULT_MESH,
                    tolerance_deg: float = DIRECTION_TOLERANCE_DEG,
-                   variant_set: str = "vdPose") -> tuple[str, str]:
+                   variant_set: str = DEFAULT_VARIANT_SET) -> tuple[str, str]:
     """Add one key sample: its pose variant (character layer), the key view it belongs to — an
     existing one whose direction is within `tolerance_deg` and whose look-at matches, else a
     new one — the pose sample and its key camera (viewspace layer).

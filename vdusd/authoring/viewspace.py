@@ -31,6 +31,7 @@ from vdusd.schema import (
     ViewDependentAPI,
     ViewSpace,
 )
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET
 
 KEY_CAMERAS = "KeyCameras"
 DIRECTION_TOLERANCE_DEG = 0.5
@@ -113,7 +114,7 @@ def define_look_at_camera(stage: Usd.Stage, path: str | Sdf.Path, *, center: Seq
 def define_view_space(stage: Usd.Stage, path: str | Sdf.Path, target: str | Sdf.Path, *,
                       settings: BlendSettings | None = None,
                       look_at: Sequence[float] | None = None,
-                      variant_set: str = "vdPose") -> ViewSpace:
+                      variant_set: str = DEFAULT_VARIANT_SET) -> ViewSpace:
     """Define a VdViewSpace at `path` driving the Mesh at `target`, author its blending settings
     and apply VdViewDependentAPI to the mesh (naming this view space and `variant_set`)."""
     s = settings or BlendSettings()

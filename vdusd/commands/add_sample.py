@@ -6,13 +6,14 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom
+from pxr import Sdf, Usd
 
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.authoring.viewspace import add_pose_sample
 from vdusd.commands.console import add_common, emit
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import resolve_camera, sample_camera
+from vdusd.eval.query import KeyViewQuery, resolve_targets, shared_look_at
 from vdusd.schema import KeyView, ViewSpace
 from vdusd.stage_io import open_stage
 
@@ -48,30 +49,32 @@ def run(args: argparse.Namespace) -> int:
     if not vs:
         raise VdError("the key view is not a child of a VdViewSpace", file=file,
                       prim=args.key_view)
-    targets = vs.GetTargetRel().GetForwardedTargets()
-    mesh = stage.GetPrimAtPath(targets[0]) if targets else None
-    if not mesh or not mesh.IsA(UsdGeom.Mesh):
-        raise VdError("the view space's vd:target is not a Mesh", file=file,
+    found = resolve_targets(vs)
+    if found.problems or not found.targets:
+        what = found.problems[0].message if found.problems else "vd:target names no Mesh"
+        raise VdError(f"the view space's vd:target is not a Mesh ({what})", file=file,
                       prim=str(vs.GetPath()))
-    vset_name = mesh.GetAttribute("vd:poseVariantSet").Get() or "vdPose"
-    vsets = mesh.GetVariantSets()
-    names = vsets.GetVariantSet(vset_name).GetVariantNames() if vsets.HasVariantSet(
-        vset_name) else []
-    if args.pose not in names:
-        raise VdError(f"pose variant {args.pose!r} does not exist in {vset_name!r} (has: "
-                      f"{', '.join(names) or 'none'})", file=file, prim=str(mesh.GetPath()))
+    for target in found.targets:
+        names = target.variant_names
+        if args.pose not in names:
+            raise VdError(f"pose variant {args.pose!r} does not exist in "
+                          f"{target.variant_set!r} (has: {', '.join(names) or 'none'})",
+                          file=file, prim=str(target.path))
+    key_view = KeyViewQuery(kv.GetPrim(), shared_look_at=shared_look_at(vs))
     distance, focal, cam_path = args.distance, args.focal_length, args.camera
     if distance is None or focal is None:
         if cam_path is None:
-            cams = kv.GetCameraRel().GetForwardedTargets()
-            if not cams:
+            if key_view.camera is None:
                 raise VdError("no --camera and the key view has no vd:camera: give --distance "
                               "and --focal-length", file=file, prim=args.key_view)
-            cam_path = str(cams[0])
+            cam_path = str(key_view.camera)
         cam = resolve_camera(stage, cam_path)
         t = Usd.TimeCode(args.time) if args.time is not None else Usd.TimeCode.Default()
         s = sample_camera(cam, vs.GetPrim(), [t])
-        look = np.asarray(kv.GetLookAtAttr().Get(), dtype=np.float64)
+        look = key_view.look_at
+        if look is None:
+            raise VdError("the key view has no vd:lookAt (nor its view space): give --distance",
+                          file=file, prim=args.key_view)
         if distance is None:
             distance = float(np.linalg.norm(look - s.centers[0]))
         if focal is None:

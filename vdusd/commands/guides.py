@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from vdusd.commands.console import add_common, emit
+from vdusd.commands.console import add_common, emit, warn_all
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     frames = parse_frames(args.frames) if args.frames else None
     path, summaries = write_guides(stage, args.output, camera=args.camera, frames=frames,
                                    sublayer_stage=not args.no_sublayer)
+    warn_all(w for s in summaries for w in s["warnings"])
     lines = [f"wrote {path}"]
     for s in summaries:
         cam = f", camera {s['camera']} over {s['frames']} frame(s)" if s["camera"] else \

@@ -19,22 +19,28 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def describe(q: ViewSpaceQuery) -> dict:
-    """A JSON-able description of one view space."""
+    """A JSON-able description of one view space (every driven mesh under ``targets``;
+    ``mesh``/``variantSet`` are the first one's)."""
     d, s = q.data, q.settings
     keys = []
-    for k, name in enumerate(d.key_names):
+    for k, kv in enumerate(q.key_views):
         idx = np.flatnonzero(d.sample_key == k)
         keys.append({
-            "name": name, "path": q.key_paths[k], "camera": q.key_cameras[k],
+            "name": kv.name, "path": str(kv.path), "camera": q.key_cameras[k],
             "direction": [round(float(x), 6) for x in d.directions[k]],
             "lookAt": [round(float(x), 6) for x in d.look_ats[k]],
+            "imageSize": list(kv.image_size) if kv.image_size else None,
+            "cameraMatrix": kv.camera_matrix_values is not None,
+            "sketch": kv.sketch,
             "samples": [{"distance": float(d.sample_distance[i]),
                          "focalLength": float(d.sample_focal[i]),
                          "samplingTime": float(d.sample_time[i]),
                          "pose": d.pose_names[d.sample_pose[i]]} for i in idx],
         })
-    return {"path": str(q.prim.GetPath()), "mesh": str(q.mesh.GetPath()),
-            "points": d.num_points, "variantSet": q.variant_set,
+    targets = [{"mesh": str(t.path), "points": r.stop - r.start, "variantSet": t.variant_set}
+               for t, r in zip(q.targets, q.point_ranges, strict=True)]
+    return {"path": str(q.prim.GetPath()), "mesh": targets[0]["mesh"],
+            "points": d.num_points, "variantSet": targets[0]["variantSet"], "targets": targets,
             "settings": {"selection": s.selection, "metric": s.metric,
                          "threshold": s.threshold, "maxKeyViews": s.max_key_views,
                          "alpha": s.alpha, "epsilon": s.epsilon,
@@ -48,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     lines = [f"{args.stage}: {len(spaces)} view space(s)"]
     for vs in spaces:
         s = vs["settings"]
-        lines.append(f"{vs['path']} -> {vs['mesh']} ({vs['points']} points, "
+        meshes = ", ".join(t["mesh"] for t in vs["targets"])
+        lines.append(f"{vs['path']} -> {meshes} ({vs['points']} points, "
                      f"{len(vs['poses'])} poses in variant set {vs['variantSet']!r})")
         lines.append(f"  selection {s['selection']}, metric {s['metric']}, threshold "
                      f"{s['threshold']:.4g}, r = {s['maxKeyViews']}, alpha {s['alpha']:g}, "
@@ -57,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
         for k in vs["keyViews"]:
             dx, dy, dz = k["direction"]
             lines.append(f"  {k['name']}: v = ({dx:+.3f}, {dy:+.3f}, {dz:+.3f}), look-at "
-                         f"{tuple(round(x, 3) for x in k['lookAt'])}, camera {k['camera']}")
+                         f"{tuple(round(x, 3) for x in k['lookAt'])}, camera {k['camera']}"
+                         + (f", sketch {k['sketch']}" if k["sketch"] else ""))
             for smp in k["samples"]:
                 lines.append(f"    d = {smp['distance']:.4g}  f = {smp['focalLength']:.4g}  "
                              f"t = {smp['samplingTime']:.4g}  pose {smp['pose']}")

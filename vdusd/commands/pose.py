@@ -29,6 +29,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.commands.console import add_common, emit, warn
 from vdusd.errors import VdError
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET
 from vdusd.stage_io import open_stage
 
 
@@ -49,7 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mesh", action="append", help="Mesh prim path to write the variant on "
                    "(repeatable; default: every mesh bound to the skeleton)")
     p.add_argument("--time", type=float, help="time code of the camera (default: default time)")
-    p.add_argument("--variant-set", default="vdPose", help="variant set (default vdPose)")
+    p.add_argument("--variant-set", default=DEFAULT_VARIANT_SET,
+                   help=f"variant set (default {DEFAULT_VARIANT_SET})")
     p.add_argument("--no-limits", action="store_true", help="ignore the skeleton's "
                    "vd:reachCone joint limits")
     p.add_argument("-o", "--output", help="write the variant to this new layer (which "

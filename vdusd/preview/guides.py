@@ -81,6 +81,9 @@ class ViewSpaceScene:
     envelope_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     key_weights: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (F, K)
     settings: object = None
+    # per key view with a sketch: its first sample's key pose, every driven mesh, in the view
+    # space frame (where the sketch card goes just in front of it); None without a sketch
+    sketch_poses: list[np.ndarray | None] = field(default_factory=list)
 
     @property
     def scale(self) -> float:
@@ -92,30 +95,12 @@ class ViewSpaceScene:
         return self.key_weights > 0
 
 
-def _resolve_sketch(kv: Usd.Prim) -> str | None:
-    """The file of a key view's vd:sketch (resolved, else relative to the layer authoring it,
-    normalised), or None when none is authored. The file may not exist."""
-    attr = kv.GetAttribute("vd:sketch")
-    if not attr or not attr.HasAuthoredValue():
-        return None
-    value = attr.Get()
-    if value is None:
-        return None
-    path = value.resolvedPath or value.path
-    if not path:
-        return None
-    if not os.path.isabs(path):
-        stack = attr.GetPropertyStack(Usd.TimeCode.Default())
-        if stack and not stack[0].layer.anonymous:
-            path = os.path.join(os.path.dirname(stack[0].layer.realPath), path)
-    return path if "://" in path else os.path.normpath(path)
-
-
 def find_shot_camera(stage: Usd.Stage, view_space: Usd.Prim) -> Usd.Prim | None:
     """The shot camera of a view space, or None: the camera named by a bake layer's provenance
     for this view space; else a VdCameraPath whose vd:viewSpace targets it; else the first
     animated (then the first) Camera that is no key camera (not a vd:camera target and not under
     a KeyCameras scope)."""
+    from vdusd.schema import CameraPath, KeyView, PoseSample
     from vdusd.schema.validators import bake_provenance
 
     vs_path = view_space.GetPath()
@@ -129,11 +114,13 @@ def find_shot_camera(stage: Usd.Stage, view_space: Usd.Prim) -> Usd.Prim | None:
     paths = []
     cams = []
     for p in stage.Traverse():
-        rel = p.GetRelationship("vd:camera")
-        if rel:
-            key_cams.update(rel.GetForwardedTargets())
-        if p.IsA("VdCameraPath"):
-            rel = p.GetRelationship("vd:viewSpace")
+        for schema in (KeyView, PoseSample):
+            if p.IsA(schema.schemaType):
+                rel = schema(p).GetCameraRel()
+                if rel:
+                    key_cams.update(rel.GetForwardedTargets())
+        if p.IsA(CameraPath.schemaType):
+            rel = CameraPath(p).GetViewSpaceRel()
             if rel and vs_path in rel.GetForwardedTargets():
                 paths.append(p)
         if p.IsA(UsdGeom.Camera):
@@ -173,6 +160,29 @@ def _group_look_ats(look_ats: np.ndarray, tol: float) -> tuple[np.ndarray, np.nd
     return np.asarray(centres).reshape(-1, 3), index
 
 
+def _sketch_poses(query, sketches: list[str | None]) -> list[np.ndarray | None]:
+    """For each key view with a sketch: the key pose of its first sample, every driven mesh's
+    points in the view space frame (at the default time), stacked; None for the others."""
+    data = query.data
+    if not any(sketches):
+        return [None] * len(sketches)
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    to_frame = np.linalg.inv(np.asarray(cache.GetLocalToWorldTransform(query.prim)))
+    xforms = [np.asarray(cache.GetLocalToWorldTransform(t.prim)) @ to_frame
+              for t in query.targets]
+    out: list[np.ndarray | None] = []
+    for k, sketch in enumerate(sketches):
+        first = np.flatnonzero(data.sample_key == k)
+        if not sketch or not first.size:
+            out.append(None)
+            continue
+        pose = data.poses[data.sample_pose[first[0]]].astype(np.float64)
+        parts = [pts @ M[:3, :3] + M[3, :3]
+                 for pts, M in zip(query.target_points(pose), xforms, strict=True)]
+        out.append(parts[0] if len(parts) == 1 else np.concatenate(parts))
+    return out
+
+
 def build_scene(stage: Usd.Stage, view_space: Usd.Prim | str, *,
                 camera: Usd.Prim | str | None = None, auto_camera: bool = True,
                 frames: list[float] | None = None) -> ViewSpaceScene:
@@ -196,7 +206,7 @@ def build_scene(stage: Usd.Stage, view_space: Usd.Prim | str, *,
     radii = np.empty(len(sphere_c))
     for g in range(len(sphere_c)):
         radii[g] = float(np.mean(data.sample_distance[key_sphere[sk] == g]))
-    kv_prims = [stage.GetPrimAtPath(p) for p in query.key_paths]
+    sketches = [kv.sketch for kv in query.key_views]
     scene = ViewSpaceScene(
         path=str(vs.GetPath()), key_names=list(data.key_names),
         directions=np.asarray(data.directions), look_ats=np.asarray(data.look_ats),
@@ -204,7 +214,8 @@ def build_scene(stage: Usd.Stage, view_space: Usd.Prim | str, *,
         sample_names=[Sdf.Path(s.path).name for s in query.samples],
         sample_centres=centres, sphere_centres=sphere_c, sphere_radii=radii,
         key_sphere=key_sphere, key_cameras=list(query.key_cameras),
-        sketches=[_resolve_sketch(p) for p in kv_prims], settings=data.settings)
+        sketches=sketches, settings=data.settings,
+        sketch_poses=_sketch_poses(query, sketches))
     cam = None
     if camera is not None:
         cam = camera if isinstance(camera, Usd.Prim) else resolve_camera(stage, str(camera))
@@ -392,8 +403,6 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
     target. Returns a summary (prim counts, camera, frames, ``warnings``: one line per sketch
     card whose texture file is missing)."""
     warnings: list[str] = []
-    from vdusd.schema.pose_variants import read_pose_variants
-
     vs_prim = stage.GetPrimAtPath(scene.path)
     root = Sdf.Path(scene.path).AppendChild(GUIDES)
     top = UsdGeom.Xform.Define(stage, root)
@@ -460,38 +469,12 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
 
     cards = 0
     if any(s for s in scene.sketches):
-        mesh_prim = None
-        rel = vs_prim.GetRelationship("vd:target")
-        targets = rel.GetForwardedTargets() if rel else []
-        if targets:
-            mesh_prim = stage.GetPrimAtPath(targets[0])
-        cache = UsdGeom.XformCache(Usd.TimeCode.Default())
-        mesh_to_frame = None
-        poses: dict[str, np.ndarray] = {}
-        if mesh_prim:
-            mesh_to_frame = (np.asarray(cache.GetLocalToWorldTransform(mesh_prim))
-                             @ np.linalg.inv(np.asarray(cache.GetLocalToWorldTransform(vs_prim))))
         sk_root = root.AppendChild("Sketches")
         _guide(UsdGeom.Scope.Define(stage, sk_root))
         for k in range(len(scene.key_names)):
-            pts = None
-            if mesh_prim and scene.sketches[k]:
-                first = [s for s in range(len(scene.sample_key)) if scene.sample_key[s] == k]
-                kv = stage.GetPrimAtPath(Sdf.Path(scene.path).AppendChild(scene.key_names[k]))
-                sp = kv.GetChild(scene.sample_names[first[0]]) if first else None
-                pose = sp.GetAttribute("vd:pose").Get() if sp else None
-                if pose:
-                    try:
-                        if pose not in poses:
-                            from vdusd.schema.validators import pose_variant_set_name
-                            _n, arr = read_pose_variants(mesh_prim, [pose],
-                                                         pose_variant_set_name(mesh_prim))
-                            poses[pose] = arr[0]
-                        pts = poses[pose]
-                    except VdError:
-                        pts = None
+            pts = scene.sketch_poses[k] if k < len(scene.sketch_poses) else None
             cards += _sketch_card(stage, sk_root, scene, k, vs_prim, out_dir, pts,
-                                  mesh_to_frame, warnings)
+                                  np.eye(4), warnings)
     return {"viewSpace": scene.path, "camera": scene.camera, "keyViews": len(scene.key_names),
             "samples": len(scene.sample_key), "viewSpheres": len(scene.sphere_radii),
             "frames": n_frames, "sketchCards": cards, "root": str(root), "warnings": warnings}
@@ -507,10 +490,8 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
     only, to be added to a shot's subLayers. Returns (path, per view space summaries).
 
     Each warning (a sketch card whose texture file is missing, naming the key view and the
-    path) is passed to `warn` (default: printed as one ``vdusd: warning:`` line on stderr) and
-    listed in its summary's ``warnings``."""
-    if warn is None:
-        from vdusd.commands.console import warn
+    path) is listed in its summary's ``warnings`` (and passed to `warn` when given); nothing is
+    printed (the `vdusd guides` command prints them)."""
     from vdusd.eval.query import find_view_spaces
 
     out_path = check_output_path(out)
@@ -531,7 +512,7 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
     for vs in spaces:
         scene = build_scene(stage, vs, camera=camera, frames=frames)
         summaries.append(author_scene(work, scene, out_path.parent))
-        for w in summaries[-1]["warnings"]:
+        for w in summaries[-1]["warnings"] if warn is not None else ():
             warn(w)
     if stage.HasAuthoredTimeCodeRange():
         layer.startTimeCode, layer.endTimeCode = stage.GetStartTimeCode(), stage.GetEndTimeCode()

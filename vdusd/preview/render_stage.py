@@ -475,13 +475,12 @@ def plan_key_views(stage: Usd.Stage, *, size: tuple[int, int] | None = None) -> 
     """Find, read and check every key pose of every view space and its key camera (the
     sample's own vd:camera, else its key view's), writing nothing. Image size: the key view's
     vd:imageSize when authored, else `size`, else 640 wide at the camera's aperture aspect.
-    Key poses are read straight from the variant specs (no selection is switched); sketches
-    (vd:sketch) that exist are read. VdError (naming the file and prim) on the first problem;
-    samples without a camera are skipped and listed."""
-    from vdusd.eval.query import find_view_spaces
-    from vdusd.preview.guides import _resolve_sketch
-    from vdusd.schema.pose_variants import read_pose_variants
-    from vdusd.schema.validators import pose_variant_set_name
+    Key poses are read with the view space queries (vdusd.schema.query: what USD composes for
+    each pose variant, no selection is switched); a view space driving several meshes shows
+    them all in each key view's image. Sketches (vd:sketch) that exist are read. VdError
+    (naming the file and prim) on the first problem; samples without a camera are skipped and
+    listed."""
+    from vdusd.eval.query import find_view_spaces, read_key_views, resolve_targets
 
     file = stage.GetRootLayer().identifier
     spaces = find_view_spaces(stage)
@@ -490,86 +489,79 @@ def plan_key_views(stage: Usd.Stage, *, size: tuple[int, int] | None = None) -> 
     found = []
     skipped = []
     for vs in spaces:
-        rel = vs.GetRelationship("vd:target")
-        targets = rel.GetForwardedTargets() if rel else []
-        mesh = stage.GetPrimAtPath(targets[0]) if targets else None
-        if not mesh or not mesh.IsA(UsdGeom.Mesh):
-            what = ("no vd:target" if not targets else
-                    f"vd:target {targets[0]} is "
-                    f"{'missing' if not mesh else mesh.GetTypeName() or 'a typeless prim'}")
+        resolution = resolve_targets(vs)
+        if resolution.problems or not resolution.targets:
+            bad = resolution.problems[0] if resolution.problems else None
+            what = ("no vd:target" if bad is None else
+                    f"vd:target {bad.target} is "
+                    f"{'missing' if bad.type_name is None else bad.type_name or 'a typeless prim'}")
             raise VdError(f"view space's vd:target is not a Mesh ({what})",
                           prim=str(vs.GetPath()), file=file)
-        for kv in vs.GetChildren():
-            if not kv.IsA("VdKeyView"):
-                continue
-            krel = kv.GetRelationship("vd:camera")
-            kcams = krel.GetForwardedTargets() if krel else []
-            for sp in kv.GetChildren():
-                if not sp.IsA("VdPoseSample"):
-                    continue
-                srel = sp.GetRelationship("vd:camera")
-                scams = srel.GetForwardedTargets() if srel else []
-                cam_path = (scams or kcams or [None])[0]
+        for kv in read_key_views(vs):
+            for sp in kv.samples:
+                cam_path = sp.camera or kv.camera
                 cam = stage.GetPrimAtPath(cam_path) if cam_path else None
                 if not cam or not cam.IsA(UsdGeom.Camera):
-                    skipped.append(str(sp.GetPath()))
+                    skipped.append(str(sp.path))
                     continue
-                found.append((mesh, kv, sp, cam))
+                found.append((resolution.targets, kv, sp, cam))
     if not found:
         raise VdError("no pose sample has a key camera to render through", file=file)
     mesh_tris: dict[str, np.ndarray] = {}
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
     tc = Usd.TimeCode.Default()
     jobs = []
-    for mesh, kv, sp, cam in found:
-        mp = str(mesh.GetPath())
-        m = UsdGeom.Mesh(mesh)
-        if mp not in mesh_tris:
-            counts = m.GetFaceVertexCountsAttr().Get()
-            idx = m.GetFaceVertexIndicesAttr().Get()
-            if counts is None or idx is None:
-                raise VdError("the key view mesh has no faceVertexCounts/faceVertexIndices",
-                              file=file, prim=mp)
-            try:
-                mesh_tris[mp] = triangulate(np.asarray(counts), np.asarray(idx))
-            except VdError as exc:
-                raise VdError(str(exc), file=file, prim=mp) from None
-        tris = mesh_tris[mp]
-        attr = sp.GetAttribute("vd:pose")
-        pose = str(attr.Get() or "") if attr else ""
+    for targets, kv, sp, cam in found:
+        pose = sp.pose
         if not pose:
             raise VdError("vd:pose is empty, expected the name of a pose variant", file=file,
-                          prim=str(sp.GetPath()))
-        _names, arr = read_pose_variants(mesh, [pose], pose_variant_set_name(mesh))
-        local = arr[0].astype(np.float64)
-        if tris.size and int(tris.max()) >= len(local):
-            raise VdError(f"pose {pose!r} has {len(local)} points but faceVertexIndices reach "
-                          f"{int(tris.max())}", file=file, prim=mp)
-        if not np.isfinite(local).all():
-            i = int(np.flatnonzero(~np.isfinite(local).all(axis=1))[0])
-            raise VdError(f"pose {pose!r} point {i} is not finite ({_plain(local[i])})",
-                          file=file, prim=mp)
-        M = np.asarray(cache.GetLocalToWorldTransform(mesh), dtype=np.float64)
-        pts = local @ M[:3, :3] + M[3, :3]
-        img_size = kv.GetAttribute("vd:imageSize")
-        isz = img_size.Get() if img_size and img_size.HasAuthoredValue() else None
+                          prim=str(sp.path))
+        all_pts, all_tris, offset = [], [], 0
+        for target in targets:
+            mp = str(target.path)
+            m = target.mesh
+            if mp not in mesh_tris:
+                counts = m.GetFaceVertexCountsAttr().Get()
+                idx = m.GetFaceVertexIndicesAttr().Get()
+                if counts is None or idx is None:
+                    raise VdError("the key view mesh has no faceVertexCounts/faceVertexIndices",
+                                  file=file, prim=mp)
+                try:
+                    mesh_tris[mp] = triangulate(np.asarray(counts), np.asarray(idx))
+                except VdError as exc:
+                    raise VdError(str(exc), file=file, prim=mp) from None
+            tris = mesh_tris[mp]
+            local = target.pose_points([pose])[0].astype(np.float64)
+            if tris.size and int(tris.max()) >= len(local):
+                raise VdError(f"pose {pose!r} has {len(local)} points but faceVertexIndices "
+                              f"reach {int(tris.max())}", file=file, prim=mp)
+            if not np.isfinite(local).all():
+                i = int(np.flatnonzero(~np.isfinite(local).all(axis=1))[0])
+                raise VdError(f"pose {pose!r} point {i} is not finite ({_plain(local[i])})",
+                              file=file, prim=mp)
+            M = np.asarray(cache.GetLocalToWorldTransform(target.prim), dtype=np.float64)
+            all_pts.append(local @ M[:3, :3] + M[3, :3])
+            all_tris.append(tris + offset)
+            offset += len(local)
+        pts = all_pts[0] if len(all_pts) == 1 else np.concatenate(all_pts)
+        tris = all_tris[0] if len(all_tris) == 1 else np.concatenate(all_tris)
+        isz = kv.image_size
         gcam = UsdGeom.Camera(cam)
-        if isz is not None and not (int(isz[0]) > 0 and int(isz[1]) > 0):
-            raise VdError(f"vd:imageSize {list(map(int, isz))} must be positive", file=file,
-                          prim=str(kv.GetPath()))
-        W, H = (int(isz[0]), int(isz[1])) if isz is not None else (
-            size or camera_image_size(gcam, DEFAULT_WIDTH))
+        if isz is not None and not (isz[0] > 0 and isz[1] > 0):
+            raise VdError(f"vd:imageSize {list(isz)} must be positive", file=file,
+                          prim=str(kv.path))
+        W, H = isz if isz is not None else (size or camera_image_size(gcam, DEFAULT_WIDTH))
         P = checked_camera_matrix(gcam, tc, (W, H))
         color = DEFAULT_COLOR
-        dc = m.GetDisplayColorPrimvar()
+        dc = targets[0].mesh.GetDisplayColorPrimvar()
         if dc and dc.HasAuthoredValue() and dc.GetInterpolation() == UsdGeom.Tokens.constant:
             v = dc.Get()
             if v is not None and len(v):
                 color = tuple(float(c) for c in v[0])
-        sketch_path = _resolve_sketch(kv)
+        sketch_path = kv.sketch
         sketch = read_image(sketch_path) if sketch_path and os.path.isfile(sketch_path) else None
-        jobs.append(KeyViewJob(kv, sp, cam, pose, pts, tris, P, (W, H), color, sketch_path,
-                               sketch))
+        jobs.append(KeyViewJob(kv.prim, sp.prim, cam, pose, pts, tris, P, (W, H), color,
+                               sketch_path, sketch))
     return KeyViewPlan(jobs, skipped)
 
 

@@ -8,12 +8,18 @@ points until a TD picks a variant.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, Vt
+from pxr import Pcp, Sdf, Usd, UsdGeom, Vt
 
 from vdusd.errors import VdError
+from vdusd.schema.tokens import Tokens
 
-DEFAULT_VARIANT_SET = "vdPose"
+#: The pose variant set of a mesh without VdViewDependentAPI (the schema's fallback of
+#: ``vd:poseVariantSet``; tests/test_query.py checks the two agree). The one copy of "vdPose".
+DEFAULT_VARIANT_SET = Tokens.vdPose
 
 
 def _layer_name(stage: Usd.Stage) -> str:
@@ -113,51 +119,242 @@ def write_variant_spec(layer: Sdf.Layer, path: Sdf.Path, variant_set: str, name:
         na.default = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, dtype=np.float32))
 
 
+# ----------------------------------------------------------------------------------------------
+# reading pose variants (the one walk over a prim stack's variant specs, and the composed read)
+
+
+def pose_variant_set(mesh: Usd.Prim) -> str:
+    """The name of `mesh`'s pose variant set: VdViewDependentAPI's ``vd:poseVariantSet`` when
+    authored (or its schema fallback when the API is applied), else :data:`DEFAULT_VARIANT_SET`."""
+    attr = mesh.GetAttribute(Tokens.vdPoseVariantSet)
+    value = attr.Get() if attr else None
+    return str(value) if value else DEFAULT_VARIANT_SET
+
+
 def pose_variant_names(prim: Usd.Prim, variant_set: str = DEFAULT_VARIANT_SET) -> list[str]:
-    """Names of the variants of `variant_set` on `prim` (empty when there is no such set)."""
+    """Names of the variants of `variant_set` on `prim` as composed (empty when there is no such
+    set)."""
     vsets = prim.GetVariantSets()
     if not vsets.HasVariantSet(variant_set):
         return []
     return list(vsets.GetVariantSet(variant_set).GetVariantNames())
 
 
+@dataclass(frozen=True)
+class VariantSpec:
+    """One variant of a variant set as authored in one layer: `owner` is the prim spec holding
+    the variant set, `spec` the variant's prim spec (``/Mesh{set=name}``)."""
+
+    owner: Sdf.PrimSpec
+    name: str
+    spec: Sdf.PrimSpec
+
+    @property
+    def layer(self) -> Sdf.Layer:
+        return self.owner.layer
+
+
+def variant_specs(prim: Usd.Prim, variant_set: str) -> Iterator[VariantSpec]:
+    """Every variant spec of `variant_set` authored on a spec of `prim`'s prim stack, strongest
+    owner first and, per owner, in authored order. Unselected variants are included: nothing is
+    switched or recomposed. The selected variant's own spec (``/Mesh{set=sel}``) is in the prim
+    stack too but owns no variant set of the same name, so it is not an owner."""
+    for owner in prim.GetPrimStack():
+        vsets = owner.variantSets
+        if variant_set not in vsets:
+            continue
+        for name, vspec in vsets[variant_set].variants.items():
+            yield VariantSpec(owner, name, vspec.primSpec)
+
+
+@dataclass(frozen=True)
+class VariantValue:
+    """The value of one attribute inside one variant: `value` (a Vt array, or None when the
+    opinion is a value block) and the identifier of the layer that authors it."""
+
+    value: object | None
+    layer: str
+
+
+def _variant_selections(path: Sdf.Path) -> set[tuple[str, str]]:
+    """Every (variant set, variant) selection in `path`, including ancestral ones
+    (``/Character{vdPose=a}Body`` gives {("vdPose", "a")})."""
+    out = set()
+    for p in path.GetPrefixes():
+        if p.IsPrimVariantSelectionPath():
+            out.add(p.GetVariantSelection())
+    return out
+
+
+def _attribute_opinion(layer: Sdf.Layer, path: Sdf.Path) -> VariantValue | None:
+    """The opinion of `layer` on attribute `path` (its earliest time sample when it has samples,
+    else its default), or None when the layer has no value opinion there."""
+    if layer.GetAttributeAtPath(path) is None:
+        return None
+    times = layer.ListTimeSamplesForPath(path)
+    if times:
+        value = layer.QueryTimeSample(path, times[0])
+    else:
+        spec = layer.GetAttributeAtPath(path)
+        if not spec.HasDefaultValue():
+            return None
+        value = spec.default
+    return VariantValue(None if isinstance(value, Sdf.ValueBlock) else value, layer.identifier)
+
+
+def _fast_variant_values(prim: Usd.Prim, holder: Usd.Prim, variant_set: str, attribute: str,
+                         ) -> tuple[dict[str, VariantValue], set[str]] | None:
+    """The fast path of :func:`read_variant_values`: values read straight from local variant
+    specs. Returns (values found exactly, names whose value needs composition) or None when a
+    variant set of that name is authored outside the stage's own layer stack at `holder`'s path
+    (on a referenced, inherited or payloaded spec), where only composition gives the strength
+    order.
+
+    Exact because every owner spec is in the root layer stack: all of them feed one variant node
+    per selection, whose own specs (strongest layer first) are stronger than any arc authored
+    inside the variant and than every variant of a weaker arc; so the strongest local variant
+    spec with a value opinion decides. A time-sampled opinion is left to composition."""
+    stage = prim.GetStage()
+    local = {layer.identifier for layer in stage.GetLayerStack(includeSessionLayers=True)}
+    hpath = holder.GetPath()
+    found: dict[str, VariantValue] = {}
+    slow: set[str] = set()
+    for vs in variant_specs(holder, variant_set):
+        if vs.owner.path != hpath or vs.layer.identifier not in local:
+            return None
+        if vs.name in found or vs.name in slow:
+            continue
+        spec_path = vs.spec.path if holder == prim else prim.GetPath().ReplacePrefix(
+            hpath, vs.spec.path)
+        apath = spec_path.AppendProperty(attribute)
+        attr = vs.layer.GetAttributeAtPath(apath)
+        if attr is None:
+            continue
+        if vs.layer.GetNumTimeSamplesForPath(apath):
+            slow.add(vs.name)
+        elif attr.HasDefaultValue():
+            value = attr.default
+            found[vs.name] = VariantValue(None if isinstance(value, Sdf.ValueBlock) else value,
+                                          vs.layer.identifier)
+    return found, slow
+
+
+def _work_stage(prim: Usd.Prim) -> tuple[Usd.Stage, Sdf.Layer]:
+    """A private stage over `prim`'s stage's layers (root, session as a sublayer of a fresh
+    session layer, resolver context, load rules), masked to `prim`, whose session layer can
+    take variant selections without touching the caller's stage."""
+    stage = prim.GetStage()
+    session = Sdf.Layer.CreateAnonymous("vdusd-variant-read")
+    if stage.GetSessionLayer():
+        session.subLayerPaths = [stage.GetSessionLayer().identifier]
+    work = Usd.Stage.OpenMasked(stage.GetRootLayer(), session, stage.GetPathResolverContext(),
+                                Usd.StagePopulationMask([prim.GetPath()]), Usd.Stage.LoadNone)
+    work.SetLoadRules(stage.GetLoadRules())
+    return work, session
+
+
+def _composed_variant_value(prim: Usd.Prim, variant_set: str, name: str, attribute: str,
+                            ) -> VariantValue | None:
+    """The value of `attribute` as USD composes it from variant `name` of `variant_set` (already
+    selected on `prim`'s stage): value resolution over the nodes of `prim`'s prim index that lie
+    in a variant arc for that selection (direct or ancestral) and everything composed under it
+    (references, payloads, sublayers, nested variants authored inside the variant), strongest
+    first. Opinions outside the variant set (a stronger base or bake) are ignored: they would
+    hide the pose, not change it."""
+    key = (variant_set, name)
+    nodes: list = []
+
+    def walk(node, inside: bool) -> None:
+        inside = inside or (node.arcType == Pcp.ArcTypeVariant
+                            and key in _variant_selections(node.path))
+        if inside and node.hasSpecs and node.CanContributeSpecs():
+            nodes.append(node)
+        for child in node.children:
+            walk(child, inside)
+
+    walk(prim.GetPrimIndex().rootNode, False)
+    for node in nodes:
+        apath = node.path.AppendProperty(attribute)
+        for layer in node.layerStack.layers:
+            opinion = _attribute_opinion(layer, apath)
+            if opinion is not None:
+                return opinion
+    return None
+
+
+def read_variant_values(prim: Usd.Prim, variant_set: str, names: Iterable[str] | None = None,
+                        attribute: str = UsdGeom.Tokens.points, *,
+                        holder: Usd.Prim | None = None, composed: bool = False,
+                        ) -> dict[str, VariantValue | None]:
+    """Per variant of `variant_set`: the value of `prim`'s `attribute` that the variant holds, as
+    USD composes it when the variant is selected — only the variant's own opinions count, a
+    stronger opinion outside the variant set (base points authored on the mesh, a bake layer)
+    is ignored. None for a variant with no opinion on it. Time-sampled opinions give their
+    earliest sample.
+
+    The variant set lives on `holder` (default `prim`; an ancestor such as the character root
+    when one variant set holds every mesh's points). `names` default to the composed variant
+    names. Plain local variant specs (every owner in the stage's own layer stack, a default
+    value authored directly in a variant) are read straight from the specs with Sdf; everything
+    else (`composed=True`, variant sets on referenced/inherited/payloaded specs, values only
+    reached through arcs inside a variant, time samples) is composed on a private masked stage
+    with the selection switched in its session layer — the caller's stage is never edited."""
+    holder = holder or prim
+    wanted = list(names) if names is not None else pose_variant_names(holder, variant_set)
+    out: dict[str, VariantValue | None] = {}
+    fast = None if composed else _fast_variant_values(prim, holder, variant_set, attribute)
+    if fast is not None:
+        found, slow = fast
+        for n in wanted:
+            if n in found:
+                out[n] = found[n]
+        listed = set(pose_variant_names(holder, variant_set))
+        todo = [n for n in wanted if n not in out and (n in slow or n in listed)]
+    else:
+        todo = wanted
+    if todo:
+        work, session = _work_stage(prim)
+        spec = Sdf.CreatePrimInLayer(session, holder.GetPath())
+        for n in todo:
+            spec.variantSelections[variant_set] = n
+            wprim = work.GetPrimAtPath(prim.GetPath())
+            out[n] = _composed_variant_value(wprim, variant_set, n, attribute) if wprim else None
+    return {n: out.get(n) for n in wanted}
+
+
 def read_pose_variants(prim: Usd.Prim, names: list[str] | None = None,
-                       variant_set: str = DEFAULT_VARIANT_SET,
+                       variant_set: str = DEFAULT_VARIANT_SET, *, composed: bool = False,
                        ) -> tuple[list[str], np.ndarray]:
-    """Read the ``points`` of pose variants straight from the variant specs of `prim`'s prim
-    stack (strongest opinion first), without switching selections or recomposing.
+    """The ``points`` of pose variants of `prim` (:func:`read_variant_values`: what USD composes
+    for each variant, without switching the caller's selections), default: every variant with
+    points, sorted by name.
 
     Returns (names, (P, N, 3) float32 contiguous array). Raises VdError when a requested
     variant is missing or has no points, or when the point counts differ from the base mesh."""
-    found: dict[str, tuple[object, str]] = {}
-    for spec in prim.GetPrimStack():
-        vsets = spec.variantSets
-        if variant_set not in vsets:
-            continue
-        for vname, vspec in vsets[variant_set].variants.items():
-            if vname in found:
-                continue
-            attr = vspec.primSpec.attributes.get(UsdGeom.Tokens.points)
-            if attr is not None and attr.default is not None:
-                found[vname] = (attr.default, spec.layer.identifier)
-    wanted = list(names) if names is not None else sorted(found)
+    values = read_variant_values(prim, variant_set, names, composed=composed)
+    if names is None:
+        values = {n: values[n] for n in sorted(values) if values[n] is not None
+                  and values[n].value is not None}
+    wanted = list(values)
     mesh = UsdGeom.Mesh(prim)
     base = mesh.GetPointsAttr().Get() if mesh else None
     count = len(base) if base is not None else None
     file = prim.GetStage().GetRootLayer().identifier
     out = None
     for i, vname in enumerate(wanted):
-        if vname not in found:
-            have = ", ".join(sorted(found)) or "none"
+        vv = values[vname]
+        if vv is None or vv.value is None:
+            have = ", ".join(sorted(n for n, v in read_variant_values(
+                prim, variant_set, composed=composed).items()
+                if v is not None and v.value is not None)) or "none"
             raise VdError(f"pose variant {vname!r} not found in variant set {variant_set!r} "
                           f"(variants with points: {have})", file=file, prim=str(prim.GetPath()))
-        value, layer_id = found[vname]
-        arr = np.asarray(value, dtype=np.float32)
+        arr = np.asarray(vv.value, dtype=np.float32)
         if count is None:
             count = arr.shape[0]
         if arr.shape != (count, 3):
             raise VdError(f"pose variant {vname!r} has {arr.shape[0]} points, the base mesh has "
-                          f"{count}", file=layer_id, prim=str(prim.GetPath()))
+                          f"{count}", file=vv.layer, prim=str(prim.GetPath()))
         if out is None:
             out = np.empty((len(wanted), count, 3), dtype=np.float32)
         out[i] = arr
@@ -200,36 +397,27 @@ def make_rest_variant(layer: Sdf.Layer, mesh_path: str | Sdf.Path,
     spec.variantSelections[variant_set] = name
 
 
-def _base_value(prim: Usd.Prim, variant_set: str, name: str):
-    """The mesh's own (unposed) value of attribute ``name``: the strongest default authored
-    outside the pose variant set, or else in its ``rest`` variant (where
-    :func:`vdusd.schema.pose_variants.make_rest_variant` moves the base pose) — read from the
-    variant specs directly, so the current selection does not matter. None when neither
-    exists."""
-    rest = None
+def base_value(prim: Usd.Prim, variant_set: str, name: str) -> VariantValue | None:
+    """The mesh's own (unposed) value of attribute `name`: the strongest default authored
+    outside the pose variant set, or else the value its ``rest`` variant holds (where
+    :func:`make_rest_variant` moves the base pose; :func:`read_variant_values`) — so the current
+    selection does not matter. None when neither exists."""
     for spec in prim.GetPrimStack():
-        path = spec.path
-        if path.ContainsPrimVariantSelection():
-            vs = path.GetVariantSelection()
-            if vs and vs[0] == variant_set:
-                continue  # a selected pose variant (or rest, found below): not the base
+        if any(s == variant_set for s, _v in _variant_selections(spec.path)):
+            continue  # a selected pose variant (or rest, read below): not the base
         attr = spec.attributes.get(name)
         if attr is not None and attr.default is not None:
-            return attr.default
-        if rest is None and variant_set in spec.variantSets:
-            variants = spec.variantSets[variant_set].variants
-            if REST_VARIANT in variants:
-                rattr = variants[REST_VARIANT].primSpec.attributes.get(name)
-                if rattr is not None and rattr.default is not None:
-                    rest = rattr.default
-    return rest
+            return VariantValue(attr.default, spec.layer.identifier)
+    if REST_VARIANT not in pose_variant_names(prim, variant_set):
+        return None
+    rest = read_variant_values(prim, variant_set, [REST_VARIANT], name)[REST_VARIANT]
+    return rest if rest is not None and rest.value is not None else None
 
 
 def base_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
-    """The mesh's base points (see :func:`_base_value`), float64 (N, 3)."""
-    value = _base_value(prim, variant_set, UsdGeom.Tokens.points)
-    if value is None:
-        value = UsdGeom.Mesh(prim).GetPointsAttr().Get()
+    """The mesh's base points (see :func:`base_value`), float64 (N, 3)."""
+    found = base_value(prim, variant_set, UsdGeom.Tokens.points)
+    value = found.value if found is not None else UsdGeom.Mesh(prim).GetPointsAttr().Get()
     if value is None:
         raise VdError("mesh has no points", file=prim.GetStage().GetRootLayer().identifier,
                       prim=str(prim.GetPath()))
@@ -237,6 +425,6 @@ def base_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
 
 
 def base_normals(prim: Usd.Prim, variant_set: str) -> np.ndarray | None:
-    """The mesh's base normals (see :func:`_base_value`), float64, or None when not authored."""
-    value = _base_value(prim, variant_set, UsdGeom.Tokens.normals)
-    return None if value is None else np.asarray(value, dtype=np.float64)
+    """The mesh's base normals (see :func:`base_value`), float64, or None when not authored."""
+    found = base_value(prim, variant_set, UsdGeom.Tokens.normals)
+    return None if found is None else np.asarray(found.value, dtype=np.float64)

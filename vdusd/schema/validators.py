@@ -12,9 +12,11 @@ The checks (validator name → what it reports):
 * ``vdusd:ViewSpaceTarget`` (VdViewSpace): vd:target names exactly one existing Mesh that has
   the pose variant set; blending settings in range (threshold, epsilon > 0, alpha >= 1,
   maxKeyViews >= 1).
-* ``vdusd:PoseVariantPointCount`` (VdViewSpace): every variant of the target's pose variant set
-  has points, as many as the base mesh (the strongest non-variant opinion, else the composed
-  value), enough for the mesh topology, and finite; so does every bake time sample of the mesh.
+* ``vdusd:PoseVariantPointCount`` (VdViewSpace): for every driven mesh
+  (:func:`vdusd.schema.query.resolve_targets`), every variant of its pose variant set
+  has points, as many as the base mesh (its own points: the strongest non-variant opinion,
+  else its rest variant, else the composed value), enough for the mesh topology, and finite;
+  so does every bake time sample of the mesh.
 * ``vdusd:PoseSampleVariant`` (VdPoseSample): vd:pose names an existing variant of the target
   mesh's pose variant set; distance and focal length finite and > 0; sampling time finite.
 * ``vdusd:ViewDirection`` (VdKeyView, VdCameraPath): vd:direction is finite and unit (to 1e-6),
@@ -41,11 +43,19 @@ from pxr import Sdf, Usd, UsdGeom, UsdValidation
 
 import vdusd  # noqa: F401  (registers the schema plugin before the schema registry is used)
 from vdusd.errors import VdError
+from vdusd.schema.classes import CameraPath, KeyView
+from vdusd.schema.pose_variants import pose_variant_set, read_variant_values
+from vdusd.schema.query import (
+    KeyViewQuery,
+    PoseSampleQuery,
+    TargetQuery,
+    resolve_targets,
+    view_space_of,
+)
 from vdusd.schema.tokens import Tokens
 
 KEYWORD = "vdusd"
 UNIT_TOLERANCE = 1e-6
-DEFAULT_VARIANT_SET = "vdPose"
 
 _E = UsdValidation.ValidationErrorType.Error
 _W = UsdValidation.ValidationErrorType.Warn
@@ -68,70 +78,28 @@ def _stage_err(name: str, stage: Usd.Stage, path: Sdf.Path | str, message: str, 
     return UsdValidation.ValidationError(name, _W if warn else _E, [site], message)
 
 
-def _view_space_of(prim: Usd.Prim) -> Usd.Prim | None:
-    p = prim
-    while p and not p.IsPseudoRoot():
-        if p.IsA(Tokens.VdViewSpace):
-            return p
-        p = p.GetParent()
-    return None
+def _targets(view_space: Usd.Prim) -> tuple[TargetQuery, ...]:
+    """Every Mesh the view space drives (its vd:target problems are vdusd:ViewSpaceTarget's)."""
+    return resolve_targets(view_space).targets
 
 
-def _target_mesh(view_space: Usd.Prim) -> Usd.Prim | None:
-    rel = view_space.GetRelationship(Tokens.vdTarget)
-    targets = rel.GetForwardedTargets() if rel else []
-    if len(targets) != 1:
-        return None
-    mesh = view_space.GetStage().GetPrimAtPath(targets[0])
-    return mesh if mesh and mesh.IsA(UsdGeom.Mesh) else None
-
-
-def pose_variant_set_name(mesh: Usd.Prim) -> str:
-    """The name of `mesh`'s pose variant set: VdViewDependentAPI's vd:poseVariantSet if
-    authored, else 'vdPose'."""
-    attr = mesh.GetAttribute(Tokens.vdPoseVariantSet)
-    value = attr.Get() if attr else None
-    return str(value) if value else DEFAULT_VARIANT_SET
+#: The name of a mesh's pose variant set (kept under its old name for callers).
+pose_variant_set_name = pose_variant_set
 
 
 def variant_points(mesh: Usd.Prim, variant_set: str) -> dict[str, tuple[object | None, str]]:
-    """Per variant of `variant_set` on `mesh`: (strongest authored default of `points` inside
-    the variant, or None; identifier of the layer holding it), read from the variant specs of
-    the prim stack without switching selections. Variants listed by the composed variant set
-    but without a points opinion map to (None, "")."""
-    found: dict[str, tuple[object | None, str]] = {}
-    for spec in mesh.GetPrimStack():
-        vsets = spec.variantSets
-        if variant_set not in vsets:
-            continue
-        for vname, vspec in vsets[variant_set].variants.items():
-            if vname in found and found[vname][0] is not None:
-                continue
-            attr = vspec.primSpec.attributes.get(UsdGeom.Tokens.points)
-            if attr is not None and attr.default is not None:
-                found[vname] = (attr.default, spec.layer.identifier)
-            elif vname not in found:
-                found[vname] = (None, "")
-    vsets = mesh.GetVariantSets()
-    if vsets.HasVariantSet(variant_set):
-        for vname in vsets.GetVariantSet(variant_set).GetVariantNames():
-            found.setdefault(vname, (None, ""))
-    return found
+    """Per variant of `variant_set` on `mesh` (composed names): (its ``points`` as USD composes
+    them for the variant, or None; identifier of the layer holding them, or ""), read without
+    switching selections (:func:`vdusd.schema.pose_variants.read_variant_values`)."""
+    values = read_variant_values(mesh, variant_set)
+    return {n: (None, "") if v is None or v.value is None else (v.value, v.layer)
+            for n, v in values.items()}
 
 
 def base_point_count(mesh: Usd.Prim) -> tuple[int | None, str]:
-    """(number of points of the base mesh, where it came from): the strongest non-variant default
-    opinion of `points` in the prim stack, else the composed default value, else None."""
-    for spec in mesh.GetPrimStack():
-        if spec.path.ContainsPrimVariantSelection():
-            continue
-        attr = spec.attributes.get(UsdGeom.Tokens.points)
-        if attr is not None and attr.default is not None:
-            return len(attr.default), spec.layer.identifier
-    value = UsdGeom.Mesh(mesh).GetPointsAttr().Get()
-    if value is not None:
-        return len(value), "composed"
-    return None, ""
+    """(number of points of the base mesh, where it came from): see
+    :meth:`vdusd.schema.query.TargetQuery.base_point_count`."""
+    return TargetQuery(mesh).base_point_count()
 
 
 def _vec(value) -> np.ndarray | None:
@@ -148,25 +116,18 @@ def check_view_space_target(prim: Usd.Prim, time_range=None) -> list:
     """vdusd:ViewSpaceTarget on a VdViewSpace."""
     name = "ViewSpaceTarget"
     out = []
-    rel = prim.GetRelationship(Tokens.vdTarget)
-    targets = list(rel.GetForwardedTargets()) if rel else []
-    if len(targets) != 1:
-        out.append(_err(name, prim, f"vd:target has {len(targets)} targets, expected exactly "
-                        "one Mesh", attr=Tokens.vdTarget))
+    found = resolve_targets(prim)
+    if len(found.paths) != 1:
+        out.append(_err(name, prim, f"vd:target has {len(found.paths)} targets, expected "
+                        "exactly one Mesh", attr=Tokens.vdTarget))
     else:
-        mesh = prim.GetStage().GetPrimAtPath(targets[0])
-        if not mesh:
-            out.append(_err(name, prim, f"vd:target {targets[0]} does not exist, expected a "
-                            "Mesh", attr=Tokens.vdTarget))
-        elif not mesh.IsA(UsdGeom.Mesh):
-            out.append(_err(name, prim, f"vd:target {targets[0]} is a "
-                            f"{mesh.GetTypeName() or 'typeless prim'}, expected a Mesh",
-                            attr=Tokens.vdTarget))
-        else:
-            vset = pose_variant_set_name(mesh)
-            if not mesh.GetVariantSets().HasVariantSet(vset):
-                out.append(_err(name, prim, f"target mesh {targets[0]} has no variant set "
-                                f"{vset!r} holding the key poses", attr=Tokens.vdTarget))
+        for problem in found.problems:
+            out.append(_err(name, prim, problem.message, attr=Tokens.vdTarget))
+        for target in found.targets:
+            if not target.has_variant_set:
+                out.append(_err(name, prim, f"target mesh {target.path} has no variant set "
+                                f"{target.variant_set!r} holding the key poses",
+                                attr=Tokens.vdTarget))
     settings = (
         (Tokens.vdThreshold, lambda x: math.isfinite(x) and x > 0, "finite and > 0"),
         (Tokens.vdEpsilon, lambda x: math.isfinite(x) and x > 0, "finite and > 0"),
@@ -185,12 +146,16 @@ def check_view_space_target(prim: Usd.Prim, time_range=None) -> list:
 def check_pose_variant_point_count(prim: Usd.Prim, time_range=None) -> list:
     """vdusd:PoseVariantPointCount on a VdViewSpace (checks its target mesh)."""
     name = "PoseVariantPointCount"
-    mesh = _target_mesh(prim)
-    if mesh is None:
-        return []  # reported by vdusd:ViewSpaceTarget
-    vset = pose_variant_set_name(mesh)
-    count, source = base_point_count(mesh)
-    geom = UsdGeom.Mesh(mesh)
+    out = []
+    for target in _targets(prim):  # no target: reported by vdusd:ViewSpaceTarget
+        out.extend(_point_count_findings(name, target))
+    return out
+
+
+def _point_count_findings(name: str, target: TargetQuery) -> list:
+    mesh, vset = target.prim, target.variant_set
+    count, source = target.base_point_count()
+    geom = target.mesh
     indices = geom.GetFaceVertexIndicesAttr().Get()
     needed = int(np.max(np.asarray(indices))) + 1 if indices is not None and len(indices) else 0
     out = []
@@ -199,7 +164,8 @@ def check_pose_variant_point_count(prim: Usd.Prim, time_range=None) -> list:
         out.append(_err(name, mesh, f"base mesh has {count} points ({source}) but "
                         f"faceVertexIndices reach point {needed - 1}", attr="points"))
     expected = count if count is not None else needed
-    for vname, (value, layer_id) in sorted(variant_points(mesh, vset).items()):
+    for vname, vv in sorted(target.variant_points.items()):
+        value, layer_id = (None, "") if vv is None else (vv.value, vv.layer)
         if value is None:
             out.append(_err(name, mesh, f"pose variant {vset}={vname} authors no points "
                             f"(expected {expected})", attr="points"))
@@ -228,37 +194,32 @@ def check_pose_sample_variant(prim: Usd.Prim, time_range=None) -> list:
     """vdusd:PoseSampleVariant on a VdPoseSample."""
     name = "PoseSampleVariant"
     out = []
-    for attr_name in (Tokens.vdDistance, Tokens.vdFocalLength):
-        attr = prim.GetAttribute(attr_name)
-        value = attr.Get() if attr else None
+    sample = PoseSampleQuery(prim)
+    for attr_name, value in ((Tokens.vdDistance, sample.distance),
+                             (Tokens.vdFocalLength, sample.focal_length)):
         if value is None or not (math.isfinite(value) and value > 0):
             out.append(_err(name, prim, f"{attr_name} is {value}, expected finite and > 0",
                             attr=attr_name))
-    attr = prim.GetAttribute(Tokens.vdSamplingTime)
-    st = attr.Get() if attr else None
+    st = sample.sampling_time
     if st is not None and not math.isfinite(st):
         out.append(_err(name, prim, f"vd:samplingTime is {st}, expected finite",
                         attr=Tokens.vdSamplingTime))
-    attr = prim.GetAttribute(Tokens.vdPose_)
-    pose = str(attr.Get() or "") if attr else ""
+    pose = sample.pose
     if not pose:
         out.append(_err(name, prim, "vd:pose is empty, expected the name of a pose variant",
                         attr=Tokens.vdPose_))
         return out
-    vs = _view_space_of(prim)
-    mesh = _target_mesh(vs) if vs is not None else None
+    vs = view_space_of(prim)
     if vs is None:
         out.append(_err(name, prim, "pose sample is not under a VdViewSpace", warn=True))
         return out
-    if mesh is None:
-        return out  # reported by vdusd:ViewSpaceTarget
-    vset = pose_variant_set_name(mesh)
-    vsets = mesh.GetVariantSets()
-    names = list(vsets.GetVariantSet(vset).GetVariantNames()) if vsets.HasVariantSet(vset) else []
-    if pose not in names:
-        have = ", ".join(names) if names else "none"
-        out.append(_err(name, prim, f"vd:pose {pose!r} is not a variant of {mesh.GetPath()}"
-                        f"'s variant set {vset!r} (variants: {have})", attr=Tokens.vdPose_))
+    for target in _targets(vs):  # no target: reported by vdusd:ViewSpaceTarget
+        names = list(target.variant_names)
+        if pose not in names:
+            have = ", ".join(names) if names else "none"
+            out.append(_err(name, prim, f"vd:pose {pose!r} is not a variant of {target.path}"
+                            f"'s variant set {target.variant_set!r} (variants: {have})",
+                            attr=Tokens.vdPose_))
     return out
 
 
@@ -277,7 +238,8 @@ def check_view_direction(prim: Usd.Prim, time_range=None) -> list:
     """vdusd:ViewDirection on a VdKeyView or VdCameraPath."""
     name = "ViewDirection"
     out = []
-    attr = prim.GetAttribute(Tokens.vdDirection)
+    schema = KeyView(prim) if prim.IsA(Tokens.VdKeyView) else CameraPath(prim)
+    attr = schema.GetDirectionAttr()
     if not attr:
         return [_err(name, prim, "vd:direction is missing", attr=Tokens.vdDirection)]
     samples = attr.GetTimeSamples()
@@ -288,7 +250,7 @@ def check_view_direction(prim: Usd.Prim, time_range=None) -> list:
             when = "" if t.IsDefault() else f" at time {t.GetValue():g}"
             out.append(_err(name, prim, f"vd:direction{when} {problem}", attr=Tokens.vdDirection))
             break
-    attr = prim.GetAttribute(Tokens.vdLookAt)
+    attr = schema.GetLookAtAttr()
     if attr and attr.HasAuthoredValue():
         samples = attr.GetTimeSamples()
         times = [Usd.TimeCode.Default()] if not samples else [Usd.TimeCode(t) for t in samples]
@@ -304,10 +266,10 @@ def check_view_direction(prim: Usd.Prim, time_range=None) -> list:
 def check_key_view_camera(prim: Usd.Prim, time_range=None) -> list:
     """vdusd:KeyViewCamera on a VdKeyView or VdPoseSample."""
     name = "KeyViewCamera"
-    rel = prim.GetRelationship(Tokens.vdCamera)
-    targets = list(rel.GetForwardedTargets()) if rel else []
+    is_key_view = prim.IsA(Tokens.VdKeyView)
+    targets = list((KeyViewQuery(prim) if is_key_view else PoseSampleQuery(prim)).cameras)
     if not targets:
-        if prim.IsA(Tokens.VdKeyView):
+        if is_key_view:
             return [_err(name, prim, "key view has no vd:camera (no key camera to look through)",
                          warn=True, attr=Tokens.vdCamera)]
         return []
@@ -330,18 +292,14 @@ def check_key_view_camera(prim: Usd.Prim, time_range=None) -> list:
 def check_pose_samples_sorted(prim: Usd.Prim, time_range=None) -> list:
     """vdusd:PoseSamplesSorted on a VdKeyView."""
     name = "PoseSamplesSorted"
-    samples = [c for c in prim.GetChildren() if c.IsA(Tokens.VdPoseSample)]
+    samples = KeyViewQuery(prim).samples
     if not samples:
         return [_err(name, prim, "key view has no VdPoseSample children (no key pose)")]
     keys = []
-    for s in samples:
-        vals = []
-        for a, default in ((Tokens.vdDistance, 1.0), (Tokens.vdFocalLength, 50.0),
-                           (Tokens.vdSamplingTime, 0.0)):
-            attr = s.GetAttribute(a)
-            v = attr.Get() if attr else None
-            vals.append(float(default if v is None else v))
-        keys.append((tuple(vals), s.GetName()))
+    for s in samples:  # a value missing (schema not registered) sorts as NaN: never "unsorted"
+        vals = tuple(math.nan if v is None else v
+                     for v in (s.distance, s.focal_length, s.sampling_time))
+        keys.append((vals, s.name))
     out = []
     for (k0, n0), (k1, n1) in itertools.pairwise(keys):
         if k1 < k0:

@@ -178,13 +178,12 @@ class _StageResolver:
                               file=self._where())
             return prim
         if type_name == "Mesh":
+            from vdusd.eval.query import resolve_targets
+
             vs = self.stage.GetPrimAtPath(Sdf.Path(self.view_space_path))
-            rel = vs.GetRelationship("vd:target") if vs else None
-            targets = rel.GetTargets() if rel else []
+            targets = resolve_targets(vs).targets if vs and vs.IsA("VdViewSpace") else ()
             if targets:
-                prim = self.stage.GetPrimAtPath(targets[0])
-                if prim and prim.IsA(UsdGeom.Mesh):
-                    return prim
+                return targets[0].prim
         found = [p for p in Usd.PrimRange(self.stage.GetPseudoRoot()) if p.IsA(schema)]
         if not found:
             kind = "joint" if type_name == "Skeleton" else "vertex"

@@ -780,6 +780,7 @@ def write_key_view(
     from pxr import Sdf, UsdGeom
 
     from vdusd.authoring.viewspace import KEY_CAMERAS, define_key_view
+    from vdusd.schema import ViewSpace
 
     vs_path = Sdf.Path(str(view_space_path))
     if not Sdf.Path.IsValidIdentifier(name):
@@ -787,9 +788,10 @@ def write_key_view(
                       prim=str(vs_path))
     vs = stage.GetPrimAtPath(vs_path)
     if not vs:
-        vs = stage.DefinePrim(vs_path, "VdViewSpace")
+        view_space = ViewSpace.Define(stage, vs_path)
         if target:
-            vs.CreateRelationship("vd:target").SetTargets([Sdf.Path(target)])
+            view_space.CreateTargetRel().SetTargets([Sdf.Path(target)])
+        vs = view_space.GetPrim()
     elif vs.GetTypeName() != "VdViewSpace":
         raise VdError(f"prim is a {vs.GetTypeName() or 'typeless prim'}, expected a VdViewSpace",
                       prim=str(vs_path))

@@ -728,12 +728,10 @@ def _bind_space_rest_points(prim: Usd.Prim, variant_set: str | None) -> np.ndarr
     the points a lattice built by :func:`lattice_for_mesh` embeds."""
     from pxr import UsdSkel
 
-    from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, base_points
+    from vdusd.schema.pose_variants import base_points, pose_variant_set
 
     if variant_set is None:
-        attr = prim.GetAttribute("vd:poseVariantSet")
-        value = attr.Get() if attr else None
-        variant_set = str(value) if value else DEFAULT_VARIANT_SET
+        variant_set = pose_variant_set(prim)
     pts = base_points(prim, variant_set)
     gb_attr = UsdSkel.BindingAPI(prim).GetGeomBindTransformAttr()
     gb = gb_attr.Get() if gb_attr and gb_attr.HasAuthoredValue() else None

@@ -52,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.atomic import atomic_output
 from vdusd.authoring.deform.dffd import DffdSolution, apply_dffd, radial_decay_weights, solve_dffd
@@ -60,6 +60,10 @@ from vdusd.authoring.deform.lattice import Lattice
 from vdusd.camera.matrix import camera_matrix_from_usd, project
 from vdusd.camera.rays import nearest_point_on_ray
 from vdusd.errors import VdError
+from vdusd.eval.query import KeyViewQuery, resolve_targets
+from vdusd.eval.query import key_camera_matrix as key_view_camera_matrix
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET as _DEFAULT_VARIANT_SET
+from vdusd.schema.pose_variants import pose_variant_set
 
 __all__ = [
     "DeformResult",
@@ -371,10 +375,6 @@ def view_dependent_deform(
 # ----------------------------------------------------------------------------------------------
 
 
-def _np4(m: Gf.Matrix4d) -> np.ndarray:
-    return np.array(m, dtype=np.float64).reshape(4, 4)
-
-
 def key_camera_matrix(
     stage: Usd.Stage,
     camera_path: str | Sdf.Path,
@@ -386,8 +386,9 @@ def key_camera_matrix(
 
     `camera_path` names a UsdGeomCamera (then `image_size` is required) or a VdKeyView: its
     ``vd:cameraMatrix`` (in its view space's frame) and ``vd:imageSize`` when authored, else
-    its ``vd:camera`` target. A given `image_size` that differs from a key view's
-    ``vd:imageSize`` is an error (P is only valid for its own image)."""
+    its ``vd:camera`` target (the precedence of :func:`vdusd.eval.query.key_camera_matrix`). A
+    given `image_size` that differs from a key view's ``vd:imageSize`` is an error (P is only
+    valid for its own image)."""
     file = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
     prim = stage.GetPrimAtPath(Sdf.Path(str(camera_path)))
     if not prim or not prim.IsValid():
@@ -400,42 +401,18 @@ def key_camera_matrix(
                           "WxH, an image_size in the points file or a sketch image)",
                           file=file, prim=str(camera_path))
         return camera_matrix_from_usd(prim, image_size=image_size, frame_xform=F), image_size
-    if prim.GetTypeName() != "VdKeyView":
+    if not prim.IsA("VdKeyView"):
         raise VdError(f"prim is a {prim.GetTypeName() or 'typeless prim'}, expected a Camera "
                       "or VdKeyView", file=file, prim=str(camera_path))
-    size_attr = prim.GetAttribute("vd:imageSize")
-    own = tuple(int(v) for v in size_attr.Get()) if size_attr and size_attr.HasAuthoredValue() \
-        else None
-    if own is not None and image_size is not None and tuple(image_size) != own:
-        raise VdError(f"image size {image_size[0]}x{image_size[1]} differs from the key view's "
-                      f"vd:imageSize {own[0]}x{own[1]}", file=file, prim=str(camera_path))
-    size = own or image_size
-    mat_attr = prim.GetAttribute("vd:cameraMatrix")
-    values = mat_attr.Get() if mat_attr and mat_attr.HasAuthoredValue() else None
-    if values is not None and len(values) == 12 and size is not None:
-        P_vs = np.array(values, dtype=np.float64).reshape(3, 4)
-        parent = prim.GetParent()
-        vs_world = (_np4(UsdGeom.Xformable(parent).ComputeLocalToWorldTransform(
-            Usd.TimeCode.Default())) if parent and parent.IsA(UsdGeom.Xformable) else np.eye(4))
-        frame_to_vs = F @ np.linalg.inv(vs_world)  # row vectors: frame -> world -> view space
-        return P_vs @ frame_to_vs.T, size
-    if values is not None and len(values) != 12:
-        raise VdError(f"vd:cameraMatrix has {len(values)} values, expected 12", file=file,
-                      prim=str(camera_path))
-    rel = prim.GetRelationship("vd:camera")
-    targets = rel.GetTargets() if rel else []
-    if not targets:
-        raise VdError("key view has neither vd:cameraMatrix with vd:imageSize nor a vd:camera",
-                      file=file, prim=str(camera_path))
-    return key_camera_matrix(stage, targets[0], F, size)
+    return key_view_camera_matrix(KeyViewQuery(prim), F, image_size)
 
 
 # ----------------------------------------------------------------------------------------------
 # Deforming a key pose of a character stage
 # ----------------------------------------------------------------------------------------------
 
-#: Name of the pose variant set when the mesh has no VdViewDependentAPI.
-DEFAULT_VARIANT_SET = "vdPose"
+#: Name of the pose variant set when the mesh has no VdViewDependentAPI (the one constant).
+DEFAULT_VARIANT_SET = _DEFAULT_VARIANT_SET
 _NO_VARIANT = "__vdusd_no_variant__"
 
 
@@ -458,13 +435,16 @@ def find_mesh(stage: Usd.Stage, mesh_path: str | None = None,
             raise VdError(f"expected a Mesh, found {got or 'an untyped prim'}", file=file,
                           prim=str(mesh_path))
         return prim
-    if camera_path is not None:
+    if camera_path is not None and Sdf.Path.IsValidPathString(str(camera_path)):
         kv = stage.GetPrimAtPath(Sdf.Path(str(camera_path)))
-        vs = kv.GetParent() if kv and kv.GetTypeName() == "VdKeyView" else None
-        rel = vs.GetRelationship("vd:target") if vs else None
-        targets = rel.GetTargets() if rel else []
-        if targets:
-            return find_mesh(stage, str(targets[0]))
+        vs = kv.GetParent() if kv and kv.IsA("VdKeyView") else None
+        found = resolve_targets(vs).targets if vs and vs.IsA("VdViewSpace") else ()
+        if len(found) == 1:
+            return found[0].prim
+        if len(found) > 1:
+            raise VdError(f"the view space drives {len(found)} meshes "
+                          f"({', '.join(str(t.path) for t in found[:4])}); name one with "
+                          "--mesh", file=file, prim=str(vs.GetPath()))
     meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
     posed = [p for p in meshes if p.GetVariantSets().HasVariantSet(_variant_set_of(p))]
     for group in (posed, meshes):
@@ -477,10 +457,7 @@ def find_mesh(stage: Usd.Stage, mesh_path: str | None = None,
     raise VdError("the stage has no Mesh to deform", file=file)
 
 
-def _variant_set_of(prim: Usd.Prim) -> str:
-    attr = prim.GetAttribute("vd:poseVariantSet")
-    value = attr.Get() if attr and attr.HasAuthoredValue() else None
-    return str(value) if value else DEFAULT_VARIANT_SET
+_variant_set_of = pose_variant_set
 
 
 def _points_with_selection(prim: Usd.Prim, variant_set: str, selection: str | None
