@@ -287,11 +287,11 @@ def key_camera_matrix(key_view: KeyViewQuery, frame_xform: np.ndarray | None = N
     whose row-vector local-to-world transform is `frame_xform` (default: world) to pixels.
 
     Precedence: ``vd:cameraMatrix`` (P in the view space frame, as recovered from the sketch)
-    with its ``vd:imageSize`` when both are authored; else the ``vd:camera`` target, a
-    UsdGeomCamera, at ``vd:imageSize`` or `image_size` (vdusd.camera.matrix.
-    camera_matrix_from_usd at `time`). A given `image_size` that differs from ``vd:imageSize``
-    is an error (P is only valid for its own image); so are a matrix without 12 values, no
-    image size for a camera, or neither a matrix nor a camera."""
+    when authored, for its ``vd:imageSize`` (else the given `image_size`); else the
+    ``vd:camera`` target, a UsdGeomCamera, at ``vd:imageSize`` or `image_size`
+    (vdusd.camera.matrix.camera_matrix_from_usd at `time`). A given `image_size` that differs
+    from ``vd:imageSize`` is an error (P is only valid for its own image); so are a matrix
+    without 12 values, no image size for a camera, or neither a matrix nor a camera."""
     prim = key_view.prim
     stage = prim.GetStage()
     file = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier

@@ -296,8 +296,8 @@ class KeyViewQuery:
     ``vd:camera`` target, or None), the raw ``vd:cameraMatrix`` values, `image_size`,
     `projection`, the resolved `sketch` and its pose `samples` in namespace order.
 
-    Which camera is the key camera: ``vd:cameraMatrix`` with ``vd:imageSize`` when both are
-    authored (the recovered P, exact), else ``vd:camera`` — see
+    Which camera is the key camera: ``vd:cameraMatrix`` when authored (the recovered P,
+    exact, for ``vd:imageSize``), else ``vd:camera`` — see
     :func:`vdusd.eval.query.key_camera_matrix`."""
 
     def __init__(self, prim: Usd.Prim, *, shared_look_at: np.ndarray | None = None) -> None:
