@@ -235,6 +235,7 @@ def test_missing_sketch_texture_warns_naming_the_key_view(tmp_path, capsys):
     shot = make_shot(tmp_path / "s", frames=(1, 3), sketches=True)
     missing = tmp_path / "s" / "sketch_Top.png"
     missing.unlink()
+    # the library returns the warning in its result and prints nothing
     out, summaries = write_guides(Usd.Stage.Open(str(shot)), tmp_path / "g.usda")
     assert capsys.readouterr().err == ""  # the library returns its warnings, never prints
     (warning,) = summaries[0]["warnings"]

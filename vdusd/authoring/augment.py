@@ -17,7 +17,7 @@ from vdusd.authoring.viewspace import add_pose_sample
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import resolve_camera, sample_camera
 from vdusd.schema import CameraPath, KeyView, ViewSpace
-from vdusd.schema.validators import pose_variant_set_name
+from vdusd.schema.query import resolve_targets
 
 __all__ = ["AddedSample", "add_sample_layer"]
 
@@ -81,18 +81,17 @@ def add_sample_layer(
     vs = ViewSpace(kv_prim.GetParent())
     if not vs:
         raise VdError("the key view is not a child of a VdViewSpace", file=file, prim=kv_path)
-    targets = vs.GetTargetRel().GetForwardedTargets()
-    mesh = stage.GetPrimAtPath(targets[0]) if targets else None
-    if not mesh or not mesh.IsA(UsdGeom.Mesh):
-        raise VdError("the view space's vd:target is not a Mesh", file=file,
+    found = resolve_targets(vs)
+    if found.problems or not found.targets:
+        what = found.problems[0].message if found.problems else "vd:target names no Mesh"
+        raise VdError(f"the view space's vd:target is not a Mesh ({what})", file=file,
                       prim=str(vs.GetPath()))
-    vset_name = pose_variant_set_name(mesh)
-    vsets = mesh.GetVariantSets()
-    names = vsets.GetVariantSet(vset_name).GetVariantNames() if vsets.HasVariantSet(
-        vset_name) else []
-    if pose not in names:
-        raise VdError(f"pose variant {pose!r} does not exist in {vset_name!r} (has: "
-                      f"{', '.join(names) or 'none'})", file=file, prim=str(mesh.GetPath()))
+    for target in found.targets:
+        names = target.variant_names
+        if pose not in names:
+            raise VdError(f"pose variant {pose!r} does not exist in {target.variant_set!r} "
+                          f"(has: {', '.join(names) or 'none'})", file=file,
+                          prim=str(target.path))
     cam_path = None
     if camera is not None:
         cam_prim = _as_prim(camera)

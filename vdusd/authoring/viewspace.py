@@ -29,6 +29,7 @@ from vdusd.schema import (
     ViewDependentAPI,
     ViewSpace,
 )
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET
 from vdusd.schema.rules import check_blend_settings
 
 KEY_CAMERAS = "KeyCameras"
@@ -112,7 +113,7 @@ def define_look_at_camera(stage: Usd.Stage, path: str | Sdf.Path, *, center: Seq
 def define_view_space(stage: Usd.Stage, path: str | Sdf.Path, target: str | Sdf.Path, *,
                       settings: BlendSettings | None = None,
                       look_at: Sequence[float] | None = None,
-                      variant_set: str = "vdPose") -> ViewSpace:
+                      variant_set: str = DEFAULT_VARIANT_SET) -> ViewSpace:
     """Define a VdViewSpace at `path` driving the Mesh at `target` (its vd:target), author its
     blending settings (VdError, nothing written, when they break vdusd.schema.rules) and apply
     VdViewDependentAPI to the mesh (naming `variant_set`)."""

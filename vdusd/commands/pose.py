@@ -17,6 +17,7 @@ from pxr import Sdf, UsdGeom
 from vdusd.atomic import check_output_path
 from vdusd.commands.console import add_common, emit, parse_image_size, prim_at, warn_all
 from vdusd.errors import VdError
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET
 from vdusd.stage_io import open_stage
 
 
@@ -37,7 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mesh", action="append", help="Mesh prim path to write the variant on "
                    "(repeatable; default: every mesh bound to the skeleton)")
     p.add_argument("--time", type=float, help="time code of the camera (default: default time)")
-    p.add_argument("--variant-set", default="vdPose", help="variant set (default vdPose)")
+    p.add_argument("--variant-set", default=DEFAULT_VARIANT_SET,
+                   help=f"variant set (default {DEFAULT_VARIANT_SET})")
     p.add_argument("--no-limits", action="store_true", help="ignore the skeleton's "
                    "vd:reachCone joint limits")
     p.add_argument("-o", "--output", help="write the variant to this new layer (which "
