@@ -42,8 +42,10 @@ class AssetFacts:
     some_joints: tuple[str, ...]
     meshes: tuple[MeshFacts, ...]
     rest_vs_bind_m: tuple[float, float]  # bounds on max |rest FK - bind| joint translation
-    rest_m33_off: bool  # some restTransforms have m[3][3] != 1 (float32 round-off)
+    rest_m33_off: int  # how many restTransforms have m[3][3] != 1 (float32 round-off)
     root_scale: float  # uniform xformOp:scale on /root (1 when none is authored)
+    split_points: bool  # every point in one face only (hard edges), else smooth corner normals
+    double_sided: bool
     animation: str | None = None
     anim_samples: int = 0
     time_range: tuple[float, float] | None = None
@@ -57,15 +59,16 @@ _BCN_JOINTS = ("B_Root_Pelvis_L", "B_Root_Pelvis_L/B_LowerPelvis/B_Hip_Left")
 
 FACTS = (
     AssetFacts("bcn_epileptic.usdc", "Z", 1.0, f"{_BCN}/skin", 54, _BCN_JOINTS, _BCN_MESHES,
-               (0.0060, 0.0067), True, 1.0),
+               (0.0060, 0.0067), 29, 1.0, False, False),
     AssetFacts("bcn_epileptic_cm.usdc", "Z", 0.01, f"{_BCN}/skin", 54, _BCN_JOINTS, _BCN_MESHES,
-               (0.0060, 0.0067), True, 100.0),
+               (0.0060, 0.0067), 29, 100.0, False, False),
     AssetFacts("bcn_epileptic_anim.usdc", "Z", 1.0, f"{_BCN}/skin", 54, _BCN_JOINTS,
-               _BCN_MESHES, (0.0060, 0.0067), True, 1.0, animation=f"{_BCN}/skin/Epileptisch",
-               anim_samples=80, time_range=(1.0, 250.0)),
+               _BCN_MESHES, (0.0060, 0.0067), 29, 1.0, False, False,
+               animation=f"{_BCN}/skin/Epileptisch", anim_samples=80, time_range=(1.0, 250.0)),
     AssetFacts("minetest_character.usdc", "Z", 1.0, "/root/Armature/Armature", 6,
                ("Body", "Body/Head", "Body/Arm_Left", "Body/Leg_Right"),
-               (MeshFacts("/root/Armature/Player/Cube", 168, 42, 1),), (0.0, 1e-6), False, 1.0),
+               (MeshFacts("/root/Armature/Player/Cube", 168, 42, 1),), (0.0, 1e-6), 0, 1.0,
+               True, True),
 )
 IDS = [f.file for f in FACTS]
 
@@ -150,6 +153,17 @@ def test_skeleton_and_meshes(facts: AssetFacts) -> None:
         normals = np.array(mesh.GetNormalsAttr().Get())
         assert len(normals) == counts.sum()
         np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+        corners = np.array(mesh.GetFaceVertexIndicesAttr().Get())
+        uses = np.bincount(corners, minlength=mf.points)
+        if facts.split_points:
+            assert (uses == 1).all()
+        else:  # smooth: all corners of a point carry the same normal
+            first = np.zeros((mf.points, 3))
+            first[corners[::-1]] = normals[::-1]
+            assert (uses > 1).any()
+            np.testing.assert_allclose(normals, first[corners], atol=1e-6)
+        assert mesh.GetDoubleSidedAttr().Get() == facts.double_sided
+        assert not UsdGeom.Subset.GetAllGeomSubsets(mesh)
         st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
         assert st and st.GetInterpolation() == UsdGeom.Tokens.faceVarying
         # skinned: bound to the skeleton, k influences per point, weights summing to 1
@@ -186,9 +200,9 @@ def test_rest_versus_bind(facts: AssetFacts) -> None:
     rest = np.array(skel.GetRestTransformsAttr().Get())
     bind = np.array(skel.GetBindTransformsAttr().Get())
     assert skel.GetRestTransformsAttr().GetTypeName() == Sdf.ValueTypeNames.Matrix4dArray
-    off = np.abs(rest[:, 3, 3] - 1.0).max()
-    # float32 round-off, a few ulps at most, never more
-    assert (off > 0) == facts.rest_m33_off and off < 1e-6
+    off = np.abs(rest[:, 3, 3] - 1.0)
+    # float32 round-off: one ulp (2**-23) at most, never more
+    assert int((off > 0).sum()) == facts.rest_m33_off and off.max() <= 2.0**-23
     np.testing.assert_array_equal(rest[:, :3, 3], 0.0)
     gap = np.linalg.norm(_world_from_local(rest, joints)[:, 3, :3] - bind[:, 3, :3], axis=1)
     lo, hi = facts.rest_vs_bind_m
