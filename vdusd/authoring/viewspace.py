@@ -20,6 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom
 
+from vdusd.camera.projection import look_at_transform
 from vdusd.errors import VdError
 from vdusd.eval.data import BlendSettings
 from vdusd.schema import (
@@ -75,18 +76,10 @@ def finite_point(p: Sequence[float], what: str, *, file: str, prim: str) -> np.n
 def look_at_matrix(center: np.ndarray, direction: np.ndarray,
                    up: Sequence[float] | None = None) -> Gf.Matrix4d:
     """Row-vector camera-to-frame transform of a camera at `center` looking along unit
-    `direction` (its −Z axis), +Y as close to `up` (default +Y, or +Z when looking along Y)."""
-    fwd = np.asarray(direction, dtype=np.float64)
-    upv = np.asarray(up if up is not None else (0.0, 1.0, 0.0), dtype=np.float64)
-    if abs(float(np.dot(upv / np.linalg.norm(upv), fwd))) > 0.999:
-        upv = np.array([0.0, 0.0, -1.0 if fwd[1] < 0 else 1.0])
-    z = -fwd
-    x = np.cross(upv, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3], m[3, :3] = x, y, z, center
-    return Gf.Matrix4d(m.tolist())
+    `direction` (its −Z axis), +Y as close to `up` (default +Y, or ±Z when looking along Y):
+    :func:`vdusd.camera.projection.look_at_transform` (the package's one look-at rule) as a
+    Gf.Matrix4d."""
+    return Gf.Matrix4d(look_at_transform(center, direction, up).tolist())
 
 
 def define_look_at_camera(stage: Usd.Stage, path: str | Sdf.Path, *, center: Sequence[float],

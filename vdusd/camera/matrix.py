@@ -1,4 +1,7 @@
-"""Camera matrices P (3×4, pixels) and their UsdGeomCamera equivalent (book appendix A, §3.6.1).
+"""Camera matrices P (3×4, pixels) and their UsdGeomCamera equivalent (book appendix A, §3.6.1):
+decomposition, USD camera -> P (with the conform-window policy) and P -> USD camera. The value
+type over these functions is :class:`vdusd.camera.CameraMatrix`; projection, depth, the normal
+form and the look-at rule live in :mod:`vdusd.camera.projection` and are re-exported here.
 
 Conventions (shared by all of vdusd):
 
@@ -25,6 +28,12 @@ orthographic camera has a single float per axis (the aperture *is* the scale), s
 that float's rounding (≲ 3e-8 relative, ≲ 3e-5 px at W = 1920). The residual is returned as
 ``UsdCameraParams.quantization_error_px``. Skew (K[0, 1]) cannot be represented by a USD camera;
 it is dropped and the largest pixel displacement this causes is ``skew_error_px``.
+
+When the image's aspect ratio differs from the apertures', the window is conformed to it
+(:mod:`vdusd.camera.conform`; usdview's ``fit`` by default, see :func:`camera_conform_policy`).
+A camera this module wrote for a W×H image is read back at that aspect without conforming (its
+apertures encode K's pixel aspect fy/fx); ``usdview_error_px`` says how far usdview's
+square-pixel picture of it is from P.
 """
 
 from __future__ import annotations
@@ -35,6 +44,27 @@ import numpy as np
 import scipy.linalg
 from pxr import Gf, Usd, UsdGeom
 
+from vdusd.camera.conform import (
+    USDVIEW_POLICY,
+    ConformWindowPolicy,
+    conform_policy,
+    conformed_window,
+)
+from vdusd.camera.projection import (
+    CV_TO_USD,
+    affine_direction,
+    as_points,
+    compose,
+    compose_affine,
+    depths,
+    is_affine,
+    look_at_matrix,
+    look_at_rotation,
+    look_at_transform,
+    normalize_matrix,
+    project,
+    relative_difference,
+)
 from vdusd.errors import VdError
 
 #: Model names accepted everywhere, mapped to the ``vd:projection`` token of VdKeyView.
@@ -51,7 +81,9 @@ MODEL_TOKENS: dict[str, str] = {
 #: Tokens of the affine family (camera centre at infinity, written as orthographic USD cameras).
 AFFINE_TOKENS = frozenset({"affine", "weakPerspective", "scaledOrthographic", "orthographic"})
 
-_CV_TO_USD = np.diag([1.0, -1.0, -1.0])  # camera axes: computer vision (y down, z fwd) -> USD
+_CV_TO_USD = CV_TO_USD  # camera axes: computer vision (y down, z fwd) -> USD
+_as_points = as_points
+_affine_direction = affine_direction
 
 
 def model_token(model: str) -> str:
@@ -62,114 +94,6 @@ def model_token(model: str) -> str:
         raise VdError(
             f"unknown camera model {model!r}; expected one of "
             "projective, affine, weak-perspective, scaled-orthographic, orthographic") from None
-
-
-# --------------------------------------------------------------------------------------------
-# Basic operations on P
-# --------------------------------------------------------------------------------------------
-
-def _as_points(X: np.ndarray, dim: int, what: str = "points") -> np.ndarray:
-    X = np.asarray(X, dtype=np.float64)
-    if X.ndim == 1:
-        X = X[None, :]
-    if X.ndim != 2 or X.shape[1] != dim:
-        raise ValueError(f"{what} must have shape (n, {dim}), got {X.shape}")
-    return X
-
-
-def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Pixels (n, 2) of the frame points X (n, 3) through the 3×4 camera matrix P."""
-    P = np.asarray(P, dtype=np.float64)
-    X = _as_points(X, 3)
-    h = X @ P[:, :3].T + P[:, 3]
-    return h[:, :2] / h[:, 2:3]
-
-
-def depths(P: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Signed depth of each frame point X (n, 3) in front of camera P (H&Z eq. 6.15).
-
-    For a finite camera it is the distance along the principal axis in frame units (> 0 in
-    front of the camera); for an affine camera (centre at infinity) every point is in front and
-    the value is the coordinate along the view direction relative to the frame origin."""
-    P = np.asarray(P, dtype=np.float64)
-    X = _as_points(X, 3)
-    M = P[:, :3]
-    m3 = M[2]
-    norm = np.linalg.norm(m3)
-    if is_affine(P):
-        d = _affine_direction(P)
-        return X @ d
-    w = X @ m3 + P[2, 3]
-    return np.sign(np.linalg.det(M)) * w / norm
-
-
-def is_affine(P: np.ndarray, tol: float = 1e-12) -> bool:
-    """True when P is a camera at infinity: its last row is (0, 0, 0, p34) up to ``tol``
-    relative to the size of the first two rows' 3×3 part."""
-    P = np.asarray(P, dtype=np.float64)
-    scale = np.linalg.norm(P[:2, :3])
-    return bool(np.linalg.norm(P[2, :3]) <= tol * scale and abs(P[2, 3]) > 0)
-
-
-def _affine_direction(P: np.ndarray) -> np.ndarray:
-    """Unit direction of projection of an affine camera: m1 × m2 normalised (so that K has a
-    positive diagonal and R is a rotation, x right, y down, z = view direction)."""
-    P = np.asarray(P, dtype=np.float64) / P[2, 3]
-    d = np.cross(P[0, :3], P[1, :3])
-    return d / np.linalg.norm(d)
-
-
-def normalize_matrix(P: np.ndarray) -> np.ndarray:
-    """P scaled to a canonical representative of its projective class: affine cameras get
-    P[2, 3] = 1; finite cameras get det(M) > 0 and ‖m³‖ = 1."""
-    P = np.asarray(P, dtype=np.float64)
-    if is_affine(P):
-        out = P / P[2, 3]
-        out[2, :3] = 0.0
-        return out
-    M = P[:, :3]
-    s = np.sign(np.linalg.det(M)) / np.linalg.norm(M[2])
-    return P * s
-
-
-def relative_difference(P: np.ndarray, Q: np.ndarray) -> float:
-    """‖P̂ − Q̂‖ / ‖P̂‖ of the canonical representatives (see normalize_matrix): a
-    scale-free distance between two camera matrices."""
-    a = normalize_matrix(P)
-    b = normalize_matrix(Q)
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    return float(np.linalg.norm(a - b))
-
-
-def compose(K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """The finite camera P = K [R | t] (3×4)."""
-    return np.asarray(K, float) @ np.hstack([np.asarray(R, float), np.reshape(t, (3, 1))])
-
-
-def compose_affine(ax: float, ay: float, skew: float, R: np.ndarray, t2: np.ndarray
-                   ) -> np.ndarray:
-    """The affine camera of eq. A.8: [[ax, s, 0], [0, ay, 0], [0, 0, 1]] [r1 t1; r2 t2; 0 1],
-    where r1, r2 are the first two rows of R and t2 = (t1, t2) are in frame units."""
-    R = np.asarray(R, float)
-    K2 = np.array([[ax, skew], [0.0, ay]])
-    top = K2 @ np.hstack([R[:2], np.reshape(t2, (2, 1))])
-    return np.vstack([top, [0.0, 0.0, 0.0, 1.0]])
-
-
-def look_at_matrix(center: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 1.0, 0.0)
-                   ) -> np.ndarray:
-    """Rotation R (rows = camera x right, y down, z forward in the frame) of a camera at
-    ``center`` looking at ``target`` with the image's up direction close to ``up``."""
-    z = np.asarray(target, float) - np.asarray(center, float)
-    z /= np.linalg.norm(z)
-    up = np.asarray(up, float)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:  # looking along up: pick any perpendicular
-        x = np.cross(z, [1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.vstack([x, y, z])
 
 
 # --------------------------------------------------------------------------------------------
@@ -365,25 +289,80 @@ def check_usd_camera(cam: UsdGeom.Camera, time: Usd.TimeCode,
                       prim=str(prim.GetPath()))
 
 
-def camera_matrix_from_usd(
+#: customData key under which :func:`define_usd_camera_from_matrix` records the image it made
+#: the camera for (and its error bounds).
+FROM_MATRIX_KEY = "vdusd:cameraFromMatrix"
+
+
+def camera_conform_policy(
+    camera: UsdGeom.Camera | Usd.Prim,
+    image_size: tuple[int, int],
+    conform: ConformWindowPolicy | str | None = None,
+) -> ConformWindowPolicy:
+    """The conform-window policy vdusd applies to ``camera`` on a W×H image.
+
+    ``conform`` when given (a ConformWindowPolicy or any spelling :func:`conform_policy`
+    accepts). Otherwise the camera's own: a camera written by
+    :func:`define_usd_camera_from_matrix` records in customData (``vdusd:cameraFromMatrix``)
+    the image it was made for, and its apertures *are* that image's window, with the pixel
+    aspect ratio of its K (fy/fx, not always 1); on an image of that aspect ratio it is
+    ``dontConform``. Every other case gets usdview's policy, ``fit`` (the whole aperture is
+    visible; UsdRenderSettings' default ``expandAperture``)."""
+    if conform is not None:
+        return conform_policy(conform)
+    prim = camera.GetPrim() if hasattr(camera, "GetPrim") else camera
+    info = prim.GetCustomDataByKey(FROM_MATRIX_KEY) if prim and prim.IsValid() else None
+    made_for = info.get("imageSize") if isinstance(info, dict) else None
+    if made_for is not None and len(made_for) == 2:
+        w0, h0 = int(made_for[0]), int(made_for[1])
+        if w0 > 0 and h0 > 0 and w0 * int(image_size[1]) == h0 * int(image_size[0]):
+            return ConformWindowPolicy.DONT_CONFORM
+    return USDVIEW_POLICY
+
+
+def conformed_frustum(
     camera: UsdGeom.Camera | Usd.Prim,
     time: Usd.TimeCode | float = Usd.TimeCode.Default(),
     image_size: tuple[int, int] = (1920, 1080),
-    frame_xform: np.ndarray | None = None,
-) -> np.ndarray:
-    """The 3×4 camera matrix of a UsdGeomCamera at ``time`` for a W×H image, mapping points of
-    the frame whose 4×4 row-vector world transform is ``frame_xform`` (identity = world) to
-    pixels (origin top-left, y down).
-
-    Computed exactly as Gf.Camera / Gf.Frustum do: the camera's local-to-world transform with
-    scale and shear removed (Gf.Frustum keeps only position and rotation), the window from the
-    apertures, offsets and focal length, perspective or orthographic projection. The window is
-    mapped onto the whole image (no conform-window policy is applied)."""
+    conform: ConformWindowPolicy | str | None = None,
+) -> Gf.Frustum:
+    """The Gf.Frustum of a UsdGeomCamera at ``time`` (UsdGeomCamera.GetCamera().frustum: world
+    transform without scale or shear, window from apertures, offsets and focal length) with
+    its window conformed to the W×H image's aspect by :func:`camera_conform_policy`. VdError
+    (naming the layer and prim) for a camera without a projection."""
     cam = _as_camera(camera)
     if not isinstance(time, Usd.TimeCode):
         time = Usd.TimeCode(time)
     check_usd_camera(cam, time, image_size)
     frustum = cam.GetCamera(time).frustum
+    policy = camera_conform_policy(cam, image_size, conform)
+    if policy is not ConformWindowPolicy.DONT_CONFORM:
+        aspect = float(image_size[0]) / float(image_size[1])
+        frustum.SetWindow(conformed_window(frustum.GetWindow(), policy, aspect))
+    return frustum
+
+
+def camera_matrix_from_usd(
+    camera: UsdGeom.Camera | Usd.Prim,
+    time: Usd.TimeCode | float = Usd.TimeCode.Default(),
+    image_size: tuple[int, int] = (1920, 1080),
+    frame_xform: np.ndarray | None = None,
+    conform: ConformWindowPolicy | str | None = None,
+) -> np.ndarray:
+    """The 3×4 camera matrix of a UsdGeomCamera at ``time`` for a W×H image, mapping points of
+    the frame whose 4×4 row-vector world transform is ``frame_xform`` (identity = world) to
+    pixels (origin top-left, y down): the picture usdview shows through that camera in a
+    W×H viewport.
+
+    Computed exactly as Gf.Camera / Gf.Frustum do: the camera's local-to-world transform with
+    scale and shear removed (Gf.Frustum keeps only position and rotation), the window from the
+    apertures, offsets and focal length, perspective or orthographic projection; the window is
+    conformed to the image's aspect W/H by ``conform`` (default: the camera's own policy, see
+    :func:`camera_conform_policy`, usdview's ``fit`` for any camera vdusd did not write for
+    an image of this aspect) and then mapped onto the whole image. The result is a finite
+    camera in the normal form (det M > 0, ‖m³‖ = 1) or an affine one with last row
+    (0, 0, 0, 1)."""
+    frustum = conformed_frustum(camera, time, image_size, conform)
     view = _gf_to_np(frustum.ComputeViewMatrix())  # world -> eye (row vectors)
     F = np.eye(4) if frame_xform is None else np.asarray(frame_xform, dtype=np.float64)
     frame_to_eye = (F @ view).T  # column-vector form
@@ -395,16 +374,14 @@ def project_with_usd_camera(
     points_world: np.ndarray,
     image_size: tuple[int, int],
     time: Usd.TimeCode | float = Usd.TimeCode.Default(),
+    conform: ConformWindowPolicy | str | None = None,
 ) -> np.ndarray:
-    """Pixels (n, 2) of world points through a USD camera using only Gf: the frustum's view
-    and projection matrices (Gf.Frustum.ComputeViewMatrix / ComputeProjectionMatrix) to NDC,
-    then NDC [-1, 1]² onto the W×H image (top-left origin, y down). An independent path from
-    :func:`camera_matrix_from_usd`, used to check it."""
-    cam = _as_camera(camera)
-    if not isinstance(time, Usd.TimeCode):
-        time = Usd.TimeCode(time)
-    check_usd_camera(cam, time, image_size)
-    frustum = cam.GetCamera(time).frustum
+    """Pixels (n, 2) of world points through a USD camera using only Gf: the (conformed, see
+    :func:`conformed_frustum`) frustum's view and projection matrices
+    (Gf.Frustum.ComputeViewMatrix / ComputeProjectionMatrix) to NDC, then NDC [-1, 1]² onto
+    the W×H image (top-left origin, y down). An independent path from
+    :func:`camera_matrix_from_usd` (which builds P from the window), used to check it."""
+    frustum = conformed_frustum(camera, time, image_size, conform)
     m = _gf_to_np(frustum.ComputeViewMatrix()) @ _gf_to_np(frustum.ComputeProjectionMatrix())
     X = _as_points(points_world, 3)
     h = np.hstack([X, np.ones((len(X), 1))]) @ m
@@ -430,6 +407,12 @@ class UsdCameraParams:
                            given points (else over the image).
     quantization_error_px: bound on the pixel error caused by storing the attributes as
                            float32 (over the image).
+    usdview_error_px:      largest pixel displacement between P and the camera's picture in a
+                           W×H usdview viewport (``fit`` conform policy, square pixels), over
+                           the given points (else over the image): not zero when K's pixels
+                           are not square (fx ≠ fy), since the apertures then have another
+                           aspect ratio than the image. vdusd itself reads the camera back
+                           with its own pixel grid (see camera_conform_policy).
     """
 
     projection: str
@@ -442,6 +425,7 @@ class UsdCameraParams:
     camera_to_frame: np.ndarray
     skew_error_px: float
     quantization_error_px: float
+    usdview_error_px: float = 0.0
 
 
 def _f32(x):
@@ -491,6 +475,23 @@ def _quantized_perspective(fx: float, fy: float, cx: float, cy: float, W: float,
             break
     assert best is not None
     return best
+
+
+def _usdview_error(h_aperture: float, v_aperture: float, W: float, H: float,
+                   pixels: np.ndarray | None) -> float:
+    """Largest displacement (px) of ``pixels`` (else of the image corners) when the window of
+    apertures (h_aperture, v_aperture), mapped exactly onto the W×H image, is instead conformed
+    to the image by ``fit``: the too-narrow extent grows about the window centre (W/2, H/2)."""
+    a = (h_aperture / v_aperture) / (W / H)  # aperture aspect relative to the image's
+    if a >= 1.0:  # window too wide: its height grows by a; pixels move toward y = H/2
+        axis, half, shrink = 1, H / 2.0, 1.0 - 1.0 / a
+    else:  # window too tall: its width grows by 1/a
+        axis, half, shrink = 0, W / 2.0, 1.0 - a
+    if pixels is not None and len(pixels):
+        extent = float(np.max(np.abs(pixels[:, axis] - half)))
+    else:
+        extent = half
+    return extent * shrink
 
 
 def _clipping(depth: np.ndarray | None, default: tuple[float, float]) -> tuple[float, float]:
@@ -583,12 +584,17 @@ def usd_camera_params(
     M = np.eye(4)
     M[:3, :3] = _CV_TO_USD @ R  # rows: USD camera axes in the frame
     M[3, :3] = C
+    seen = None
+    if pts is not None:
+        seen = project(P, pts)
+        seen = seen[np.all(np.isfinite(seen), axis=1)]
     return UsdCameraParams(
         projection=projection, focal_length=float(fl), horizontal_aperture=float(hA),
         vertical_aperture=float(vA), horizontal_aperture_offset=float(hO),
         vertical_aperture_offset=float(vO),
         clipping_range=(float(clip[0]), float(clip[1])), camera_to_frame=M,
-        skew_error_px=float(skew_err), quantization_error_px=float(qerr))
+        skew_error_px=float(skew_err), quantization_error_px=float(qerr),
+        usdview_error_px=_usdview_error(float(hA), float(vA), W, H, seen))
 
 
 def define_usd_camera_from_matrix(
@@ -610,8 +616,11 @@ def define_usd_camera_from_matrix(
     ``xformOp:transform`` equal to the camera-to-frame pose, so the camera must sit where its
     parent's world transform is the frame's (e.g. under a Scope below the view space prim).
 
-    The parameters (including skew_error_px and quantization_error_px) are also stored in
-    the prim's customData under ``vdusd:cameraFromMatrix`` for provenance."""
+    The image size and the error bounds (skew_error_px, quantization_error_px,
+    usdview_error_px) are also stored in the prim's customData under
+    ``vdusd:cameraFromMatrix``: for provenance, and because the recorded image size makes
+    :func:`camera_matrix_from_usd` read the camera back with the pixel grid it was made for
+    (:func:`camera_conform_policy`)."""
     params = usd_camera_params(P, image_size, model, points=points,
                                horizontal_aperture=horizontal_aperture,
                                clipping_range=clipping_range, ortho_distance=ortho_distance)
@@ -625,22 +634,30 @@ def define_usd_camera_from_matrix(
     cam.CreateClippingRangeAttr().Set(Gf.Vec2f(*params.clipping_range))
     cam.ClearXformOpOrder()
     cam.AddTransformOp().Set(Gf.Matrix4d(params.camera_to_frame.tolist()))
-    cam.GetPrim().SetCustomDataByKey("vdusd:cameraFromMatrix", {
+    cam.GetPrim().SetCustomDataByKey(FROM_MATRIX_KEY, {
         "imageSize": Gf.Vec2i(int(image_size[0]), int(image_size[1])),
         "skewErrorPx": params.skew_error_px,
         "quantizationErrorPx": params.quantization_error_px,
+        "usdviewErrorPx": params.usdview_error_px,
     })
     return cam
 
 
 __all__ = [
     "AFFINE_TOKENS",
+    "FROM_MATRIX_KEY",
     "MODEL_TOKENS",
+    "USDVIEW_POLICY",
     "CameraDecomposition",
+    "ConformWindowPolicy",
     "UsdCameraParams",
+    "camera_conform_policy",
     "camera_matrix_from_usd",
     "compose",
     "compose_affine",
+    "conform_policy",
+    "conformed_frustum",
+    "conformed_window",
     "decompose",
     "define_usd_camera_from_matrix",
     "depths",
@@ -648,6 +665,8 @@ __all__ = [
     "is_affine",
     "look_at_matrix",
     "look_at_point",
+    "look_at_rotation",
+    "look_at_transform",
     "model_token",
     "normalize_matrix",
     "project",

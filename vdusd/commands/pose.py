@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.authoring.posing.reach_cone import read_joint_limits
     from vdusd.authoring.posing.skeleton import read_skeleton
     from vdusd.authoring.posing.view_pose import bound_meshes, pose_from_targets, write_pose
-    from vdusd.camera.matrix import camera_matrix_from_usd
+    from vdusd.camera import CameraMatrix
 
     stage_file = str(Path(args.stage).absolute())
     stage = open_stage(stage_file)
@@ -235,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
     time = Usd.TimeCode.Default() if args.time is None else Usd.TimeCode(args.time)
     frame = np.array(UsdGeom.XformCache(time).GetLocalToWorldTransform(skel_prim),
                      dtype=np.float64).reshape(4, 4)
-    P = camera_matrix_from_usd(cam_prim, time, size, frame_xform=frame)
+    P = CameraMatrix.from_usd(cam_prim, time, size, frame_xform=frame).matrix
     limits = {} if args.no_limits else read_joint_limits(skel_prim)
     meshes = args.mesh if args.mesh else bound_meshes(stage, skel_path)
     if not meshes:

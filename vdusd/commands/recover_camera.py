@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
 
     from vdusd.authoring.camera_recovery.correspondences import load_correspondences
     from vdusd.authoring.camera_recovery.estimate import get_model, recover_camera, write_key_view
-    from vdusd.camera.matrix import usd_camera_params
+    from vdusd.camera import CameraMatrix
 
     out = check_output_path(args.output)
     if out.suffix not in (".usda", ".usdc", ".usd"):
@@ -194,8 +194,8 @@ def run(args: argparse.Namespace) -> int:
                              points3d=corr.points3d[est.inliers], sketch=sketch, target=target,
                              names=corr.names)
     stage.SetDefaultPrim(stage.GetPrimAtPath(vs_path.GetPrefixes()[0]))
-    params = usd_camera_params(est.P, corr.image_size, model.token,
-                               points=corr.points3d[est.inliers])
+    params = CameraMatrix.from_matrix(est.P).usd_params(corr.image_size, model.token,
+                                                        points=corr.points3d[est.inliers])
     stage.GetRootLayer().customLayerData = {
         "vdusd": {"command": "recover-camera", "correspondences": str(Path(corr.file).name),
                   "model": model.name, "rmsPx": est.rms_px,

@@ -5,19 +5,14 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from vdusd.mesh_topology import fan_triangulate
+
 
 def fan_triangles(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray,
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Fan-triangulate polygons: returns (T,3) point indices and the (T,) face index of each."""
-    counts = np.asarray(face_vertex_counts, dtype=np.int64)
-    idx = np.asarray(face_vertex_indices, dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ntri = np.maximum(counts - 2, 0)
-    face = np.repeat(np.arange(len(counts)), ntri)
-    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)
-    base = starts[face]
-    tris = np.stack([idx[base], idx[base + k + 1], idx[base + k + 2]], axis=1)
-    return tris, face
+    """Fan-triangulate polygons: returns (T,3) point indices and the (T,) face index of each
+    (:func:`vdusd.mesh_topology.fan_triangulate`)."""
+    return fan_triangulate(face_vertex_counts, face_vertex_indices)
 
 
 class VertexNormals:

@@ -4,7 +4,8 @@ The preview renderer of vdusd: no GPU, no extra package. A 3×4 camera matrix P 
 points (in whatever frame the points are given, usually world space) to pixels with the origin
 at the top-left corner of the image, x right, y down (`x ~ P @ [X, 1]`); the image spans
 [0, W] × [0, H] and pixel (i, j) (column i, row j) is sampled at its centre (i + 0.5, j + 0.5),
-the convention of `vdusd.camera.matrix`.
+the convention of `vdusd.camera.projection`; P is first brought to the package's normal form
+(det M > 0, ‖m³‖ = 1), so w is the depth in frame units.
 
 Occlusion is exact per pixel: every triangle is scan-converted over its screen bounding box
 (all triangles at once, in chunks bounded in memory), the depth 1/w is interpolated linearly in
@@ -25,7 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vdusd.camera import CameraMatrix
+from vdusd.camera.projection import is_affine, normalize_matrix, project_with_depth
 from vdusd.errors import VdError
+from vdusd.mesh_topology import fan_triangulate
 
 #: Upper bound on (triangle, pixel) candidates processed at once; about 150 MB of temporaries.
 CHUNK_CANDIDATES = 1_000_000
@@ -36,61 +40,33 @@ def triangulate(face_vertex_counts, face_vertex_indices) -> np.ndarray:
 
     A face with n vertices (v0, v1, ..., v{n-1}) becomes the n - 2 triangles (v0, vi, vi+1).
     Faces with fewer than 3 vertices are skipped. Returns a (T, 3) int64 array of point
-    indices. Raises VdError when the counts do not add up to the number of indices."""
-    counts = np.asarray(face_vertex_counts, dtype=np.int64).reshape(-1)
-    indices = np.asarray(face_vertex_indices, dtype=np.int64).reshape(-1)
-    if counts.size and counts.min() < 0:
-        raise VdError("faceVertexCounts has a negative count")
-    if int(counts.sum()) != indices.size:
-        raise VdError(f"faceVertexCounts add up to {int(counts.sum())} but there are "
-                      f"{indices.size} faceVertexIndices")
-    starts = np.cumsum(counts) - counts
-    ntri = np.maximum(counts - 2, 0)
-    total = int(ntri.sum())
-    if total == 0:
-        return np.zeros((0, 3), dtype=np.int64)
-    face_start = np.repeat(starts, ntri)
-    # k = 1 .. n-2 within each face
-    first_tri = np.cumsum(ntri) - ntri
-    k = np.arange(total, dtype=np.int64) - np.repeat(first_tri, ntri) + 1
-    tris = np.stack([indices[face_start], indices[face_start + k], indices[face_start + k + 1]],
-                    axis=1)
-    return tris
+    indices (:func:`vdusd.mesh_topology.fan_triangulate`). Raises VdError when the counts do
+    not add up to the number of indices."""
+    return fan_triangulate(face_vertex_counts, face_vertex_indices)[0]
 
 
 def normalize_camera_matrix(P) -> np.ndarray:
-    """P as a (3, 4) float64 array scaled so that the third homogeneous coordinate w of a point
-    in front of the camera is positive (sign(det M) = +1, M the left 3×3 block; Hartley &
-    Zisserman's depth sign). Raises VdError for a wrong shape or non-finite entries."""
+    """P as a (3, 4) float64 array in the package's one normal form
+    (:func:`vdusd.camera.projection.normalize_matrix`): a finite camera has det M > 0 and
+    ‖m³‖ = 1, so the third homogeneous coordinate w of a point is its depth in frame units,
+    positive in front of the camera; an affine camera has last row (0, 0, 0, 1). Raises
+    VdError for a wrong shape or non-finite entries."""
     P = np.asarray(P, dtype=np.float64)
     if P.shape != (3, 4):
         raise VdError(f"camera matrix has shape {P.shape}, expected (3, 4)")
     if not np.all(np.isfinite(P)):
         raise VdError("camera matrix has non-finite entries")
-    if _is_affine(P):
-        return P / P[2, 3]
-    if np.linalg.det(P[:, :3]) < 0:
-        P = -P
-    return P
-
-
-def _is_affine(P: np.ndarray) -> bool:
-    """True for a camera at infinity: last row (0, 0, 0, p34) relative to the first two rows."""
-    return bool(np.linalg.norm(P[2, :3]) <= 1e-12 * np.linalg.norm(P[:2, :3])
-                and P[2, 3] != 0)
+    return normalize_matrix(P)
 
 
 def camera_centre(P) -> tuple[np.ndarray, bool]:
-    """The camera centre of P as (point, finite): the right null vector of P. For an affine
-    camera (centre at infinity) returns the unit direction of the principal ray, toward the
-    scene, and finite=False."""
-    P = normalize_camera_matrix(P)
-    if _is_affine(P):
-        d = np.cross(P[0, :3], P[1, :3])
-        return d / np.linalg.norm(d), False
-    _, _, vt = np.linalg.svd(P)
-    c = vt[-1]
-    return c[:3] / c[3], True
+    """The camera centre of P as (point, finite) (:attr:`vdusd.camera.CameraMatrix.center`).
+    For an affine camera (centre at infinity) returns the unit direction of projection, toward
+    the scene, and finite=False."""
+    cam = CameraMatrix.from_matrix(normalize_camera_matrix(P))
+    if cam.is_affine:
+        return cam.view_direction, False
+    return cam.center, True
 
 
 @dataclass
@@ -98,9 +74,9 @@ class RenderResult:
     """One rendered frame.
 
     rgb:      (H, W, 3) float32 in [0, 1], linear-ish display values (no colour management).
-    depth:    (H, W) float32, depth of the nearest surface: w of P (the depth along the
-              principal axis, in frame units when the third row of M is a unit vector) for a
-              finite camera, the coordinate along the projection direction for an affine one;
+    depth:    (H, W) float32, depth of the nearest surface: the depth along the principal
+              axis in frame units (w of P in its normal form) for a finite camera, the
+              coordinate along the projection direction for an affine one;
               +inf where no triangle covers the pixel.
     triangle: (H, W) int64, index of the visible triangle, -1 for background.
     """
@@ -124,13 +100,11 @@ class RenderResult:
 
 
 def project_points(P, points) -> tuple[np.ndarray, np.ndarray]:
-    """Project (N, 3) points through a normalised 3×4 P. Returns (xy (N, 2) pixels, w (N,))."""
-    X = np.asarray(points, dtype=np.float64)
-    h = X @ P[:, :3].T + P[:, 3]
-    w = h[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = h[:, :2] / w[:, None]
-    return xy, w
+    """Project (N, 3) points through a 3×4 P in the normal form (:func:`normalize_camera_matrix`).
+    Returns (xy (N, 2) pixels, w (N,)): w is the depth in frame units for a finite camera
+    (:func:`vdusd.camera.projection.project_with_depth`) and 1 for an affine one."""
+    xy, depth = project_with_depth(P, np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    return xy, (np.ones_like(depth) if is_affine(P) else depth)
 
 
 def shade_triangles(points, triangles, P, *, base_color=(0.8, 0.8, 0.8), ambient: float = 0.2,
@@ -182,18 +156,17 @@ def rasterize(points, triangles, P, width: int, height: int, *,
     npix = width * height
     zbuf = np.full(npix, -np.inf, dtype=np.float64)  # 1/w, larger is nearer
     tbuf = np.full(npix, -1, dtype=np.int64)
-    affine = _is_affine(P)
+    affine = is_affine(P)
     if tri.shape[0]:
-        xy, w = project_points(P, X)
+        xy, depth = project_with_depth(P, X)
         if affine:
             # nearness = -(depth along the projection direction), affine in screen space
-            d = np.cross(P[0, :3], P[1, :3])
-            nearness = -(X @ (d / np.linalg.norm(d)))
+            nearness = -depth
             valid = np.ones(X.shape[0], dtype=bool)
         else:
             with np.errstate(divide="ignore"):
-                nearness = 1.0 / w
-            valid = w > near
+                nearness = 1.0 / depth
+            valid = depth > near
         _scan_convert(xy, nearness, valid, tri, width, height, zbuf, tbuf)
     if face_colors is None:
         colors = (shade_triangles(X, tri, P, base_color=base_color, ambient=ambient,

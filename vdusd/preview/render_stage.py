@@ -94,7 +94,7 @@ def checked_camera_matrix(camera: UsdGeom.Camera, time: Usd.TimeCode,
     (vdusd.camera.matrix.camera_matrix_from_usd),
     after checking its world transform is finite (USD would only warn) and that the result is
     finite; VdError naming the stage's root layer, the camera and the time otherwise."""
-    from vdusd.camera.matrix import camera_matrix_from_usd
+    from vdusd.camera import CameraMatrix
 
     prim = camera.GetPrim()
     file = prim.GetStage().GetRootLayer().identifier
@@ -103,7 +103,7 @@ def checked_camera_matrix(camera: UsdGeom.Camera, time: Usd.TimeCode,
     if not np.all(np.isfinite(xf)):
         raise VdError(f"the camera's world transform at time {_tc_label(time)} is not finite "
                       f"({_plain(xf)})", file=file, prim=str(prim.GetPath()))
-    P = camera_matrix_from_usd(camera, time, image_size)
+    P = CameraMatrix.from_usd(camera, time, image_size).matrix
     if not np.all(np.isfinite(P)):
         raise VdError(f"the camera's projection at time {_tc_label(time)} is not finite "
                       f"(camera matrix {_plain(P)})", file=file, prim=str(prim.GetPath()))

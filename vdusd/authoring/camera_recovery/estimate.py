@@ -46,6 +46,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from vdusd.camera import CameraMatrix
 from vdusd.camera import matrix as cameras
 from vdusd.errors import VdError
 
@@ -724,8 +725,9 @@ def recover_camera(
         if rms > RMS_WARNING_FRACTION * diag or \
                 float(res[inliers].max()) > POINT_WARNING_FRACTION * diag:
             warnings.append(_rms_warning(rms, diag, res, inliers, names, ransac))
-    dec = cameras.decompose(P)
-    look, dist = cameras.look_at_point(P, X[inliers], image_size)
+    camera = CameraMatrix.from_matrix(P, image_size)
+    dec = camera.decompose()
+    look, dist = camera.look_at_point(X[inliers])
     return CameraEstimate(
         model=m, P=P, P_linear=P_lin, residuals_px=res, inliers=inliers, rms_px=rms,
         decomposition=dec, view_direction=dec.view_direction, center=dec.center,
@@ -798,8 +800,8 @@ def write_key_view(
         UsdGeom.Scope.Define(stage, scope_path)
     cam_path = scope_path.AppendChild(name)
     pts = points3d if points3d is not None else None
-    cam = cameras.define_usd_camera_from_matrix(stage, str(cam_path), estimate.P, image_size,
-                                                estimate.model.token, points=pts)
+    cam = CameraMatrix.from_matrix(estimate.P).to_usd(stage, str(cam_path), image_size,
+                                                      estimate.model.token, points=pts)
     kv = define_key_view(stage, vs_path, name, direction=estimate.view_direction,
                          look_at=estimate.look_at, camera_path=cam_path,
                          camera_matrix=estimate.P, image_size=image_size,

@@ -38,9 +38,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from vdusd.authoring.deform.view_deform import PointPairs
+from vdusd.camera import CameraMatrix
 from vdusd.errors import VdError
 from vdusd.preview.images import read_image
-from vdusd.preview.raster import normalize_camera_matrix, rasterize
+from vdusd.preview.raster import rasterize
 
 __all__ = [
     "MeshSilhouette",
@@ -169,9 +170,7 @@ def silhouette_edge_vertices(points: np.ndarray, triangles: np.ndarray, P: np.nd
     """(n,) sorted vertex indices on silhouette edges of the mesh seen through P: edges whose
     two triangles face opposite ways in the image (sign of the projected area) or that
     belong to one triangle only (or to more than two)."""
-    Pn = normalize_camera_matrix(P)
-    h = np.asarray(points, dtype=np.float64) @ Pn[:, :3].T + Pn[:, 3]
-    xy = h[:, :2] / h[:, 2:3]
+    xy = CameraMatrix.from_matrix(P).project(points)
     tri = np.asarray(triangles, dtype=np.int64)
     a, b, c = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
     facing = np.sign((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
@@ -219,10 +218,7 @@ def mesh_silhouette(points: np.ndarray, triangles: np.ndarray, P: np.ndarray,
     res = rasterize(points, triangles, P, w, h)
     mask = res.triangle >= 0
     out = outline(mask, min_area_fraction=min_area_fraction)
-    Pn = normalize_camera_matrix(P)
-    hom = np.asarray(points, dtype=np.float64) @ Pn[:, :3].T + Pn[:, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = hom[:, :2] / hom[:, 2:3]
+    xy = CameraMatrix.from_matrix(P).project(points)
     vertex = np.full(len(out), -1, dtype=np.int64)
     cand = silhouette_edge_vertices(points, triangles, P)
     cand = cand[np.all(np.isfinite(xy[cand]), axis=1)]

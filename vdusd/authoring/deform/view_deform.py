@@ -57,7 +57,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 from vdusd.atomic import atomic_output
 from vdusd.authoring.deform.dffd import DffdSolution, apply_dffd, radial_decay_weights, solve_dffd
 from vdusd.authoring.deform.lattice import Lattice
-from vdusd.camera.matrix import camera_matrix_from_usd, project
+from vdusd.camera import CameraMatrix
+from vdusd.camera.matrix import project
 from vdusd.camera.rays import nearest_point_on_ray
 from vdusd.errors import VdError
 
@@ -399,7 +400,8 @@ def key_camera_matrix(
             raise VdError("the image size of the key camera is unknown (give --image-size "
                           "WxH, an image_size in the points file or a sketch image)",
                           file=file, prim=str(camera_path))
-        return camera_matrix_from_usd(prim, image_size=image_size, frame_xform=F), image_size
+        return CameraMatrix.from_usd(prim, image_size=image_size, frame_xform=F).matrix, \
+            image_size
     if prim.GetTypeName() != "VdKeyView":
         raise VdError(f"prim is a {prim.GetTypeName() or 'typeless prim'}, expected a Camera "
                       "or VdKeyView", file=file, prim=str(camera_path))
@@ -601,7 +603,7 @@ def deform_key_pose(
     given, must equal the points file's ``image_size`` (and the sketch's and key view's sizes)
     when those are known; the variant may not be ``rest`` (the base pose). Nothing is written;
     see :func:`write_key_pose_deformation`."""
-    from vdusd.preview.raster import triangulate
+    from vdusd.mesh_topology import fan_triangulate
     from vdusd.schema.pose_variants import REST_VARIANT, pose_variant_names, read_pose_variants
 
     file = _stage_file(stage)
@@ -624,7 +626,7 @@ def deform_key_pose(
     indices = mesh.GetFaceVertexIndicesAttr().Get()
     if not counts or not indices:
         raise VdError("mesh has no faces", file=file, prim=mp)
-    triangles = triangulate(np.array(counts), np.array(indices))
+    triangles = fan_triangulate(np.array(counts), np.array(indices))[0]
     rest = rest_points(prim, vset)
     if triangles.size and triangles.max() >= len(rest):
         raise VdError(f"face vertex index {int(triangles.max())} is not one of the "

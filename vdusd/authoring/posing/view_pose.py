@@ -81,7 +81,7 @@ from vdusd.authoring.posing.skeleton import (
     read_skin_binding,
     write_skel_animation,
 )
-from vdusd.camera.rays import nearest_point_on_ray, pixel_rays
+from vdusd.camera import CameraMatrix
 from vdusd.errors import VdError
 from vdusd.schema.pose_variants import (
     DEFAULT_VARIANT_SET,
@@ -224,11 +224,6 @@ def plan_chains(skeleton: Skeleton, targeted: Sequence[int],
             for b in sorted(groups, key=lambda b: (int(depth[b]), b))]
 
 
-def _project(P: Array, X: Array) -> Array:
-    h = X @ P[:, :3].T + P[:, 3]
-    return h[:, :2] / h[:, 2:3]
-
-
 class ViewDependentPoser:
     """Algorithm 3.1 with interactive refinement.
 
@@ -247,6 +242,7 @@ class ViewDependentPoser:
         if P.shape != (3, 4) or not np.all(np.isfinite(P)):
             raise VdError(f"camera matrix has shape {P.shape}, expected a finite 3x4 matrix")
         self.P = P
+        self.camera = CameraMatrix.from_matrix(P)
         self.limits = limits_by_index(skeleton, limits) if use_limits else {}
         self.settings = settings or PosingSettings()
         if self.settings.mode not in ("ray", "point"):
@@ -298,7 +294,7 @@ class ViewDependentPoser:
         errors: dict[str, float] = {}
         proj: dict[str, tuple[float, float]] = {}
         if idx:
-            px = _project(self.P, pos[idx])
+            px = self.camera.project(pos[idx])
             for j, p in zip(idx, px, strict=True):
                 name = self.skeleton.joints[j]
                 errors[name] = float(np.linalg.norm(p - self.targets[j]))
@@ -314,7 +310,7 @@ class ViewDependentPoser:
             return 0.0
         pos = self.joint_positions()[effs]
         pix = np.array([self.targets[e] for e in effs])
-        return float(np.sum((_project(self.P, pos) - pix) ** 2))
+        return float(np.sum((self.camera.project(pos) - pix) ** 2))
 
     def _solve_group(self, group: ChainGroup, ik_settings: IKSettings | None = None) -> float:
         """Steps 2–3 of Algorithm 3.1 for one group; returns its worst error in pixels."""
@@ -330,16 +326,16 @@ class ViewDependentPoser:
                              translations=self.translations, limits=self.limits,
                              use_limits=bool(self.limits))
             current = prob.positions(prob.u0)
-            goals: Goals | Array = nearest_point_on_ray(self.P, pix, current)
+            goals: Goals | Array = self.camera.nearest_on_rays(pix, current)
             if s.mode == "ray":
-                _, directions = pixel_rays(self.P, pix)
+                _, directions = self.camera.rays(pix)
                 goals = Goals(goals, directions)
             res: IKResult = (s.solver or solve_ik)(prob, goals, iks)
             self.iterations += res.iterations
             status = res.status
             self.params = res.params
             after = prob.positions(prob.u_from_params(res.params))
-            worst = float(np.max(np.linalg.norm(_project(self.P, after) - pix, axis=1)))
+            worst = float(np.max(np.linalg.norm(self.camera.project(after) - pix, axis=1)))
             if s.mode == "ray" or worst <= s.px_tolerance or prev_worst - worst < s.px_tolerance:
                 break
             prev_worst = worst
@@ -359,7 +355,7 @@ class ViewDependentPoser:
             return None
         world = self.skeleton.world_transforms(self.local)
         oa, xb = world[a, 3, :3], world[b, 3, :3]
-        origin, d = pixel_rays(self.P, self.targets[b][None])
+        origin, d = self.camera.rays(self.targets[b][None])
         o, d = origin[0], d[0]
         r = float(np.linalg.norm(xb - oa))
         w = o - oa
