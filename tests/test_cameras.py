@@ -688,3 +688,11 @@ def test_rasteriser_depth_is_in_frame_units_for_any_scale_of_p():
         assert res.depth[50, 50] == pytest.approx(4.0, abs=1e-5)
         centre, finite = camera_centre(cam.matrix * s)
         assert finite and np.allclose(centre, [0.0, 0.0, 4.0])
+
+
+def test_from_usd_names_the_layer_prim_and_time_of_a_broken_camera():
+    stage = _in_memory()
+    cam = _author_camera(stage, "/Cam", focalLength=35.0)
+    cam.AddTranslateOp().Set(Gf.Vec3d(0.0, float("nan"), 0.0), 4.0)  # no camera at t = 4
+    with pytest.raises(vdusd.VdError, match=r"/Cam: the camera's projection at time 4 is not"):
+        CameraMatrix.from_usd(cam, 4.0, (64, 48))

@@ -151,7 +151,15 @@ class CameraMatrix:
         P = _m.camera_matrix_from_usd(camera, time, size,
                                       None if frame_xform is None else np.asarray(frame_xform),
                                       conform)
-        return cls(P, size)
+        try:
+            return cls(P, size)
+        except VdError as exc:  # e.g. a non-finite transform: name the layer, prim and time
+            prim = camera.GetPrim()
+            t = time if isinstance(time, Usd.TimeCode) else Usd.TimeCode(time)
+            when = "default" if t.IsDefault() else f"{t.GetValue():g}"
+            raise VdError(f"the camera's projection at time {when} is not a camera ({exc})",
+                          file=prim.GetStage().GetRootLayer().identifier,
+                          prim=str(prim.GetPath())) from None
 
     # ------------------------------------------------------------------------ the value
 
