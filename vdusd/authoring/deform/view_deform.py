@@ -54,13 +54,14 @@ from vdusd.authoring.deform.silhouette import (
     sketch_outline,
 )
 from vdusd.authoring.posing.skeleton import read_skeleton, read_skin_binding
-from vdusd.camera.matrix import camera_matrix_from_usd, project
+from vdusd.camera import CameraMatrix
+from vdusd.camera.matrix import project
 from vdusd.camera.rays import nearest_point_on_ray
 from vdusd.errors import VdError
 from vdusd.eval.normals import VertexNormals
 from vdusd.eval.query import KeyViewQuery, resolve_targets
 from vdusd.eval.query import key_camera_matrix as key_view_camera_matrix
-from vdusd.preview.raster import triangulate
+from vdusd.mesh_topology import fan_triangulate
 from vdusd.schema import KeyView
 from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET as _DEFAULT_VARIANT_SET
 from vdusd.schema.pose_variants import (
@@ -246,7 +247,8 @@ def key_camera_matrix(
             raise VdError("the image size of the key camera is unknown (give --image-size "
                           "WxH, an image_size in the points file or a sketch image)",
                           file=file, prim=str(camera_path))
-        return camera_matrix_from_usd(prim, image_size=image_size, frame_xform=F), image_size
+        return CameraMatrix.from_usd(prim, image_size=image_size, frame_xform=F).matrix, \
+            image_size
     if not prim.IsA("VdKeyView"):
         raise VdError(f"prim is a {prim.GetTypeName() or 'typeless prim'}, expected a Camera "
                       "or VdKeyView", file=file, prim=str(camera_path))
@@ -465,7 +467,7 @@ def deform_key_pose(
     indices = geom.GetFaceVertexIndicesAttr().Get()
     if not counts or not indices:
         raise VdError("mesh has no faces", file=file, prim=mp)
-    triangles = triangulate(np.array(counts), np.array(indices))
+    triangles = fan_triangulate(np.array(counts), np.array(indices))[0]
     rest = rest_points(prim, vset)
     if triangles.size and triangles.max() >= len(rest):
         raise VdError(f"face vertex index {int(triangles.max())} is not one of the "
