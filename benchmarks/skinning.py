@@ -1,5 +1,10 @@
 """Benchmark: figure build, FK and linear blend skinning against UsdSkel in the same run.
 
+vdusd's skinning is UsdSkel's (``skeleton.PointSkinner`` for arrays, a SkinningQuery on a
+private stage; ``skeleton.skin_mesh`` on the character's stage); "ours" measures its wrapping
+(skinning transforms, numpy <-> Vt) against a bare ``SkinningQuery.ComputeSkinnedPoints``
+call. The numpy FK is the IK's.
+
 Run: /tmp/vdenv/bin/python benchmarks/skinning.py [--points 100000] [--repeat 20]
 Prints best-of-N times (the machine is shared; the minimum is the least noisy statistic) and
 ratios (ours / baseline; < 1 means faster than the baseline).
@@ -74,20 +79,23 @@ def main() -> None:
         p = Vt.Vec3fArray(rest_vt)
         skin_q.ComputeSkinnedPoints(xf, p, 1.0)
 
-    deformer = sk.LbsDeformer(fig.points, fig.joint_indices, fig.joint_weights, s.num_joints)
+    skinner = sk.PointSkinner(s, fig.points, fig.joint_indices, fig.joint_weights)
     skin = s.skinning_transforms(pose)
-    t_ours = _best_time(lambda: deformer.deform(skin), args.repeat)
+    t_ours = _best_time(lambda: skinner.skin(pose), args.repeat)
     t_full = _best_time(
         lambda: sk.pose_points(s, fig.points, fig.joint_indices, fig.joint_weights, pose),
         args.repeat)
+    t_mesh = _best_time(lambda: sk.skin_mesh(stage, mesh_path, pose, points=fig.points),
+                        args.repeat)
     t_usd = _best_time(usd_lbs, args.repeat)
     p = Vt.Vec3fArray(rest_vt)
     skin_q.ComputeSkinnedPoints(xf, p, 1.0)
-    err = float(np.abs(deformer.deform(skin) - np.array(p)).max())
-    print(f"LBS {n} points x 4 influences: ours {t_ours * 1e3:.2f} ms "
-          f"(with setup {t_full * 1e3:.2f} ms), UsdSkel {t_usd * 1e3:.2f} ms, "
-          f"ratio {t_ours / t_usd:.2f}, max |diff| {err:.2e}")
-
+    err = float(np.abs(skinner.skin(pose) - np.array(p)).max())
+    xf_err = float(np.abs(skin - np.array(xf)).max())
+    print(f"LBS {n} points x 4 influences: ours (PointSkinner, prepared) {t_ours * 1e3:.2f} ms "
+          f"(with setup {t_full * 1e3:.2f} ms; skin_mesh on the stage {t_mesh * 1e3:.2f} ms), "
+          f"UsdSkel {t_usd * 1e3:.2f} ms, ratio {t_ours / t_usd:.2f}, max |diff| {err:.2e} "
+          f"(skinning transforms {xf_err:.1e})")
 
 if __name__ == "__main__":
     main()

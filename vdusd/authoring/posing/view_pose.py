@@ -75,10 +75,9 @@ from vdusd.authoring.posing.ik import (
 )
 from vdusd.authoring.posing.reach_cone import JointLimit
 from vdusd.authoring.posing.skeleton import (
-    LbsDeformer,
     Skeleton,
     read_skeleton,
-    read_skin_binding,
+    skin_mesh,
     write_skel_animation,
 )
 from vdusd.camera.rays import nearest_point_on_ray, pixel_rays
@@ -501,10 +500,6 @@ def bound_meshes(stage: Usd.Stage, skeleton_path: str | Sdf.Path) -> list[str]:
     return out
 
 
-def _gf(m) -> Array:
-    return np.array(m, dtype=np.float64).reshape(4, 4)
-
-
 def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, local: ArrayLike,
                *, mesh_paths: Sequence[str] | None = None, anim_path: str | Sdf.Path | None = None,
                variant_set: str = DEFAULT_VARIANT_SET) -> dict[str, object]:
@@ -514,10 +509,11 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
       under a Scope) holding the local transforms (J, 4, 4) — not bound, so the meshes are not
       skinned twice; bind it (``skel:animationSource``) to see the pose through UsdSkel;
     * on every mesh bound to the skeleton (or ``mesh_paths``): pose variant ``variant`` with the
-      linear-blend-skinned points (and normals when the mesh has vertex normals), in the mesh's
-      local space — what UsdSkel computes for that animation. The points skinned are the mesh's
-      base points (authored outside the pose variant set, or in its ``rest`` variant), whatever
-      variant is selected.
+      points (and normals, vertex or faceVarying, when the mesh has them) skinned by UsdSkel
+      (:func:`vdusd.authoring.posing.skeleton.skin_mesh`), in the mesh's local space — what
+      UsdSkel shows for that animation. The points skinned are the mesh's base points
+      (authored outside the pose variant set, or in its ``rest`` variant), whatever variant is
+      selected.
 
     Returns {"animation": path, "meshes": [paths]}. Raises VdError on bad names or bindings."""
     file = stage.GetRootLayer().identifier
@@ -537,36 +533,12 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
     if not meshes:
         raise VdError("no mesh is bound to this skeleton (expected skel:skeleton and skin "
                       "primvars on a Mesh)", file=file, prim=str(spath))
-    skin = skeleton.skinning_transforms(L)
-    cache = UsdGeom.XformCache()
-    skel_world = _gf(cache.GetLocalToWorldTransform(stage.GetPrimAtPath(spath)))
     computed = []
     for mp in meshes:
         prim = stage.GetPrimAtPath(Sdf.Path(mp))
-        binding = read_skin_binding(stage, mp)
-        if binding.skeleton_path != str(spath):
-            raise VdError(f"mesh is bound to {binding.skeleton_path}, not {spath}", file=file,
-                          prim=mp)
-        if binding.skinning_method != "classicLinear":
-            raise VdError(f"skel:skinningMethod is {binding.skinning_method!r}; vdusd skins "
-                          "with 'classicLinear' only, so the pose variant would differ from "
-                          "UsdSkel's result", file=file, prim=mp)
-        pts = base_points(prim, variant_set)
-        idx, w = binding.expanded(len(pts))
-        dfm = LbsDeformer(pts, idx, w, skeleton.num_joints, binding.geom_bind,
-                          dtype=np.float64)
-        posed = dfm.deform(skin)
-        # skeleton space -> mesh local space
-        to_mesh = skel_world @ np.linalg.inv(_gf(cache.GetLocalToWorldTransform(prim)))
-        posed_local = posed @ to_mesh[:3, :3] + to_mesh[3, :3]
-        normals = None
-        base_n = base_normals(prim, variant_set)
-        if base_n is not None and len(base_n) == len(pts):
-            g = np.linalg.inv(binding.geom_bind[:3, :3]).T
-            nrm = dfm.deform_normals(skin, base_n @ g)
-            nrm = nrm @ np.linalg.inv(to_mesh[:3, :3]).T
-            normals = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
-        computed.append((mp, posed_local, normals))
+        posed = skin_mesh(stage, mp, L, points=base_points(prim, variant_set),
+                          normals=base_normals(prim, variant_set), skeleton_path=spath)
+        computed.append((mp, posed.points, posed.normals))
     if anim_path is None:
         scope = spath.GetParentPath().AppendChild("VdPoses")
         UsdGeom.Scope.Define(stage, scope)
