@@ -29,6 +29,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.commands.console import add_common, emit, warn
 from vdusd.errors import VdError
+from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.stage_io import open_stage
 
 
@@ -150,17 +151,9 @@ def _find_skeleton(stage: Usd.Stage, wanted: str | None, file: str) -> Usd.Prim:
 def _copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
     """Give a new pose layer the input stage's upAxis, metersPerUnit, defaultPrim, time range
     and rates, so it opens (and validates) like the stage it sublayers."""
-    root = stage.GetRootLayer()
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
+    copy_stage_metadata(stage, layer)
     if stage.GetDefaultPrim():
         layer.defaultPrim = stage.GetDefaultPrim().GetName()
-    if stage.HasAuthoredTimeCodeRange():
-        layer.startTimeCode, layer.endTimeCode = stage.GetStartTimeCode(), stage.GetEndTimeCode()
-    if root.HasTimeCodesPerSecond():
-        layer.timeCodesPerSecond = root.timeCodesPerSecond
-    if root.HasFramesPerSecond():
-        layer.framesPerSecond = root.framesPerSecond
 
 
 def _pose_warnings(stage: Usd.Stage, skeleton, skel_prim: Usd.Prim, meshes: list[str],

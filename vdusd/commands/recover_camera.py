@@ -85,10 +85,9 @@ def layer_stack_metadata(stage, key: str):
     `stage`'s layer stack (session layer excluded) that authors it, else None. Stage metadata
     is only read from the root layer, so a root layer that sublayers the character would
     otherwise report USD's fallback rather than the character's value."""
-    for layer in stage.GetLayerStack(includeSessionLayers=False):
-        if layer.pseudoRoot.HasInfo(key):
-            return layer.pseudoRoot.GetInfo(key)
-    return None
+    from vdusd.layer_metadata import layer_stack_metadata as stack_metadata
+
+    return stack_metadata(stage).get(key)
 
 
 def _same_file(a: Path, b: str) -> bool:

@@ -28,6 +28,7 @@ from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_ca
 from vdusd.eval.extent import chunk_bounds
 from vdusd.eval.normals import VertexNormals
 from vdusd.eval.query import ViewSpaceQuery
+from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.progress import Progress
 
 
@@ -191,11 +192,8 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
     """Author the bake's metadata, mesh over and per-frame samples into `layer`."""
     data = query.data
     mesh_path = query.mesh.GetPath()
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
-    rate = stage.GetTimeCodesPerSecond()
-    layer.timeCodesPerSecond = rate
-    layer.framesPerSecond = stage.GetFramesPerSecond()
+    copy_stage_metadata(stage, layer, fields=("upAxis", "metersPerUnit", "timeCodesPerSecond",
+                                              "framesPerSecond"))
     finite = cam.times[np.isfinite(cam.times)]
     if finite.size:
         layer.startTimeCode, layer.endTimeCode = float(finite.min()), float(finite.max())

@@ -38,6 +38,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 import vdusd  # noqa: F401  (registers the schema plugin)
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.errors import VdError
+from vdusd.layer_metadata import copy_stage_metadata
 
 GUIDES = "vdGuides"
 UNSELECTED = (0.35, 0.35, 0.38)
@@ -533,12 +534,7 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
         summaries.append(author_scene(work, scene, out_path.parent))
         for w in summaries[-1]["warnings"]:
             warn(w)
-    if stage.HasAuthoredTimeCodeRange():
-        layer.startTimeCode, layer.endTimeCode = stage.GetStartTimeCode(), stage.GetEndTimeCode()
-    layer.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
-    layer.framesPerSecond = stage.GetFramesPerSecond()
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
+    copy_stage_metadata(stage, layer)
     if stage.GetDefaultPrim():
         layer.defaultPrim = stage.GetDefaultPrim().GetName()
     layer.customLayerData = {"vdusd": {

@@ -60,6 +60,7 @@ from vdusd.authoring.deform.lattice import Lattice
 from vdusd.camera.matrix import camera_matrix_from_usd, project
 from vdusd.camera.rays import nearest_point_on_ray
 from vdusd.errors import VdError
+from vdusd.layer_metadata import copy_stage_metadata
 
 __all__ = [
     "DeformResult",
@@ -741,10 +742,7 @@ def write_key_pose_deformation(deformation: KeyPoseDeformation, stage_path: str 
     if src_layer is not None and src_layer.defaultPrim:
         layer.defaultPrim = src_layer.defaultPrim
     stage = Usd.Stage.Open(layer)
-    if src_layer is not None:
-        for key in ("upAxis", "metersPerUnit"):
-            if src_layer.pseudoRoot.HasInfo(key):
-                layer.pseudoRoot.SetInfo(key, src_layer.pseudoRoot.GetInfo(key))
+    copy_stage_metadata(stage, layer, fallbacks=False)
     d = deformation
     write_pose_variant(stage, d.mesh_path, d.variant, d.points_after.astype(np.float32),
                        normals=d.normals, variant_set=d.variant_set)
