@@ -85,9 +85,11 @@ def write_pose_variant(
         write_variant_spec(layer, path, variant_set, name, pts, nrm)
 
 
-def _fresh_variant(prim_spec: Sdf.PrimSpec, variant_set: str, name: str) -> Sdf.PrimSpec:
-    """The prim spec of an empty variant `name` of `variant_set` on `prim_spec` (the set is
-    created and listed when missing; an existing variant of that name is replaced)."""
+def _fresh_variant(prim_spec: Sdf.PrimSpec, variant_set: str, name: str, *,
+                   replace: bool = True) -> Sdf.PrimSpec:
+    """The prim spec of variant `name` of `variant_set` on `prim_spec` (the set is created and
+    listed when missing). With `replace`, an existing variant of that name is replaced by an
+    empty one; otherwise it is kept."""
     if variant_set not in prim_spec.variantSets:
         Sdf.VariantSetSpec(prim_spec, variant_set)
     names = prim_spec.variantSetNameList
@@ -95,6 +97,8 @@ def _fresh_variant(prim_spec: Sdf.PrimSpec, variant_set: str, name: str) -> Sdf.
         names.prependedItems.append(variant_set)
     vset = prim_spec.variantSets[variant_set]
     if name in vset.variants:
+        if not replace:
+            return vset.variants[name].primSpec
         vset.RemoveVariant(vset.variants[name])
     return Sdf.VariantSpec(vset, name).primSpec
 
@@ -167,13 +171,29 @@ def read_pose_variants(prim: Usd.Prim, names: list[str] | None = None,
 
 
 REST_VARIANT = "rest"
-_POSED_ATTRS = (UsdGeom.Tokens.points, UsdGeom.Tokens.normals, UsdGeom.Tokens.extent)
+_POSED_ATTRS = (UsdGeom.Tokens.points, UsdGeom.Tokens.normals, "primvars:normals",
+                "primvars:normals:indices", UsdGeom.Tokens.extent, UsdGeom.Tokens.velocities,
+                UsdGeom.Tokens.accelerations)
+
+
+def _has_value(layer: Sdf.Layer, spec: Sdf.AttributeSpec) -> bool:
+    return spec.HasDefaultValue() or layer.GetNumTimeSamplesForPath(spec.path) > 0
 
 
 def make_rest_variant(layer: Sdf.Layer, mesh_path: str | Sdf.Path,
-                      variant_set: str = DEFAULT_VARIANT_SET, name: str = REST_VARIANT) -> None:
-    """Move the mesh's own ``points``/``normals``/``extent`` opinions in `layer` into variant
-    `name` of `variant_set` and select it.
+                      variant_set: str = DEFAULT_VARIANT_SET, name: str = REST_VARIANT
+                      ) -> list[str]:
+    """Move the mesh's own values of the attributes a pose changes — ``points``, ``normals``,
+    ``primvars:normals`` and ``primvars:normals:indices`` (any interpolation), ``extent``,
+    ``velocities``, ``accelerations`` — from its prim spec in `layer` into variant `name` of
+    `variant_set`, and select that variant. Returns the names of the attributes moved.
+
+    Each attribute spec is copied whole with ``Sdf.CopySpec`` (default, time samples and every
+    other field: interpolation, elementSize, customData, documentation, ...); the prim's own spec
+    then keeps its metadata (type, interpolation, elementSize) but no value, so with the
+    variant selected every composed value and field equals the original, and with a pose
+    variant selected the pose's points show with the same interpolation. Calling it again
+    moves only values authored on the prim since (an existing variant `name` is kept).
 
     A local opinion is stronger than any variant (LIVRPS), so a base mesh whose points are
     authored directly on the prim would hide every pose variant; with the base pose in a
@@ -184,20 +204,23 @@ def make_rest_variant(layer: Sdf.Layer, mesh_path: str | Sdf.Path,
     if spec is None:
         raise VdError("no prim spec for the mesh in this layer", file=layer.identifier,
                       prim=str(path))
-    vspec = _fresh_variant(spec, variant_set, name)
-    for attr_name in _POSED_ATTRS:
-        src = spec.attributes.get(attr_name)
-        if src is None:
-            continue
-        dst = Sdf.AttributeSpec(vspec, attr_name, src.typeName, src.variability)
-        if src.default is not None:
-            dst.default = src.default
-        interp = src.GetInfo("interpolation") if src.HasInfo("interpolation") else None
-        if interp:
-            dst.SetInfo("interpolation", interp)
-        # keep the property on the prim (type, interpolation) but move its value into the variant
-        src.ClearDefaultValue()
-    spec.variantSelections[variant_set] = name
+    moved = []
+    with Sdf.ChangeBlock():
+        vspec = _fresh_variant(spec, variant_set, name, replace=False)
+        for attr_name in _POSED_ATTRS:
+            src = spec.attributes.get(attr_name)
+            if src is None or not _has_value(layer, src):
+                continue
+            dst_path = vspec.path.AppendProperty(attr_name)
+            if not Sdf.CopySpec(layer, src.path, layer, dst_path):
+                raise VdError(f"cannot copy {attr_name} into variant {variant_set}={name}",
+                              file=layer.identifier, prim=str(path))
+            # the prim keeps the property's fields (type, interpolation) but not its values
+            src.ClearDefaultValue()
+            src.ClearInfo("timeSamples")
+            moved.append(attr_name)
+        spec.variantSelections[variant_set] = name
+    return moved
 
 
 def _base_value(prim: Usd.Prim, variant_set: str, name: str):
