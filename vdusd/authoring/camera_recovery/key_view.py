@@ -31,6 +31,7 @@ from vdusd.authoring.camera_recovery.estimate import recover_camera as estimate_
 from vdusd.authoring.viewspace import KEY_CAMERAS, define_key_view
 from vdusd.camera.matrix import define_usd_camera_from_matrix
 from vdusd.errors import VdError
+from vdusd.layer_metadata import layer_stack_metadata as stack_metadata
 from vdusd.schema import ViewSpace
 
 __all__ = [
@@ -110,10 +111,7 @@ def layer_stack_metadata(stage: Usd.Stage, key: str):
     `stage`'s layer stack (session layer excluded) that authors it, else None. Stage metadata
     is only read from the root layer, so a root layer that sublayers the character would
     otherwise report USD's fallback rather than the character's value."""
-    for layer in stage.GetLayerStack(includeSessionLayers=False):
-        if layer.pseudoRoot.HasInfo(key):
-            return layer.pseudoRoot.GetInfo(key)
-    return None
+    return stack_metadata(stage).get(key)
 
 
 @dataclass

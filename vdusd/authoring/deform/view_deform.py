@@ -61,6 +61,7 @@ from vdusd.errors import VdError
 from vdusd.eval.normals import VertexNormals
 from vdusd.eval.query import KeyViewQuery, resolve_targets
 from vdusd.eval.query import key_camera_matrix as key_view_camera_matrix
+from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.mesh_topology import fan_triangulate
 from vdusd.schema import KeyView
 from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET as _DEFAULT_VARIANT_SET
@@ -576,10 +577,7 @@ def write_key_pose_deformation(deformation: KeyPoseDeformation,
     if src_layer is not None and src_layer.defaultPrim:
         layer.defaultPrim = src_layer.defaultPrim
     stage = Usd.Stage.Open(layer)
-    if src_layer is not None:
-        for key in ("upAxis", "metersPerUnit"):
-            if src_layer.pseudoRoot.HasInfo(key):
-                layer.pseudoRoot.SetInfo(key, src_layer.pseudoRoot.GetInfo(key))
+    copy_stage_metadata(stage, layer, fallbacks=False)
     d = deformation
     write_pose_variant(stage, d.mesh_path, d.variant, d.points_after.astype(np.float32),
                        normals=d.normals, variant_set=d.variant_set)

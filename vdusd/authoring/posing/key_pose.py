@@ -41,6 +41,7 @@ from vdusd.authoring.posing.view_pose import (
 )
 from vdusd.camera.matrix import camera_matrix_from_usd
 from vdusd.errors import VdError
+from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET
 
 __all__ = [
@@ -228,17 +229,9 @@ def solve_key_pose(
 def _copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
     """Give a new pose layer the input stage's upAxis, metersPerUnit, defaultPrim, time range
     and rates, so it opens (and validates) like the stage it sublayers."""
-    root = stage.GetRootLayer()
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
+    copy_stage_metadata(stage, layer)
     if stage.GetDefaultPrim():
         layer.defaultPrim = stage.GetDefaultPrim().GetName()
-    if stage.HasAuthoredTimeCodeRange():
-        layer.startTimeCode, layer.endTimeCode = stage.GetStartTimeCode(), stage.GetEndTimeCode()
-    if root.HasTimeCodesPerSecond():
-        layer.timeCodesPerSecond = root.timeCodesPerSecond
-    if root.HasFramesPerSecond():
-        layer.framesPerSecond = root.framesPerSecond
 
 
 def write_key_pose(solution: KeyPoseSolution, variant: str, *,
