@@ -550,7 +550,7 @@ def test_float32_transforms_are_tolerated_like_usdskel(tmp_path) -> None:
     _, pts = read_pose_variants(fresh.GetPrimAtPath(d["mesh"]), ["kick"])
     with Usd.EditContext(fresh, fresh.GetSessionLayer()):
         UsdSkel.BindingAPI.Apply(fresh.GetPrimAtPath(d["skel"])).CreateAnimationSourceRel() \
-            .SetTargets([Sdf.Path(info["animation"])])
+            .SetTargets([Sdf.Path(info.animation)])
     cache = UsdSkel.Cache()
     cache.Populate(UsdSkel.Root(fresh.GetPrimAtPath("/Character")), Usd.PrimDefaultPredicate)
     xf = cache.GetSkelQuery(UsdSkel.Skeleton(fresh.GetPrimAtPath(d["skel"]))) \
