@@ -16,7 +16,8 @@ edge to ``a.b.c``. The layers (docs: README "Layout"):
 
 Asserted: the graph has no cycle; vdusd.schema, vdusd.camera and vdusd.eval import nothing from
 vdusd.authoring, vdusd.preview, vdusd.demo or vdusd.commands (nor vdusd.cli); no module outside
-vdusd.commands and vdusd/cli.py imports vdusd.commands or vdusd.cli. Failures list every
+vdusd.commands and vdusd/cli.py imports vdusd.commands or vdusd.cli; no module imports a
+layer above its own (LEVELS); library code never calls print. Failures list every
 offending import as ``module (file:line) -> module``.
 """
 
@@ -33,6 +34,10 @@ PACKAGE = "vdusd"
 LOWER = ("vdusd.schema", "vdusd.camera", "vdusd.eval")
 UPPER = ("vdusd.authoring", "vdusd.preview", "vdusd.demo", "vdusd.commands", "vdusd.cli")
 CONSOLE = ("vdusd.commands", "vdusd.cli")
+#: Every layer's height, bottom up: the package's own top-level modules (errors, atomic,
+#: stage_io, progress, layer_metadata, mesh_topology, _plugin) sit below everything.
+LEVELS = {"schema": 1, "camera": 1, "eval": 2, "authoring": 3, "preview": 3, "demo": 4,
+          "commands": 5, "cli": 6}
 
 
 @dataclass(frozen=True)
@@ -190,6 +195,16 @@ def layer_violations(edges: list[Edge]) -> list[Edge]:
     return [e for e in edges if _in(e.source, LOWER) and _in(e.target, UPPER)]
 
 
+def _level(name: str) -> int:
+    parts = name.split(".")
+    return LEVELS.get(parts[1], 0) if len(parts) > 1 else 0
+
+
+def upward_imports(edges: list[Edge]) -> list[Edge]:
+    """Imports of a module in a higher layer than the importer's (LEVELS)."""
+    return [e for e in edges if _level(e.target) > _level(e.source)]
+
+
 def console_violations(edges: list[Edge]) -> list[Edge]:
     """Imports of the console (commands, cli) from anywhere else."""
     return [e for e in edges if _in(e.target, CONSOLE) and not _in(e.source, CONSOLE)]
@@ -227,6 +242,35 @@ def test_schema_camera_eval_import_nothing_above_them() -> None:
     bad = layer_violations(EDGES)
     assert not bad, _report("imports from schema/camera/eval into authoring, preview, demo, "
                             "commands or cli", [str(e) for e in bad])
+
+
+def test_nothing_imports_a_layer_above_its_own() -> None:
+    bad = upward_imports(EDGES)
+    assert not bad, _report("imports of a higher layer", [str(e) for e in bad])
+
+
+def _script_main(tree: ast.Module) -> ast.FunctionDef | None:
+    """The ``main`` function of a module run as ``python -m`` (it has an
+    ``if __name__ == "__main__":`` block): a console tool of its own, allowed to print."""
+    guarded = any(isinstance(n, ast.If) and isinstance(n.test, ast.Compare)
+                  and isinstance(n.test.left, ast.Name) and n.test.left.id == "__name__"
+                  for n in tree.body)
+    mains = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "main"]
+    return mains[0] if guarded and mains else None
+
+
+def test_library_code_never_prints() -> None:
+    bad = []
+    for name, path in module_names(REPO).items():
+        if _in(name, CONSOLE):
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        allowed = _script_main(tree)
+        skip = set(ast.walk(allowed)) if allowed is not None else set()
+        bad += [f"{path.relative_to(REPO)}:{node.lineno}: print(" for node in ast.walk(tree)
+                if node not in skip and isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Name) and node.func.id == "print"]
+    assert not bad, _report("print( in library code", bad)
 
 
 def test_only_the_console_imports_the_console() -> None:
