@@ -300,25 +300,10 @@ def test_outputs_get_normal_permissions(shot_dir: Path, tmp_path: Path) -> None:
         os.umask(old)
 
 
-def _naive_vertex_normals(points: np.ndarray, counts: np.ndarray, indices: np.ndarray
-                          ) -> np.ndarray:
-    """Area-weighted vertex normals by a plain loop over polygons (fan triangles)."""
-    out = np.zeros((len(points), 3))
-    start = 0
-    for c in counts:
-        face = indices[start:start + c]
-        for k in range(1, c - 1):
-            a, b, d = points[face[0]], points[face[k]], points[face[k + 1]]
-            n = np.cross(b - a, d - a)
-            for v in (face[0], face[k], face[k + 1]):
-                out[v] += n
-        start += c
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
-
-
-def test_bake_recomputes_indexed_primvars_normals(tmp_path: Path) -> None:
-    """DCC exporters write primvars:normals (often indexed); the bake rewrites it per frame and
-    blocks the indices, so the composed normals follow the baked points."""
+def test_bake_keeps_indexed_primvars_normals(tmp_path: Path) -> None:
+    """DCC exporters write primvars:normals (often indexed); the bake keeps the primvar indexed
+    with the same indices and writes one value per index. The key poses scale the box along an
+    axis, which turns no face, so the authored normal is the ground truth at every frame."""
     mesh = box_mesh(2)
     mesh.write_normals = False
     files = write_view_space(tmp_path, axis_samples(mesh), mesh=mesh)
@@ -337,12 +322,14 @@ def test_bake_recomputes_indexed_primvars_normals(tmp_path: Path) -> None:
     composed = Usd.Stage.Open(root)
     m = UsdGeom.Mesh(composed.GetPrimAtPath(MESH))
     got_pv = UsdGeom.PrimvarsAPI(m).GetPrimvar("normals")
+    assert got_pv.GetInterpolation() == UsdGeom.Tokens.vertex
+    assert Sdf.Layer.FindOrOpen(str(out)).GetNumTimeSamplesForPath(
+        f"{MESH}.primvars:normals") == 2
     for t in (1.0, 2.0):
-        pts = np.asarray(m.GetPointsAttr().Get(t), dtype=np.float64)
-        assert not got_pv.IsIndexed()
-        got = np.asarray(got_pv.ComputeFlattened(t))
-        want = _naive_vertex_normals(pts, mesh.face_vertex_counts, mesh.face_vertex_indices)
-        np.testing.assert_allclose(got, want, atol=1e-5)
+        assert got_pv.IsIndexed()
+        assert list(got_pv.GetIndices(t)) == [0] * len(mesh.points)
+        got = np.asarray(got_pv.Get(t), dtype=np.float64)
+        np.testing.assert_allclose(got, [[0.0, 1.0, 0.0]], atol=1e-6)
 
 
 def test_cli_refuses_to_overwrite_an_input_layer(shot_dir: Path) -> None:

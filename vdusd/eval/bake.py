@@ -1,7 +1,9 @@
 """Bake a view-dependent animation: a camera's time samples -> a layer of blended points.
 
 The bake layer holds an ``over`` of the driven mesh with time-sampled ``points`` and ``extent``
-(and recomputed ``normals`` or ``primvars:normals``, whichever the mesh authors),
+(and ``normals`` or ``primvars:normals``, whichever the mesh authors, in its interpolation
+and with its indices: the key poses' normals blended with the points' weights,
+:class:`vdusd.eval.normals.BakeNormals`),
 timeCodesPerSecond / framesPerSecond / start and end time codes, and provenance in
 ``customLayerData['vdusd']``. It composes as the strongest sublayer over the authoring layers
 and changes nothing else. With ``weights=True`` the mesh also gets the applied API schema
@@ -26,7 +28,7 @@ from vdusd.errors import VdError
 from vdusd.eval.blend import Evaluator
 from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_camera, sample_camera
 from vdusd.eval.extent import chunk_bounds
-from vdusd.eval.normals import VertexNormals
+from vdusd.eval.normals import BakeNormals, bake_normals
 from vdusd.eval.query import ViewSpaceQuery
 from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.progress import Progress
@@ -173,8 +175,7 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
     pose_w, key_w = many.pose_weights, many.key_weights
     eval_seconds = _time.perf_counter() - t_eval
 
-    mesh = query.mesh
-    normals = _normals_to_recompute(mesh, data.num_points)
+    normals = bake_normals(query.target, data.pose_names, data.poses, BLEND_CHUNK)
     with atomic_output(out_path) as tmp:
         tmp.unlink()  # Sdf creates the file itself; the name stays reserved in this folder
         layer = Sdf.Layer.CreateNew(str(tmp))
@@ -190,35 +191,9 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
                       _time.perf_counter() - t0, eval_seconds)
 
 
-@dataclass
-class _NormalsTarget:
-    """Which normals attribute the bake rewrites, and how."""
-
-    name: str  # "normals" or "primvars:normals"
-    computer: VertexNormals
-    block_indices: bool  # an indexed primvar: its indices are blocked, values written flat
-
-
-def _normals_to_recompute(mesh: UsdGeom.Mesh, num_points: int) -> _NormalsTarget | None:
-    """The mesh's authored normals to recompute per frame: ``primvars:normals`` when authored
-    (UsdGeom prefers it over ``normals``; DCC exporters write it), else ``normals``; None when
-    neither is authored."""
-    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
-    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get())
-    pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
-    if pv and pv.HasAuthoredValue():
-        return _NormalsTarget("primvars:normals",
-                              VertexNormals(counts, indices, num_points, pv.GetInterpolation()),
-                              pv.IsIndexed())
-    if mesh.GetNormalsAttr().HasAuthoredValue():
-        return _NormalsTarget("normals", VertexNormals(counts, indices, num_points,
-                                                       mesh.GetNormalsInterpolation()), False)
-    return None
-
-
 def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: CameraSamples,
                 times: list, evaluator: Evaluator, pose_w: np.ndarray, key_w: np.ndarray,
-                normals: _NormalsTarget | None, weights: bool, quiet: bool,
+                normals: BakeNormals | None, weights: bool, quiet: bool,
                 out_path: Path) -> None:
     """Author the bake's metadata, mesh over and per-frame samples into `layer`."""
     data = query.data
@@ -237,11 +212,7 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
     spec.specifier = Sdf.SpecifierOver
     pts_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
     ext_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
-    nrm_spec = Sdf.AttributeSpec(spec, normals.name,
-                                 Sdf.ValueTypeNames.Normal3fArray) if normals else None
-    if normals is not None and normals.block_indices:
-        idx_spec = Sdf.AttributeSpec(spec, f"{normals.name}:indices", Sdf.ValueTypeNames.IntArray)
-        idx_spec.default = Sdf.ValueBlock()
+    nrm_spec = normals.author_spec(spec) if normals is not None else None
     if weights:  # declared by VdBakeWeightsAPI, applied in the over's apiSchemas
         spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["VdBakeWeightsAPI"]))
         kn = Sdf.AttributeSpec(spec, "vd:keyViewNames", Sdf.ValueTypeNames.TokenArray,
@@ -255,18 +226,19 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
 
     buffer = np.empty((min(BLEND_CHUNK, len(times)), data.num_points, 3), dtype=np.float32)
 
-    def compute(start: int) -> tuple[np.ndarray, np.ndarray]:
+    def compute(start: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Blend frames start..start+BLEND_CHUNK as one sgemm into the reused buffer (a fresh
         38 MB array per chunk would pay its page faults every time) and take their extents."""
         rows = pose_w[start:start + BLEND_CHUNK]
         block = evaluator.blend_many(rows, out=buffer[:len(rows)])
-        return block, chunk_bounds(block)
+        nblock = normals.blend_many(rows) if normals is not None else None
+        return block, chunk_bounds(block), nblock
 
     with Progress(len(times), "bake", quiet=quiet) as progress:
         for i, tc in enumerate(times):
             j = i % BLEND_CHUNK
             if j == 0:
-                block, bounds = compute(i)
+                block, bounds, nblock = compute(i)
             w = pose_w[i]
             pts = block[j]
             value_time = tc if isinstance(tc, Usd.TimeCode) and tc.IsDefault() else float(
@@ -274,7 +246,7 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
             vals = [(pts_spec, Vt.Vec3fArray.FromNumpy(pts)),
                     (ext_spec, Vt.Vec3fArray.FromNumpy(bounds[j]))]
             if nrm_spec is not None:
-                vals.append((nrm_spec, Vt.Vec3fArray.FromNumpy(normals.computer.compute(pts))))
+                vals.append((nrm_spec, Vt.Vec3fArray.FromNumpy(nblock[j])))
             if weights:
                 vals.append((kw_spec, Vt.FloatArray.FromNumpy(key_w[i].astype(np.float32))))
                 vals.append((pw_spec, Vt.FloatArray.FromNumpy(w.astype(np.float32))))

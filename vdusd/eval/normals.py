@@ -1,11 +1,26 @@
-"""Smooth vertex normals of polygon meshes, vectorised (for baking meshes with authored normals)."""
+"""Normals of polygon meshes, vectorised: smooth vertex normals (:class:`VertexNormals`, for
+meshes the project authors), and the mesh's own authored normals following a deformation
+(:class:`NormalsMap`, :class:`BakeNormals`): pose variants and bakes keep the authored
+attribute (``normals`` or ``primvars:normals``), interpolation and indices, hard edges stay
+hard, and unmoved points keep their authored normals bit for bit."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+from pxr import Sdf, Usd, UsdGeom, Vt
 from scipy import sparse
 
+from vdusd.errors import VdError
 from vdusd.mesh_topology import fan_triangulate
+from vdusd.schema.pose_variants import (
+    BaseNormals,
+    base_points,
+    read_base_normals,
+    read_variant_values,
+)
+from vdusd.schema.query import TargetQuery
 
 
 def fan_triangles(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray,
@@ -60,3 +75,291 @@ class VertexNormals:
         out[ok] /= norm[ok, None]
         out[~ok] = (0.0, 1.0, 0.0)
         return out[self.fvi] if self.interpolation == "faceVarying" else out
+
+
+# ----------------------------------------------------------------------------------------------
+# authored normals that follow a deformation (pose variants and bakes)
+
+
+class CornerFrames:
+    """Per face corner of a fixed topology: its point, the next and previous point of its face
+    (cyclic), and its face — for the local frame each corner spans with its two face edges."""
+
+    def __init__(self, face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray) -> None:
+        counts = np.asarray(face_vertex_counts, dtype=np.int64).reshape(-1)
+        fvi = np.asarray(face_vertex_indices, dtype=np.int64).reshape(-1)
+        if (counts.size and counts.min() < 1) or int(counts.sum()) != fvi.size:
+            raise ValueError(f"faceVertexCounts (sum {int(counts.sum())}) do not match "
+                             f"{fvi.size} faceVertexIndices")
+        starts = np.cumsum(counts) - counts
+        self.face = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
+        n = counts[self.face]
+        local = np.arange(fvi.size, dtype=np.int64) - starts[self.face]
+        first = starts[self.face]
+        self.point = fvi
+        self.next_point = fvi[first + (local + 1) % n]
+        self.prev_point = fvi[first + (local - 1) % n]
+        self.num_faces = int(counts.size)
+
+    def frames(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(C, 3, 3) float64 orthonormal frames, columns (u, v, w): u along the edge to the next
+        point, w the corner's normal (u × edge to the previous point), v = w × u; and (C,) bool
+        where the corner is not degenerate (edges of non-zero length, not collinear)."""
+        p = np.asarray(points, dtype=np.float64)
+        o = p[self.point]
+        e1 = p[self.next_point] - o
+        e2 = p[self.prev_point] - o
+        w = np.cross(e1, e2)
+        l1 = np.sqrt(np.einsum("ij,ij->i", e1, e1))
+        l2 = np.sqrt(np.einsum("ij,ij->i", e2, e2))
+        lw = np.sqrt(np.einsum("ij,ij->i", w, w))
+        ok = (l1 > 0) & (lw > 1e-12 * l1 * l2)
+        safe1 = np.where(ok, l1, 1.0)[:, None]
+        safew = np.where(ok, lw, 1.0)[:, None]
+        u = e1 / safe1
+        w = w / safew
+        v = np.cross(w, u)
+        return np.stack([u, v, w], axis=-1), ok
+
+
+class NormalsMap:
+    """How a mesh's authored normals (:class:`vdusd.schema.pose_variants.BaseNormals`) sit on
+    its topology: which value each face corner reads (``corner_value``) and which points each
+    value belongs to, so that they can follow a deformation and unmoved points keep theirs."""
+
+    def __init__(self, base: BaseNormals, face_vertex_counts: np.ndarray,
+                 face_vertex_indices: np.ndarray, num_points: int) -> None:
+        self.base = base
+        self.corners = CornerFrames(face_vertex_counts, face_vertex_indices)
+        self.num_points = int(num_points)
+        c = self.corners
+        interp = base.interpolation
+        if interp in ("vertex", "varying"):
+            elem_of_corner, elem_of_point = c.point, np.arange(self.num_points)
+        elif interp == "faceVarying":
+            elem_of_corner = np.arange(c.point.size, dtype=np.int64)
+            elem_of_point = None
+        elif interp == "uniform":
+            elem_of_corner, elem_of_point = c.face, None
+        elif interp == "constant":
+            elem_of_corner = np.zeros(c.point.size, dtype=np.int64)
+            elem_of_point = np.zeros(self.num_points, dtype=np.int64)
+        else:
+            raise ValueError(f"normals interpolation {interp!r} is not supported")
+        idx = base.indices
+        flat_count = {"faceVarying": c.point.size, "uniform": c.num_faces, "constant": 1}.get(
+            interp, self.num_points)
+        expect = len(idx) if idx is not None else len(base.values)
+        if expect != flat_count:
+            raise ValueError(f"{base.name} has {expect} {interp} elements, the topology "
+                             f"asks for {flat_count}")
+        if idx is not None:
+            idx = np.asarray(idx, dtype=np.int64)
+            if idx.size and (idx.min() < 0 or idx.max() >= len(base.values)):
+                raise ValueError(f"{base.name}:indices reach outside its {len(base.values)} "
+                                 "values")
+            elem_of_corner = idx[elem_of_corner]
+            elem_of_point = None if elem_of_point is None else idx[elem_of_point]
+        self.corner_value = np.ascontiguousarray(elem_of_corner, dtype=np.int64)
+        # (value, point) pairs: a value is unmoved when all of its points are
+        pv = [self.corner_value]
+        pp = [c.point]
+        if elem_of_point is not None:
+            pv.append(np.asarray(elem_of_point, dtype=np.int64))
+            pp.append(np.arange(self.num_points, dtype=np.int64))
+        self._pair_value = np.concatenate(pv)
+        self._pair_point = np.concatenate(pp)
+        self.num_values = len(base.values)
+
+    def moved_values(self, moved_points: np.ndarray) -> np.ndarray:
+        """(M,) bool: the values one of whose points is in `moved_points` ((N,) bool)."""
+        hits = np.bincount(self._pair_value, weights=moved_points[self._pair_point],
+                           minlength=self.num_values)
+        return hits > 0
+
+    def deformed(self, rest: np.ndarray, posed: np.ndarray) -> np.ndarray:
+        """(M, 3) float32 unit normals of the pose `posed` (N, 3), in the authored layout: each
+        corner's authored normal rotated by the rotation that takes the corner's rest frame
+        (its two face edges, :meth:`CornerFrames.frames`) to its posed frame — exact for any
+        rigid motion of a face, so hard edges stay hard — averaged over the corners that share
+        a value (a vertex normal over its point's corners, an indexed value over the corners
+        that reference it) and renormalised. Values none of whose points moved
+        (:func:`moved_points`), and values all of whose corners are degenerate, keep their
+        authored value bit for bit."""
+        rest = np.asarray(rest, dtype=np.float64)
+        posed = np.asarray(posed, dtype=np.float64)
+        qr, ok_r = self.corners.frames(rest)
+        qp, ok_p = self.corners.frames(posed)
+        ok = ok_r & ok_p
+        n = self.base.values.astype(np.float64)[self.corner_value]
+        local = np.einsum("cji,cj->ci", qr, n)  # Qr^T n
+        rotated = np.einsum("cij,cj->ci", qp, local)
+        acc = np.empty((self.num_values, 3))
+        weight = ok.astype(np.float64)
+        for axis in range(3):
+            acc[:, axis] = np.bincount(self.corner_value, weights=rotated[:, axis] * weight,
+                                       minlength=self.num_values)
+        norm = np.sqrt(np.einsum("ij,ij->i", acc, acc))
+        out = self.base.values.copy()
+        good = norm > 1e-12
+        out[good] = (acc[good] / norm[good, None]).astype(np.float32)
+        return self.keep_unmoved(out, rest, posed)
+
+    def keep_unmoved(self, values: np.ndarray, rest: np.ndarray, posed: np.ndarray
+                     ) -> np.ndarray:
+        """`values` (M, 3) with every value none of whose points move between `rest` and
+        `posed` (:func:`moved_points`) set to the authored value bit for bit."""
+        moved = moved_points(rest, np.asarray(posed)[None])
+        out = np.array(values, dtype=np.float32)
+        still = ~self.moved_values(moved)
+        out[still] = self.base.values[still]
+        return out
+
+
+UNMOVED_ULPS = 8
+"""A point "does not move" when no coordinate of any pose differs from its base value by more
+than this many float32 ulps of the mesh's largest base coordinate (the round-off of skinning a
+point by identity transforms, e.g. UsdSkel at the bind pose: about 1 ulp)."""
+
+
+def moved_points(rest: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points of `rest` (N, 3) that some pose of `poses` (P, N, 3) moves by more
+    than float32 round-off (:data:`UNMOVED_ULPS` ulps of the largest base coordinate)."""
+    r = np.asarray(rest, dtype=np.float32)
+    p = np.asarray(poses, dtype=np.float32).reshape(-1, *r.shape)
+    if r.size == 0 or p.shape[0] == 0:
+        return np.zeros(len(r), dtype=bool)
+    scale = float(np.abs(r).max())
+    tol = np.float32(UNMOVED_ULPS * np.finfo(np.float32).eps * scale)
+    return np.any(np.abs(p - r[None]) > tol, axis=(0, 2))
+
+
+def fold_to_values(nmap: NormalsMap, flat: np.ndarray) -> np.ndarray:
+    """Per-element normals `flat` (E, 3) of an indexed primvar back to one per value: the
+    renormalised mean of the elements that reference each value (exact when they agree, as
+    under a rigid motion). Values no element references keep their authored value."""
+    idx = np.asarray(nmap.base.indices, dtype=np.int64)
+    f = np.asarray(flat, dtype=np.float64)
+    acc = np.empty((nmap.num_values, 3))
+    for axis in range(3):
+        acc[:, axis] = np.bincount(idx, weights=f[:, axis], minlength=nmap.num_values)
+    norm = np.sqrt(np.einsum("ij,ij->i", acc, acc))
+    out = nmap.base.values.copy()
+    good = norm > 1e-12
+    out[good] = (acc[good] / norm[good, None]).astype(np.float32)
+    return out
+
+
+def normals_map(prim: Usd.Prim, base: BaseNormals, num_points: int) -> NormalsMap:
+    """The :class:`NormalsMap` of Mesh `prim`'s `base` normals; VdError (naming the layer and
+    prim) when they do not fit the mesh's topology."""
+    mesh = UsdGeom.Mesh(prim)
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
+    fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
+    try:
+        return NormalsMap(base, counts, fvi, num_points)
+    except ValueError as exc:
+        raise VdError(str(exc), file=base.layer, prim=str(prim.GetPath())) from None
+
+
+
+def follow_pose(prim: Usd.Prim, base: BaseNormals, rest: np.ndarray, posed: np.ndarray,
+                skinned: np.ndarray | None = None) -> np.ndarray:
+    """A pose variant's normals for Mesh `prim` in its authored layout (one per value of
+    `base`, so an indexed primvar keeps its indices): `skinned` — the flat normals (one per
+    element, ``base.flat()`` skinned, e.g. by ``UsdSkel.SkinNormals``) folded back to one per
+    value (:func:`fold_to_values`) — or, when None, the authored normals rotated by the
+    deformation from `rest` to `posed` (:meth:`NormalsMap.deformed`). Values none of whose
+    points move keep the authored value bit for bit. (M, 3) float32."""
+    nmap = normals_map(prim, base, len(rest))
+    if skinned is None:
+        return nmap.deformed(rest, posed)
+    flat = np.asarray(skinned, dtype=np.float32)
+    values = fold_to_values(nmap, flat) if base.indices is not None else flat
+    if values.shape != base.values.shape:
+        return nmap.deformed(rest, posed)
+    return nmap.keep_unmoved(values, rest, posed)
+
+class BakeNormals:
+    """The per-frame normals of one driven mesh in a bake: the key poses' normals blended with
+    the points' pose weights and renormalised, in the mesh's authored attribute, interpolation
+    and indices. A frame whose weights are one-hot gets that pose's normals bit for bit; values
+    none of whose points move in any pose (:func:`moved_points`) keep the authored value bit
+    for bit. Per frame this
+    is one (F, P) @ (P, 3M) product and a renormalisation — nothing is recomputed."""
+
+    def __init__(self, nmap: NormalsMap, pose_normals: np.ndarray, moved: np.ndarray,
+                 chunk: int) -> None:
+        self.name = nmap.base.name
+        self.interpolation = nmap.base.interpolation
+        self.indices = nmap.base.indices
+        self.num_values = nmap.num_values
+        self._moved = np.flatnonzero(moved)
+        self._all_moved = self._moved.size == self.num_values
+        pn = np.ascontiguousarray(pose_normals, dtype=np.float32)
+        self._poses = pn  # (P, M, 3)
+        sub = pn if self._all_moved else pn[:, self._moved]
+        self._flat = np.ascontiguousarray(sub.reshape(len(pn), -1))
+        self._buffer = np.empty((max(1, chunk), self.num_values, 3), dtype=np.float32)
+        self._buffer[:] = nmap.base.values  # unmoved values never change
+
+    def blend_many(self, pose_weights: np.ndarray) -> np.ndarray:
+        """(F, M, 3) float32 unit normals for (F, P) pose weights (F <= the chunk size); a view
+        of a reused buffer, valid until the next call."""
+        w = np.asarray(pose_weights, dtype=np.float32)
+        f = w.shape[0]
+        out = self._buffer[:f]
+        if self._moved.size:
+            blended = (w @ self._flat).reshape(f, -1, 3)
+            norm = np.sqrt(np.einsum("fij,fij->fi", blended, blended))
+            np.divide(blended, np.maximum(norm, 1e-30)[..., None], out=blended)
+            hot = np.flatnonzero((w == 1).sum(axis=1) == 1)
+            for i in hot:  # a key pose's own normals, bit for bit
+                p = int(np.flatnonzero(w[i] == 1)[0])
+                blended[i] = self._poses[p] if self._all_moved else self._poses[p, self._moved]
+            if self._all_moved:
+                out[:] = blended
+            else:
+                out[:, self._moved] = blended
+        return out
+
+
+    def author_spec(self, prim_spec: Sdf.PrimSpec) -> Sdf.AttributeSpec:
+        """Declare the normals attribute on the bake's over `prim_spec` (its interpolation, and
+        the authored indices as the default of ``:indices`` for an indexed primvar, so the
+        baked values per index read right whatever variant is selected); returns the spec to
+        write the per-frame values into."""
+        spec = Sdf.AttributeSpec(prim_spec, self.name, Sdf.ValueTypeNames.Normal3fArray)
+        spec.SetInfo("interpolation", self.interpolation)
+        if self.indices is not None:
+            idx = Sdf.AttributeSpec(prim_spec, f"{self.name}:indices", Sdf.ValueTypeNames.IntArray)
+            idx.default = Vt.IntArray.FromNumpy(np.ascontiguousarray(self.indices, np.int32))
+        return spec
+
+
+def bake_normals(target: TargetQuery, pose_names: Sequence[str], pose_points: np.ndarray,
+                 chunk: int) -> BakeNormals | None:
+    """The :class:`BakeNormals` of driven mesh `target` for poses `pose_names` with points
+    `pose_points` (P, N, 3); None when the mesh authors no normals. Each pose's normals are the
+    ones its variant authors in the mesh's attribute and layout (one per value); a variant
+    without them gets the authored normals rotated by its deformation
+    (:meth:`NormalsMap.deformed`), computed once here."""
+    prim = target.prim
+    base = read_base_normals(prim, target.variant_set)
+    if base is None:
+        return None
+    rest = base_points(prim, target.variant_set).astype(np.float32)
+    poses = np.asarray(pose_points, dtype=np.float32)
+    nmap = normals_map(prim, base, len(rest))
+    authored = read_variant_values(prim, target.variant_set, list(pose_names), base.name,
+                                   holder=target.variant_holder)
+    out = np.empty((len(poses), nmap.num_values, 3), dtype=np.float32)
+    for i, name in enumerate(pose_names):
+        vv = authored.get(name)
+        value = None if vv is None or vv.value is None else np.asarray(vv.value, np.float32)
+        if value is not None and value.shape == (nmap.num_values, 3):
+            out[i] = value
+        else:
+            out[i] = nmap.deformed(rest, poses[i])
+    return BakeNormals(nmap, out, nmap.moved_values(moved_points(rest, poses)), chunk)
+

@@ -68,8 +68,13 @@ def write_pose_variant(
     variant_set: str = DEFAULT_VARIANT_SET,
 ) -> None:
     """Author variant `name` of `variant_set` on the Mesh at `mesh_path` in the stage's current
-    edit target, overriding ``points`` (point3f[]), ``extent`` and, when given, ``normals``
-    (normal3f[], interpolation as authored on the mesh).
+    edit target, overriding ``points`` (point3f[]), ``extent`` and, when given, the normals in
+    the attribute and layout the mesh authors (:func:`read_base_normals`): ``primvars:normals``
+    when the mesh authors it, else ``normals``, with the mesh's interpolation. `normals` are
+    either one per element of that layout (vertex: N, faceVarying: one per face corner, ...) or,
+    for an indexed primvar, one per authored value: then the variant keeps the mesh's
+    ``:indices`` (written into the variant too, so a ``rest`` variant holding them does not
+    matter); flat values on an indexed primvar block the indices in the variant.
 
     `points` must have the base mesh's point count and be finite; otherwise a VdError is raised
     and nothing is written. An existing variant of that name is replaced."""
@@ -81,14 +86,48 @@ def write_pose_variant(
     count = mesh_point_count(stage, path)
     pts = check_points(points, count, file=file, prim=str(path), what=f"pose {name!r}")
     nrm = None
+    layout = None
     if normals is not None:
         nrm = np.asarray(normals, dtype=np.float32)
         if nrm.ndim != 2 or nrm.shape[1] != 3 or not np.all(np.isfinite(nrm)):
             raise VdError(f"normals of pose {name!r} must be a finite (M, 3) array",
                           file=file, prim=str(path))
+        layout = _normals_layout(stage.GetPrimAtPath(path), variant_set, len(nrm), file=file,
+                                 what=f"normals of pose {name!r}")
     layer = stage.GetEditTarget().GetLayer()
     with Sdf.ChangeBlock():
-        write_variant_spec(layer, path, variant_set, name, pts, nrm)
+        write_variant_spec(layer, path, variant_set, name, pts, nrm, normals_layout=layout)
+
+
+@dataclass(frozen=True)
+class NormalsLayout:
+    """Where and how a variant writes normals: attribute `name` (``normals`` or
+    ``primvars:normals``), its `interpolation`, and the `indices` to write beside the values
+    (an indexed primvar carried per value), ``"block"`` to block them (flat values on an
+    indexed primvar) or None (not indexed)."""
+
+    name: str
+    interpolation: str | None
+    indices: np.ndarray | str | None
+
+
+def _normals_layout(prim: Usd.Prim, variant_set: str, count: int, *, file: str, what: str,
+                    ) -> NormalsLayout:
+    """The layout of `count` pose normals on `prim` (see :func:`write_pose_variant`); VdError
+    when the count fits neither the mesh's values nor its interpolation's element count."""
+    base = read_base_normals(prim, variant_set)
+    if base is None:  # the mesh authors no normals: vertex normals in ``normals``
+        return NormalsLayout(UsdGeom.Tokens.normals, None, None)
+    flat = base.element_count(prim)
+    if base.indices is not None and count == len(base.values):
+        return NormalsLayout(base.name, base.interpolation, base.indices)
+    if flat is not None and count == flat:
+        return NormalsLayout(base.name, base.interpolation,
+                             "block" if base.indices is not None else None)
+    want = [str(len(base.values))] if base.indices is not None else []
+    want += [str(flat)] if flat is not None else []
+    raise VdError(f"{what} has {count} values, expected {' or '.join(want) or 'none'} for "
+                  f"{base.interpolation} {base.name}", file=file, prim=str(prim.GetPath()))
 
 
 def _fresh_variant(prim_spec: Sdf.PrimSpec, variant_set: str, name: str, *,
@@ -110,8 +149,10 @@ def _fresh_variant(prim_spec: Sdf.PrimSpec, variant_set: str, name: str, *,
 
 
 def write_variant_spec(layer: Sdf.Layer, path: Sdf.Path, variant_set: str, name: str,
-                       points: np.ndarray, normals: np.ndarray | None = None) -> None:
-    """Low-level: author the variant spec (points, extent, normals) into `layer` with Sdf."""
+                       points: np.ndarray, normals: np.ndarray | None = None, *,
+                       normals_layout: NormalsLayout | None = None) -> None:
+    """Low-level: author the variant spec (points, extent, normals) into `layer` with Sdf.
+    Normals go to `normals_layout` (default: vertex ``normals``)."""
     prim_spec = layer.GetPrimAtPath(path) or Sdf.CreatePrimInLayer(layer, path)
     vspec = _fresh_variant(prim_spec, variant_set, name)
     pa = Sdf.AttributeSpec(vspec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
@@ -119,8 +160,15 @@ def write_variant_spec(layer: Sdf.Layer, path: Sdf.Path, variant_set: str, name:
     ea = Sdf.AttributeSpec(vspec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
     ea.default = points_extent(points)
     if normals is not None:
-        na = Sdf.AttributeSpec(vspec, UsdGeom.Tokens.normals, Sdf.ValueTypeNames.Normal3fArray)
+        lay = normals_layout or NormalsLayout(UsdGeom.Tokens.normals, None, None)
+        na = Sdf.AttributeSpec(vspec, lay.name, Sdf.ValueTypeNames.Normal3fArray)
         na.default = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, dtype=np.float32))
+        if lay.interpolation:
+            na.SetInfo("interpolation", lay.interpolation)
+        if lay.indices is not None:
+            ia = Sdf.AttributeSpec(vspec, f"{lay.name}:indices", Sdf.ValueTypeNames.IntArray)
+            ia.default = Sdf.ValueBlock() if isinstance(lay.indices, str) else \
+                Vt.IntArray.FromNumpy(np.ascontiguousarray(lay.indices, dtype=np.int32))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -447,7 +495,68 @@ def base_points(prim: Usd.Prim, variant_set: str) -> np.ndarray:
     return np.asarray(value, dtype=np.float64)
 
 
+@dataclass(frozen=True)
+class BaseNormals:
+    """A mesh's own (unposed) normals as authored: attribute `name` (``primvars:normals`` or
+    ``normals``), `interpolation` (vertex, varying, faceVarying, uniform or constant), `values`
+    (M, 3) float32 as authored and `indices` (int32, one per element) for an indexed primvar,
+    else None. `layer` is the layer authoring the values."""
+
+    name: str
+    interpolation: str
+    values: np.ndarray
+    indices: np.ndarray | None
+    layer: str
+
+    def element_count(self, prim: Usd.Prim) -> int | None:
+        """How many normals the interpolation asks for on `prim` (flat, without indices)."""
+        mesh = UsdGeom.Mesh(prim)
+        if self.interpolation in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            found = base_value(prim, pose_variant_set(prim), UsdGeom.Tokens.points)
+            pts = found.value if found is not None else mesh.GetPointsAttr().Get()
+            return None if pts is None else len(pts)
+        if self.interpolation == UsdGeom.Tokens.faceVarying:
+            fvi = mesh.GetFaceVertexIndicesAttr().Get()
+            return None if fvi is None else len(fvi)
+        if self.interpolation == UsdGeom.Tokens.uniform:
+            counts = mesh.GetFaceVertexCountsAttr().Get()
+            return None if counts is None else len(counts)
+        return 1 if self.interpolation == UsdGeom.Tokens.constant else None
+
+    def flat(self) -> np.ndarray:
+        """(E, 3) float32: one normal per element (the values through the indices)."""
+        return self.values if self.indices is None else self.values[self.indices]
+
+
+def read_base_normals(prim: Usd.Prim, variant_set: str | None = None) -> BaseNormals | None:
+    """The mesh's base normals: ``primvars:normals`` when it has a base value (UsdGeom prefers
+    it over ``normals``; DCC exporters write it), else ``normals``; each read like
+    :func:`base_value` (authored outside the pose variant set, else in the ``rest`` variant),
+    with the composed interpolation and, for the primvar, its base ``:indices``. None when the
+    mesh authors neither."""
+    variant_set = variant_set or pose_variant_set(prim)
+    for name in ("primvars:normals", UsdGeom.Tokens.normals):
+        found = base_value(prim, variant_set, name)
+        if found is None or found.value is None:
+            continue
+        attr = prim.GetAttribute(name)
+        interp = attr.GetMetadata("interpolation") if attr else None
+        if name == UsdGeom.Tokens.normals:
+            interp = interp or UsdGeom.Tokens.vertex  # the schema's fallback for normals
+        indices = None
+        if name.startswith("primvars:"):
+            interp = interp or UsdGeom.Tokens.constant  # the primvar fallback
+            idx = base_value(prim, variant_set, f"{name}:indices")
+            if idx is not None and idx.value is not None and len(idx.value):
+                indices = np.asarray(idx.value, dtype=np.int32)
+        values = np.asarray(found.value, dtype=np.float32).reshape(-1, 3)
+        return BaseNormals(name, str(interp), values, indices, found.layer)
+    return None
+
+
 def base_normals(prim: Usd.Prim, variant_set: str) -> np.ndarray | None:
-    """The mesh's base normals (see :func:`base_value`), float64, or None when not authored."""
-    found = base_value(prim, variant_set, UsdGeom.Tokens.normals)
-    return None if found is None else np.asarray(found.value, dtype=np.float64)
+    """The mesh's base normal values (see :func:`read_base_normals`: ``primvars:normals``, else
+    ``normals``), float64, or None when neither is authored. Indexed primvars give their
+    values (per index); :func:`read_base_normals` gives the layout."""
+    found = read_base_normals(prim, variant_set)
+    return None if found is None else np.asarray(found.values, dtype=np.float64)

@@ -897,6 +897,7 @@ def skin_mesh(
     skeleton_path: str | Sdf.Path | None = None,
     time: Usd.TimeCode | float | None = None,
     cache: UsdSkel.Cache | None = None,
+    normals_interpolation: str | None = None,
 ) -> SkinnedMesh:
     """What UsdSkel shows for a bound mesh when its Skeleton takes the pose `local` (J, 4, 4)
     (local joint transforms in the Skeleton's joint order).
@@ -909,7 +910,9 @@ def skin_mesh(
     ``UsdSkel.BakeSkinning`` writes them). `points` default to the mesh's composed points at
     `time`. `normals` (the mesh's, with its authored interpolation: vertex/varying per point,
     faceVarying per face corner) are skinned by ``UsdSkel.SkinNormals`` with the inverse
-    transpose of the skinning transforms, as ``UsdSkel.BakeSkinning`` does. `skeleton_path`,
+    transpose of the skinning transforms, as ``UsdSkel.BakeSkinning`` does
+    (`normals_interpolation` overrides the mesh's ``normals`` interpolation, e.g. for
+    ``primvars:normals``). `skeleton_path`,
     when given, must be the Skeleton the mesh is bound to. Raises VdError on a bad binding
     (:func:`read_skin_binding`) or a pose of the wrong shape."""
     mp = str(mesh_path)
@@ -949,7 +952,7 @@ def skin_mesh(
     out_n, interp = None, None
     if normals is not None:
         out_n, interp = _skin_normals(prim, binding, skin, np.asarray(normals, np.float64),
-                                      len(pts), t)
+                                      len(pts), t, normals_interpolation)
         if out_n is not None:
             out_n = out_n @ np.linalg.inv(to_mesh[:3, :3]).T
             out_n = (out_n / np.maximum(np.linalg.norm(out_n, axis=1, keepdims=True), 1e-30)
@@ -958,12 +961,13 @@ def skin_mesh(
 
 
 def _skin_normals(prim: Usd.Prim, binding: SkinBinding, skin: np.ndarray, normals: np.ndarray,
-                  num_points: int, t: Usd.TimeCode) -> tuple[np.ndarray | None, str | None]:
+                  num_points: int, t: Usd.TimeCode, interpolation: str | None = None,
+                  ) -> tuple[np.ndarray | None, str | None]:
     """Skeleton-space skinned normals by ``UsdSkel.SkinNormals`` (per point, or per face
     corner with the corner's point influences), and their interpolation; (None, None) when
     the normals' interpolation or count does not allow it."""
     mesh = UsdGeom.Mesh(prim)
-    interp = str(mesh.GetNormalsInterpolation()) if mesh else "vertex"
+    interp = interpolation or (str(mesh.GetNormalsInterpolation()) if mesh else "vertex")
     idx, w = binding.expanded(num_points)
     if normals.ndim != 2 or normals.shape[1] != 3:
         return None, None

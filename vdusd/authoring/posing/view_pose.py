@@ -82,11 +82,12 @@ from vdusd.authoring.posing.skeleton import (
 )
 from vdusd.camera import CameraMatrix
 from vdusd.errors import VdError
+from vdusd.eval.normals import follow_pose
 from vdusd.schema.pose_variants import (
     DEFAULT_VARIANT_SET,
     REST_VARIANT,
-    base_normals,
     base_points,
+    read_base_normals,
     write_pose_variant,
 )
 
@@ -515,8 +516,10 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
       under a Scope) holding the local transforms (J, 4, 4) — not bound, so the meshes are not
       skinned twice; bind it (``skel:animationSource``) to see the pose through UsdSkel;
     * on every mesh bound to the skeleton (or ``mesh_paths``): pose variant ``variant`` with the
-      points (and normals, vertex or faceVarying, when the mesh has them) skinned by UsdSkel
-      (:func:`vdusd.authoring.posing.skeleton.skin_mesh`), in the mesh's local space — what
+      points skinned by UsdSkel (:func:`vdusd.authoring.posing.skeleton.skin_mesh`) and the
+      mesh's authored normals (``normals`` or ``primvars:normals``, any interpolation, indices
+      kept; :func:`vdusd.eval.normals.follow_pose`: skinned by UsdSkel where it can, rotated by
+      the local deformation otherwise; unmoved points keep theirs), in the mesh's local space — what
       UsdSkel shows for that animation. The points skinned are the mesh's base points
       (authored outside the pose variant set, or in its ``rest`` variant), whatever variant is
       selected.
@@ -542,9 +545,14 @@ def write_pose(stage: Usd.Stage, skeleton_path: str | Sdf.Path, variant: str, lo
     computed = []
     for mp in meshes:
         prim = stage.GetPrimAtPath(Sdf.Path(mp))
-        posed = skin_mesh(stage, mp, L, points=base_points(prim, variant_set),
-                          normals=base_normals(prim, variant_set), skeleton_path=spath)
-        computed.append((mp, posed.points, posed.normals))
+        rest = base_points(prim, variant_set)
+        base_n = read_base_normals(prim, variant_set)
+        posed = skin_mesh(stage, mp, L, points=rest, skeleton_path=spath,
+                          normals=None if base_n is None else base_n.flat(),
+                          normals_interpolation=None if base_n is None else base_n.interpolation)
+        nrm = None if base_n is None else follow_pose(prim, base_n, rest, posed.points,
+                                                      posed.normals)
+        computed.append((mp, posed.points, nrm))
     if anim_path is None:
         scope = spath.GetParentPath().AppendChild("VdPoses")
         UsdGeom.Scope.Define(stage, scope)
