@@ -6,7 +6,11 @@ Prints, measured side by side in this process:
   (c) total bake time / UsdSkel.BakeSkinning of a skinned mesh of the same size, same frames.
 Targets: (a) >= 1000 frames/s, (b) <= 1.25, (c) <= 1.0.
 
-    python benchmarks/bake.py [--points 100000] [--frames 240] [--repeat 3]
+With --normals the mesh authors vertex normals (and every pose variant carries its own): the
+bake then writes a normals array per frame too (the key poses' normals blended), and the floor
+writes the same number of arrays.
+
+    python benchmarks/bake.py [--points 100000] [--frames 240] [--repeat 3] [--normals]
 """
 
 from __future__ import annotations
@@ -57,6 +61,8 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=100_000)
     ap.add_argument("--frames", type=int, default=240)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--normals", action="store_true",
+                    help="author vertex normals on the mesh and its pose variants")
     args = ap.parse_args()
     rng = np.random.default_rng(7)
     fig = build_figure(args.points)
@@ -70,7 +76,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="vdusd-bench-"))
     atexit.register(shutil.rmtree, tmp, True)
     mesh = MeshData(fig.points, fig.face_vertex_counts, fig.face_vertex_indices,
-                    write_normals=False)
+                    write_normals=args.normals)
     f0, f1 = 1, args.frames
     (tmp / "shot").mkdir()
     files = write_view_space(tmp / "shot", samples, mesh=mesh, look_at=look_at,
@@ -96,8 +102,12 @@ def main() -> None:
         layer = Sdf.Layer.CreateNew(str(tmp / "floor.usdc"))
         spec = Sdf.CreatePrimInLayer(layer, "/Character/Body")
         attr = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
+        nattr = Sdf.AttributeSpec(spec, "normals", Sdf.ValueTypeNames.Normal3fArray) \
+            if args.normals else None
         for i, a in enumerate(arrays):
             layer.SetTimeSample(attr.path, float(f0 + i), Vt.Vec3fArray.FromNumpy(a))
+            if nattr is not None:
+                layer.SetTimeSample(nattr.path, float(f0 + i), Vt.Vec3fArray.FromNumpy(a))
         layer.Save()
 
     def our_bake() -> None:
@@ -133,7 +143,8 @@ def main() -> None:
     baked = Sdf.Layer.FindOrOpen(str(tmp / "bake.usdc"))
     assert baked.GetNumTimeSamplesForPath("/Character/Body.points") == args.frames
     print(f"vdusd bake benchmark: {n} points, {len(samples)} samples in {len(DIRECTIONS)} key "
-          f"views, {args.frames} frames, .usdc (best of {args.repeat})")
+          f"views, {args.frames} frames, .usdc (best of {args.repeat})"
+          + (", with vertex normals" if args.normals else ""))
     print(f"(a) evaluation alone          {args.frames / t_eval:10.0f} frames/s   "
           f"(target >= 1000)")
     print(f"(b) bake / raw Sdf write floor {t_bake / t_floor:9.2f}            "

@@ -392,3 +392,91 @@ def test_bcn_bake_keeps_faceVarying_normals(tmp_path: Path) -> None:
             np.testing.assert_array_equal(got, bend_n)
         if f == 2:
             np.testing.assert_array_equal(got, authored)
+
+
+def _as_indexed_primvar(stage: Usd.Stage, mesh_path: str, *, per_joint: bool
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Replace the mesh's faceVarying `normals` by an indexed faceVarying primvars:normals, as
+    DCC exporters write it: one value per distinct normal (`per_joint`: per distinct normal
+    and skinning joint of the corner's point, so no value is shared across body parts) and one
+    index per corner."""
+    prim = stage.GetPrimAtPath(mesh_path)
+    m = UsdGeom.Mesh(prim)
+    flat = np.asarray(m.GetNormalsAttr().Get(), dtype=np.float32)
+    fvi = np.asarray(m.GetFaceVertexIndicesAttr().Get())
+    joint = np.asarray(prim.GetAttribute("primvars:skel:jointIndices").Get())[fvi]
+    keys = np.concatenate([flat, joint[:, None].astype(np.float32) * per_joint], axis=1)
+    _, first, indices = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    values = flat[first]
+    assert len(values) < len(flat)
+    m.GetNormalsAttr().Clear()
+    pv = UsdGeom.PrimvarsAPI(prim).CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray,
+                                                 UsdGeom.Tokens.faceVarying)
+    pv.Set(Vt.Vec3fArray.FromNumpy(values))
+    pv.SetIndices(Vt.IntArray.FromNumpy(indices.reshape(-1).astype(np.int32)))
+    return values, indices.reshape(-1).astype(np.int32)
+
+
+@pytest.mark.parametrize("rest_variant", [False, True], ids=["on-prim", "rest-variant"])
+@pytest.mark.parametrize("per_joint", [True, False], ids=["per-part", "shared"])
+def test_write_pose_keeps_indexed_primvar_normals(rest_variant: bool, per_joint: bool) -> None:
+    """write_pose on the minetest character with its normals as an indexed faceVarying
+    primvars:normals (authored on the prim, or moved into the `rest` variant by
+    make_rest_variant), the left arm turned 50 degrees. Values not shared across parts: the
+    variant holds one value per index under the same indices and interpolation. Values shared
+    by the arm and the body (one +x normal for both): no value per index can be right, so the
+    variant holds one normal per corner and blocks the indices. Either way corners of points
+    that stay put keep their authored normals bit for bit, and the hard edges of the turned
+    arm keep their angles."""
+    from vdusd.schema.pose_variants import make_rest_variant
+
+    stage = _fresh("minetest_character.usdc")
+    mesh_path, skel_path = "/root/Armature/Player/Cube", "/root/Armature/Armature"
+    values, indices = _as_indexed_primvar(stage, mesh_path, per_joint=per_joint)
+    prim = stage.GetPrimAtPath(mesh_path)
+    m = UsdGeom.Mesh(prim)
+    rest = np.asarray(m.GetPointsAttr().Get(), dtype=np.float32)
+    fvi = np.asarray(m.GetFaceVertexIndicesAttr().Get())
+    if rest_variant:
+        moved_attrs = make_rest_variant(stage.GetRootLayer(), mesh_path)
+        assert "primvars:normals:indices" in moved_attrs
+    write_pose(stage, skel_path, "armUp", _rotated_pose(stage, skel_path, "Arm_Left", 50.0),
+               mesh_paths=[mesh_path])
+    layer = Sdf.Layer.CreateAnonymous(".usdc")
+    layer.TransferContent(stage.GetRootLayer())
+    fresh = Usd.Stage.Open(layer)
+    fprim = fresh.GetPrimAtPath(mesh_path)
+    read = read_variant_values(fprim, "vdPose", ["armUp"], "primvars:normals")["armUp"]
+    got = np.asarray(read.value, dtype=np.float32)
+    posed = np.asarray(read_variant_values(fprim, "vdPose", ["armUp"])["armUp"].value,
+                       dtype=np.float32)
+    idx_read = read_variant_values(fprim, "vdPose", ["armUp"],
+                                   "primvars:normals:indices")["armUp"]
+    tol = 8 * np.finfo(np.float32).eps * np.abs(rest).max()
+    moved_corner = np.any(np.abs(posed - rest) > tol, axis=1)[fvi]
+    assert 0 < moved_corner.sum() < len(fvi)
+    if per_joint:
+        assert got.shape == values.shape
+        np.testing.assert_array_equal(np.asarray(idx_read.value), indices)
+        flat_got = got[indices]
+    else:
+        assert got.shape == (len(fvi), 3)
+        assert idx_read is not None and idx_read.value is None  # blocked in the variant
+        flat_got = got
+    flat_authored = values[indices]
+    np.testing.assert_array_equal(flat_got[~moved_corner], flat_authored[~moved_corner])
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-6)
+    if rest_variant:  # what usdview shows with the pose selected
+        fprim.GetVariantSets().GetVariantSet("vdPose").SetVariantSelection("armUp")
+        pv = UsdGeom.PrimvarsAPI(fprim).GetPrimvar("normals")
+        assert pv.GetInterpolation() == "faceVarying"
+        assert pv.IsIndexed() == per_joint
+        np.testing.assert_array_equal(np.asarray(pv.ComputeFlattened()), flat_got)
+        assert not UsdGeom.Mesh(fprim).GetNormalsAttr().HasAuthoredValue()
+    # the turned arm is rigid: its corners turn by one rotation, so angles between them hold
+    arm = np.flatnonzero(moved_corner)
+    i1, i2 = np.triu_indices(len(arm), 1)
+    before = _angle_deg(flat_authored[arm[i1]], flat_authored[arm[i2]])
+    after = _angle_deg(flat_got[arm[i1]], flat_got[arm[i2]])
+    assert ((before > 80.0) & (before < 100.0)).sum() >= 8
+    np.testing.assert_allclose(after, before, atol=1e-3)

@@ -153,6 +153,9 @@ class NormalsMap:
         if expect != flat_count:
             raise ValueError(f"{base.name} has {expect} {interp} elements, the topology "
                              f"asks for {flat_count}")
+        self._flat_corner = elem_of_corner
+        self._flat_point = None if elem_of_point is None else np.asarray(elem_of_point,
+                                                                         dtype=np.int64)
         if idx is not None:
             idx = np.asarray(idx, dtype=np.int64)
             if idx.size and (idx.min() < 0 or idx.max() >= len(base.values)):
@@ -160,6 +163,8 @@ class NormalsMap:
                                  "values")
             elem_of_corner = idx[elem_of_corner]
             elem_of_point = None if elem_of_point is None else idx[elem_of_point]
+        self._corner_element = np.ascontiguousarray(self._flat_corner, dtype=np.int64)
+        self._point_element = self._flat_point
         self.corner_value = np.ascontiguousarray(elem_of_corner, dtype=np.int64)
         # (value, point) pairs: a value is unmoved when all of its points are
         pv = [self.corner_value]
@@ -170,6 +175,25 @@ class NormalsMap:
         self._pair_value = np.concatenate(pv)
         self._pair_point = np.concatenate(pp)
         self.num_values = len(base.values)
+
+    def flattened(self) -> NormalsMap:
+        """The map of the same normals written flat (one value per element, no indices)."""
+        if self.base.indices is None:
+            return self
+        b = self.base
+        flat = BaseNormals(b.name, b.interpolation, b.flat(), None, b.layer)
+        out = object.__new__(NormalsMap)
+        out.base, out.corners, out.num_points = flat, self.corners, self.num_points
+        idx = np.asarray(b.indices, dtype=np.int64)
+        # element of each corner / point: invert the indexing (elements are what indices index)
+        out.corner_value = self._corner_element
+        out._corner_element = self._corner_element
+        out._pair_value = np.concatenate([self._corner_element] + (
+            [self._point_element] if self._point_element is not None else []))
+        out._point_element = self._point_element
+        out._pair_point = self._pair_point
+        out.num_values = len(idx)
+        return out
 
     def moved_values(self, moved_points: np.ndarray) -> np.ndarray:
         """(M,) bool: the values one of whose points is in `moved_points` ((N,) bool)."""
@@ -263,77 +287,107 @@ def normals_map(prim: Usd.Prim, base: BaseNormals, num_points: int) -> NormalsMa
 
 
 
+SHARED_TOLERANCE = 1e-5
+"""Largest difference (unit vectors) between the posed normals of corners that share one
+value of an indexed primvar for the value to stay shared: beyond it the pose cannot be written
+per index and its normals are written flat, with the indices blocked."""
+
+
+def _per_value(nmap: NormalsMap, flat: np.ndarray) -> np.ndarray | None:
+    """`flat` (E, 3) folded to one normal per value of the indexed `nmap`
+    (:func:`fold_to_values`) when every element agrees with its value to
+    :data:`SHARED_TOLERANCE`, else None."""
+    values = fold_to_values(nmap, flat)
+    idx = np.asarray(nmap.base.indices, dtype=np.int64)
+    diff = np.abs(values[idx].astype(np.float64) - np.asarray(flat, np.float64))
+    return values if (diff.size == 0 or float(diff.max()) <= SHARED_TOLERANCE) else None
+
+
 def follow_pose(prim: Usd.Prim, base: BaseNormals, rest: np.ndarray, posed: np.ndarray,
                 skinned: np.ndarray | None = None) -> np.ndarray:
-    """A pose variant's normals for Mesh `prim` in its authored layout (one per value of
-    `base`, so an indexed primvar keeps its indices): `skinned` — the flat normals (one per
-    element, ``base.flat()`` skinned, e.g. by ``UsdSkel.SkinNormals``) folded back to one per
-    value (:func:`fold_to_values`) — or, when None, the authored normals rotated by the
-    deformation from `rest` to `posed` (:meth:`NormalsMap.deformed`). Values none of whose
-    points move keep the authored value bit for bit. (M, 3) float32."""
+    """A pose variant's normals for Mesh `prim` in its authored layout: `skinned` — the flat
+    normals (one per element: ``base.flat()`` skinned, e.g. by ``UsdSkel.SkinNormals``) — or,
+    when None, the authored normals rotated by the deformation from `rest` to `posed`
+    (:meth:`NormalsMap.deformed`). An indexed primvar gets one normal per value (the same
+    indices stay valid) when the corners sharing each value agree (:func:`_per_value`), else
+    one per element (written with the indices blocked; :func:`write_pose_variant` tells the
+    two apart by their count). Values none of whose points move keep the authored value bit
+    for bit. (M, 3) or (E, 3) float32."""
     nmap = normals_map(prim, base, len(rest))
-    if skinned is None:
-        return nmap.deformed(rest, posed)
-    flat = np.asarray(skinned, dtype=np.float32)
-    values = fold_to_values(nmap, flat) if base.indices is not None else flat
-    if values.shape != base.values.shape:
-        return nmap.deformed(rest, posed)
-    return nmap.keep_unmoved(values, rest, posed)
+    flat_map = nmap.flattened()
+    if skinned is None or np.asarray(skinned).shape != (flat_map.num_values, 3):
+        if base.indices is None:
+            return nmap.deformed(rest, posed)
+        flat = flat_map.deformed(rest, posed)
+    else:
+        flat = flat_map.keep_unmoved(np.asarray(skinned, dtype=np.float32), rest, posed)
+    if base.indices is None:
+        return flat
+    values = _per_value(nmap, flat)
+    return flat if values is None else nmap.keep_unmoved(values, rest, posed)
+
 
 class BakeNormals:
     """The per-frame normals of one driven mesh in a bake: the key poses' normals blended with
     the points' pose weights and renormalised, in the mesh's authored attribute, interpolation
-    and indices. A frame whose weights are one-hot gets that pose's normals bit for bit; values
-    none of whose points move in any pose (:func:`moved_points`) keep the authored value bit
-    for bit. Per frame this
-    is one (F, P) @ (P, 3M) product and a renormalisation — nothing is recomputed."""
+    and indices (flat values with the indices blocked when some pose cannot be written per
+    index, `block_indices`). A frame whose weights are one-hot gets that pose's normals bit for
+    bit; values none of whose points move in any pose (:func:`moved_points`) keep the authored
+    value bit for bit. Per frame this is one (F, P) @ (P, 3M) product and a renormalisation —
+    nothing is recomputed."""
 
     def __init__(self, nmap: NormalsMap, pose_normals: np.ndarray, moved: np.ndarray,
-                 chunk: int) -> None:
+                 chunk: int, *, block_indices: bool = False) -> None:
         self.name = nmap.base.name
         self.interpolation = nmap.base.interpolation
         self.indices = nmap.base.indices
+        self.block_indices = block_indices
         self.num_values = nmap.num_values
         self._moved = np.flatnonzero(moved)
         self._all_moved = self._moved.size == self.num_values
         pn = np.ascontiguousarray(pose_normals, dtype=np.float32)
-        self._poses = pn  # (P, M, 3)
-        sub = pn if self._all_moved else pn[:, self._moved]
-        self._flat = np.ascontiguousarray(sub.reshape(len(pn), -1))
-        self._buffer = np.empty((max(1, chunk), self.num_values, 3), dtype=np.float32)
+        self._poses = pn if self._all_moved else np.ascontiguousarray(pn[:, self._moved])
+        self._flat = self._poses.reshape(len(pn), -1)
+        rows = max(1, chunk)
+        self._buffer = np.empty((rows, self.num_values, 3), dtype=np.float32)
         self._buffer[:] = nmap.base.values  # unmoved values never change
+        self._scratch = self._buffer if self._all_moved else np.empty(
+            (rows, self._moved.size, 3), dtype=np.float32)
+        self._norm = np.empty((rows, self._moved.size), dtype=np.float32)
 
     def blend_many(self, pose_weights: np.ndarray) -> np.ndarray:
         """(F, M, 3) float32 unit normals for (F, P) pose weights (F <= the chunk size); a view
         of a reused buffer, valid until the next call."""
-        w = np.asarray(pose_weights, dtype=np.float32)
+        w = np.ascontiguousarray(pose_weights, dtype=np.float32)
         f = w.shape[0]
         out = self._buffer[:f]
-        if self._moved.size:
-            blended = (w @ self._flat).reshape(f, -1, 3)
-            norm = np.sqrt(np.einsum("fij,fij->fi", blended, blended))
-            np.divide(blended, np.maximum(norm, 1e-30)[..., None], out=blended)
-            hot = np.flatnonzero((w == 1).sum(axis=1) == 1)
-            for i in hot:  # a key pose's own normals, bit for bit
-                p = int(np.flatnonzero(w[i] == 1)[0])
-                blended[i] = self._poses[p] if self._all_moved else self._poses[p, self._moved]
-            if self._all_moved:
-                out[:] = blended
-            else:
-                out[:, self._moved] = blended
+        if not self._moved.size:
+            return out
+        blended = self._scratch[:f]
+        np.matmul(w, self._flat, out=blended.reshape(f, -1))
+        norm = self._norm[:f]
+        np.einsum("fij,fij->fi", blended, blended, out=norm)
+        np.sqrt(norm, out=norm)
+        np.maximum(norm, np.float32(1e-30), out=norm)
+        blended /= norm[..., None]
+        hot = np.flatnonzero((w == 1).sum(axis=1) == 1)
+        for i in hot:  # a key pose's own normals, bit for bit
+            blended[i] = self._poses[int(np.flatnonzero(w[i] == 1)[0])]
+        if not self._all_moved:
+            out[:, self._moved] = blended
         return out
-
 
     def author_spec(self, prim_spec: Sdf.PrimSpec) -> Sdf.AttributeSpec:
         """Declare the normals attribute on the bake's over `prim_spec` (its interpolation, and
-        the authored indices as the default of ``:indices`` for an indexed primvar, so the
-        baked values per index read right whatever variant is selected); returns the spec to
-        write the per-frame values into."""
+        for an indexed primvar ``:indices``: the authored indices, so the baked values per index
+        read right whatever variant is selected, or a block for flat values); returns the spec
+        to write the per-frame values into."""
         spec = Sdf.AttributeSpec(prim_spec, self.name, Sdf.ValueTypeNames.Normal3fArray)
         spec.SetInfo("interpolation", self.interpolation)
-        if self.indices is not None:
+        if self.indices is not None or self.block_indices:
             idx = Sdf.AttributeSpec(prim_spec, f"{self.name}:indices", Sdf.ValueTypeNames.IntArray)
-            idx.default = Vt.IntArray.FromNumpy(np.ascontiguousarray(self.indices, np.int32))
+            idx.default = Sdf.ValueBlock() if self.block_indices else Vt.IntArray.FromNumpy(
+                np.ascontiguousarray(self.indices, np.int32))
         return spec
 
 
@@ -341,9 +395,11 @@ def bake_normals(target: TargetQuery, pose_names: Sequence[str], pose_points: np
                  chunk: int) -> BakeNormals | None:
     """The :class:`BakeNormals` of driven mesh `target` for poses `pose_names` with points
     `pose_points` (P, N, 3); None when the mesh authors no normals. Each pose's normals are the
-    ones its variant authors in the mesh's attribute and layout (one per value); a variant
-    without them gets the authored normals rotated by its deformation
-    (:meth:`NormalsMap.deformed`), computed once here."""
+    ones its variant authors in the mesh's attribute (one per value, or for an indexed primvar
+    one per element); a variant without them gets the authored normals rotated by its
+    deformation (:func:`follow_pose`), computed once here. An indexed primvar stays indexed
+    unless some pose holds (or needs) one normal per element: then every pose is expanded
+    through the indices and the bake writes flat values with the indices blocked."""
     prim = target.prim
     base = read_base_normals(prim, target.variant_set)
     if base is None:
@@ -351,15 +407,23 @@ def bake_normals(target: TargetQuery, pose_names: Sequence[str], pose_points: np
     rest = base_points(prim, target.variant_set).astype(np.float32)
     poses = np.asarray(pose_points, dtype=np.float32)
     nmap = normals_map(prim, base, len(rest))
+    flat_map = nmap.flattened()
     authored = read_variant_values(prim, target.variant_set, list(pose_names), base.name,
                                    holder=target.variant_holder)
-    out = np.empty((len(poses), nmap.num_values, 3), dtype=np.float32)
+    per_pose: list[np.ndarray] = []
     for i, name in enumerate(pose_names):
         vv = authored.get(name)
         value = None if vv is None or vv.value is None else np.asarray(vv.value, np.float32)
-        if value is not None and value.shape == (nmap.num_values, 3):
-            out[i] = value
+        if value is not None and value.shape in ((nmap.num_values, 3),
+                                                 (flat_map.num_values, 3)):
+            per_pose.append(value)
         else:
-            out[i] = nmap.deformed(rest, poses[i])
-    return BakeNormals(nmap, out, nmap.moved_values(moved_points(rest, poses)), chunk)
-
+            per_pose.append(follow_pose(prim, base, rest, poses[i]))
+    moved = moved_points(rest, poses)
+    flat = base.indices is not None and any(len(v) != nmap.num_values for v in per_pose)
+    if flat:
+        idx = np.asarray(base.indices, dtype=np.int64)
+        per_pose = [v if len(v) == flat_map.num_values else v[idx] for v in per_pose]
+        nmap = flat_map
+    out = np.stack(per_pose) if per_pose else np.empty((0, nmap.num_values, 3), np.float32)
+    return BakeNormals(nmap, out, nmap.moved_values(moved), chunk, block_indices=flat)
