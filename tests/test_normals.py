@@ -480,3 +480,52 @@ def test_write_pose_keeps_indexed_primvar_normals(rest_variant: bool, per_joint:
     after = _angle_deg(flat_got[arm[i1]], flat_got[arm[i2]])
     assert ((before > 80.0) & (before < 100.0)).sum() >= 8
     np.testing.assert_allclose(after, before, atol=1e-3)
+
+
+def test_bake_writes_shared_indexed_values_flat(tmp_path: Path) -> None:
+    """Indexed faceVarying primvars:normals whose 6 values are shared by both cubes (one +x
+    normal for A and B): when cube A turns, no value per index can hold both cubes, so the
+    bake writes one normal per corner and blocks the indices; cube B's corners stay bit for bit
+    the authored normal, cube A's are turned by the pose's rotation."""
+    pts, counts, fvi, face_n = two_cubes()
+    values = face_n[:6]
+    indices = np.tile(np.arange(6).repeat(4), 2).astype(np.int32)
+    np.testing.assert_array_equal(values[indices], face_n[np.repeat(np.arange(12), 4)])
+
+    def character(stage: Usd.Stage) -> str:
+        m = UsdGeom.Mesh.Define(stage, MESH)
+        m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
+        m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts.astype(np.int32)))
+        m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(fvi.astype(np.int32)))
+        _author_normals(m.GetPrim(), dict(name="primvars:normals", interp="faceVarying",
+                                          values=values, indices=indices))
+        return MESH
+
+    poses = _pose_points()
+    samples = [KeySample(n, poses[n], d, 4.0, 50.0, key_view=n) for n, d in KEY_DIRS.items()]
+    (tmp_path / "shared").mkdir()
+    files = write_view_space(tmp_path / "shared", samples, write_character=character,
+                             look_at=(0.0, 0.0, 0.0))
+    stage = Usd.Stage.Open(str(files.shot))
+    dirs = np.array(list(KEY_DIRS.values()))
+    mid = (dirs[0] + dirs[1]) / np.linalg.norm(dirs[0] + dirs[1])
+    _look_at(stage, "/Cam", -4.0 * np.concatenate([dirs, mid[None]]), [1.0, 2.0, 3.0, 4.0])
+    out = tmp_path / "shared.usdc"
+    result = bake(stage.GetPrimAtPath(VS), stage.GetPrimAtPath("/Cam"), out)
+    names = ViewSpaceQuery(stage.GetPrimAtPath(VS)).data.pose_names
+    composed = _composed(out, files.shot)
+    pv = UsdGeom.PrimvarsAPI(composed.GetPrimAtPath(MESH)).GetPrimvar("normals")
+    authored_flat = values[indices]
+    for i, t in enumerate([1.0, 2.0, 3.0, 4.0]):
+        assert not pv.IsIndexed() and pv.GetInterpolation() == "faceVarying"
+        got = np.asarray(pv.Get(t))
+        assert got.shape == (48, 3)
+        np.testing.assert_array_equal(got[24:], authored_flat[24:])
+        np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-6)
+        if i < 3:
+            pose = names[int(np.argmax(result.pose_weights[i]))]
+            assert result.pose_weights[i].max() == 1.0
+            want = authored_flat[:24].astype(np.float64)
+            if pose == "Turn":
+                want = want @ ROT_Z.T
+            np.testing.assert_allclose(got[:24], want, atol=2e-6)
