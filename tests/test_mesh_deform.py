@@ -268,7 +268,8 @@ def test_deform_key_pose_writes_an_over_of_the_variant(tmp_path, figure) -> None
     err = np.linalg.norm(project(P, pts[idx]) - pairs.pixels, axis=1)
     assert err.max() < 0.5
     nrm = np.array(UsdGeom.Mesh(body).GetNormalsAttr().Get())
-    assert nrm.shape == pts.shape  # normals recomputed for the deformed pose
+    assert nrm.shape == pts.shape  # the mesh's authored (vertex) normals, turned with the pose
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-5)
     lat = read_lattice(fresh, "/Character/Body")
     assert lat is not None and np.array_equal(lat.tets, d.lattice.tets)
     assert Path(fresh.GetRootLayer().subLayerPaths[0]).name == "character.usda"

@@ -30,6 +30,7 @@ see :mod:`vdusd.authoring.deform.pairs`.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,7 +59,7 @@ from vdusd.camera import CameraMatrix
 from vdusd.camera.matrix import project
 from vdusd.camera.rays import nearest_point_on_ray
 from vdusd.errors import VdError
-from vdusd.eval.normals import VertexNormals
+from vdusd.eval.normals import follow_pose
 from vdusd.eval.query import KeyViewQuery, resolve_targets
 from vdusd.eval.query import key_camera_matrix as key_view_camera_matrix
 from vdusd.layer_metadata import copy_stage_metadata
@@ -70,7 +71,9 @@ from vdusd.schema.pose_variants import (
     base_points,
     pose_variant_names,
     pose_variant_set,
+    read_base_normals,
     read_pose_variants,
+    read_variant_values,
     write_pose_variant,
 )
 
@@ -537,14 +540,22 @@ def deform_key_pose(
     if outline is not None:
         sil = (float(sil_before), outline_distance(mesh_silhouette(q, triangles, P, size).outline,
                                                    outline))
+    # the mesh's authored normals (any attribute, interpolation, indices) turned by the
+    # deformation from the base pose, so hard edges stay hard and unmoved corners keep theirs
+    base_nrm = read_base_normals(prim, vset)
     normals = None
-    if geom.GetNormalsAttr().HasAuthoredValue():
-        interp = geom.GetNormalsInterpolation()
-        nrm = VertexNormals(np.array(counts), np.array(indices), len(q),
-                            "faceVarying" if interp == UsdGeom.Tokens.faceVarying else "vertex")
-        normals = nrm.compute(q)
-        if geom.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
-            normals = -normals
+    if base_nrm is not None:
+        start = None if created else read_variant_values(prim, vset, [variant],
+                                                         base_nrm.name).get(variant)
+        if start is not None and start.value is not None \
+                and len(start.value) == len(base_nrm.values):
+            # the variant's own normals turned by this deformation: where it moves nothing,
+            # the key pose's normals are kept exactly
+            posed_nrm = dataclasses.replace(base_nrm,
+                                            values=np.asarray(start.value, dtype=np.float32))
+            normals = follow_pose(prim, posed_nrm, q0, q)
+        else:
+            normals = follow_pose(prim, base_nrm, base_points(prim, vset), q)
     if radius is None and pairs is not None and pairs.radius is not None:
         r = pairs.radius
     used = PointPairs(used.indices, used.pixels, used.clamp, tuple(size), r, used.source)
