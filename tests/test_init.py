@@ -1,0 +1,215 @@
+"""`vdusd init`: a shot folder over a character file as a DCC wrote it (issue 11 a)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+from vdusd.authoring.shot_init import init_shot
+from vdusd.cli import main
+from vdusd.errors import VdError
+
+REAL = Path(__file__).parent / "fixtures" / "real"
+BCN_MESHES = ["/root/_dummy_root/Legs/Legs", "/root/_dummy_root/Torso/Torso",
+              "/root/_dummy_root/Head/Head"]
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _copy(name: str, tmp_path: Path) -> Path:
+    dst = tmp_path / "asset" / name
+    dst.parent.mkdir()
+    shutil.copy(REAL / name, dst)
+    return dst
+
+
+@pytest.mark.parametrize("name, mpu", [("bcn_epileptic.usdc", 1.0),
+                                       ("bcn_epileptic_cm.usdc", 0.01)])
+def test_init_bcn_fresh_stage(tmp_path, name, mpu):
+    char = _copy(name, tmp_path)
+    before = _sha(char)
+    res = init_shot(char, tmp_path / "shot")
+    assert _sha(char) == before  # never rewritten
+    original = Usd.Stage.Open(str(char))
+    stage = Usd.Stage.Open(str(tmp_path / "shot" / "shot.usda"))
+    # the shot's own metadata is the character's
+    assert UsdGeom.GetStageUpAxis(stage) == "Z"
+    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(mpu)
+    assert stage.GetTimeCodesPerSecond() == original.GetTimeCodesPerSecond()
+    assert stage.GetDefaultPrim().GetPath() == Sdf.Path("/root")
+    vs = stage.GetPrimAtPath("/root/ViewSpace")
+    assert vs.GetTypeName() == "VdViewSpace"
+    assert sorted(map(str, vs.GetRelationship("vd:target").GetTargets())) == sorted(BCN_MESHES)
+    assert stage.GetPrimAtPath("/root/_dummy_root").IsA(UsdSkel.Root)  # not retyped
+    for path in BCN_MESHES:
+        prim = stage.GetPrimAtPath(path)
+        assert prim.HasAPI("VdViewDependentAPI")
+        vset = prim.GetVariantSets().GetVariantSet("vdPose")
+        assert vset.GetVariantSelection() == "rest"
+        mesh, ref = UsdGeom.Mesh(prim), UsdGeom.Mesh(original.GetPrimAtPath(path))
+        times = ref.GetPointsAttr().GetTimeSamples() or [Usd.TimeCode.Default()]
+        for t in times:
+            np.testing.assert_array_equal(np.array(mesh.GetPointsAttr().Get(t)),
+                                          np.array(ref.GetPointsAttr().Get(t)))
+        assert mesh.GetNormalsInterpolation() == "faceVarying"
+        np.testing.assert_array_equal(np.array(mesh.GetNormalsAttr().Get()),
+                                      np.array(ref.GetNormalsAttr().Get()))
+        # the rest values live in the variant of the shot's rest layer, not on the prim
+        rest = Sdf.Layer.FindOrOpen(str(res.rest))
+        assert rest.GetPropertyAtPath(f"{path}{{vdPose=rest}}.points") is not None
+        assert not rest.GetAttributeAtPath(f"{path}.points").HasDefaultValue()
+    # skinning still resolves through the reference (UsdSkel sees the same binding)
+    skel = UsdSkel.Skeleton(stage.GetPrimAtPath("/root/_dummy_root/skin"))
+    assert len(skel.GetJointsAttr().Get()) == 54
+    # skeleton space: the cm fixture scales /root, not the skeleton, so the same 6 mm
+    assert res.skeletons[0].rest_vs_bind == pytest.approx(0.00634, rel=0.05)
+    assert sorted(m.path for m in res.meshes if m.skinned) == sorted(BCN_MESHES)
+
+
+def test_pose_variant_in_the_shot_beats_the_characters_points(tmp_path):
+    """The reason for referencing: a variant authored in the shot's layer stack shows, although
+    the DCC authored points directly on the mesh."""
+    char = _copy("minetest_character.usdc", tmp_path)
+    res = init_shot(char, tmp_path / "shot")
+    mesh_path = res.targets[0]
+    pose = Sdf.Layer.CreateNew(str(tmp_path / "shot" / "pose.usda"))
+    spec = Sdf.CreatePrimInLayer(pose, mesh_path)
+    original = Usd.Stage.Open(str(char))
+    ref = np.array(UsdGeom.Mesh(original.GetPrimAtPath(mesh_path)).GetPointsAttr().Get())
+    moved = ref + np.float32(0.25)
+    vs = Sdf.VariantSetSpec(spec, "vdPose")
+    v = Sdf.VariantSpec(vs, "up")
+    a = Sdf.AttributeSpec(v.primSpec, "points", Sdf.ValueTypeNames.Point3fArray)
+    a.default = Vt.Vec3fArray.FromNumpy(moved.astype(np.float32))
+    spec.variantSetNameList.Prepend("vdPose")
+    pose.Save()
+    shot = Sdf.Layer.FindOrOpen(str(res.shot))
+    shot.subLayerPaths.insert(0, "./pose.usda")
+    stage = Usd.Stage.Open(shot)
+    prim = stage.GetPrimAtPath(mesh_path)
+    vset = prim.GetVariantSets().GetVariantSet("vdPose")
+    assert sorted(vset.GetVariantNames()) == ["rest", "up"]
+    vset.SetVariantSelection("up")
+    np.testing.assert_allclose(np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get()), moved)
+    vset.SetVariantSelection("rest")
+    np.testing.assert_array_equal(np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get()), ref)
+
+
+def _synthetic(path: Path, *, instanceable: bool = False, mesh: bool = True) -> None:
+    """A character with an unskinned, time-sampled mesh, indexed faceVarying primvars:normals
+    and two GeomSubsets, Y up, centimetres, 30 fps, frames 5-9."""
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, "Y")
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.SetTimeCodesPerSecond(30)
+    stage.SetFramesPerSecond(30)
+    stage.SetStartTimeCode(5)
+    stage.SetEndTimeCode(9)
+    root = UsdGeom.Xform.Define(stage, "/Hero")
+    stage.SetDefaultPrim(root.GetPrim())
+    if mesh:
+        UsdGeom.Xform.Define(stage, "/Hero/Geo")
+        m = UsdGeom.Mesh.Define(stage, "/Hero/Geo/Box")
+        pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1]],
+                       dtype=np.float32)
+        for t in (5, 7, 9):
+            m.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts * (1 + 0.1 * t)), t)
+        m.CreateFaceVertexCountsAttr([4, 4])
+        m.CreateFaceVertexIndicesAttr([0, 1, 2, 3, 0, 1, 5, 4])
+        pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray,
+                                                  UsdGeom.Tokens.faceVarying)
+        pv.Set([Gf.Vec3f(0, 0, -1), Gf.Vec3f(0, -1, 0)])
+        pv.SetIndices(Vt.IntArray([0, 0, 0, 0, 1, 1, 1, 1]))
+        for name, faces in (("front", [0]), ("bottom", [1])):
+            UsdGeom.Subset.CreateGeomSubset(m, name, "face", Vt.IntArray(faces),
+                                            "materialBind", "partition")
+        if instanceable:  # an instance needs an arc: reference a prototype prim
+            proto = stage.DefinePrim("/Hero/Proto", "Xform")
+            proto.GetReferences().AddInternalReference("/Hero/Geo")
+            proto.SetInstanceable(True)
+    stage.Save()
+
+
+def test_init_synthetic_time_samples_indexed_normals_subsets(tmp_path):
+    char = tmp_path / "hero.usda"
+    _synthetic(char)
+    before = _sha(char)
+    res = init_shot(char, tmp_path / "shot")
+    assert _sha(char) == before
+    assert any("not bound to a skeleton" in w for w in res.warnings)
+    assert any("no Skeleton" in w for w in res.warnings)
+    assert res.meshes[0].time_sampled and not res.meshes[0].skinned
+    stage = Usd.Stage.Open(str(res.shot))
+    orig = Usd.Stage.Open(str(char))
+    assert UsdGeom.GetStageUpAxis(stage) == "Y"
+    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.01)
+    assert stage.GetTimeCodesPerSecond() == 30 and stage.GetFramesPerSecond() == 30
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (5, 9)
+    assert res.view_space == "/Hero/ViewSpace"
+    m, o = (UsdGeom.Mesh(s.GetPrimAtPath("/Hero/Geo/Box")) for s in (stage, orig))
+    assert m.GetPointsAttr().GetTimeSamples() == [5.0, 7.0, 9.0]
+    for t in (5, 6, 7, 9):
+        np.testing.assert_array_equal(np.array(m.GetPointsAttr().Get(t)),
+                                      np.array(o.GetPointsAttr().Get(t)))
+    pv = UsdGeom.PrimvarsAPI(m).GetPrimvar("normals")
+    assert pv.GetInterpolation() == "faceVarying" and pv.IsIndexed()
+    np.testing.assert_array_equal(np.array(pv.ComputeFlattened()),
+                                  np.array(UsdGeom.PrimvarsAPI(o).GetPrimvar("normals")
+                                           .ComputeFlattened()))
+    assert set(res.moved["/Hero/Geo/Box"]) >= {"points", "primvars:normals",
+                                               "primvars:normals:indices"}
+    subsets = {s.GetPrim().GetName(): list(s.GetIndicesAttr().Get())
+               for s in UsdGeom.Subset.GetAllGeomSubsets(m)}
+    assert subsets == {"front": [0], "bottom": [1]}
+    assert UsdGeom.Subset.ValidateFamily(m, "face", "materialBind")[0]
+
+
+def test_init_bad_input(tmp_path):
+    nomesh = tmp_path / "nomesh.usda"
+    _synthetic(nomesh, mesh=False)
+    with pytest.raises(VdError, match=r"nomesh\.usda.*/Hero.*no Mesh"):
+        init_shot(nomesh, tmp_path / "a")
+    assert not (tmp_path / "a").exists()
+    inst = tmp_path / "inst.usda"
+    _synthetic(inst, instanceable=True)
+    with pytest.raises(VdError, match=r"inst\.usda.*/Hero/Proto.*instanceable"):
+        init_shot(inst, tmp_path / "b")
+    hero = tmp_path / "hero.usda"
+    _synthetic(hero)
+    with pytest.raises(VdError, match=r"/Hero/Geo.*--target /Hero/Geo is not a Mesh"):
+        init_shot(hero, tmp_path / "c", targets=["/Hero/Geo"])
+    with pytest.raises(VdError, match=r"character file does not exist"):
+        init_shot(tmp_path / "missing.usda", tmp_path / "d")
+    # a folder with a TD's files is refused, and --force replaces only init's own files
+    folder = tmp_path / "busy"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("mine")
+    with pytest.raises(VdError, match=r"busy.*not empty.*notes\.txt.*--force"):
+        init_shot(hero, folder)
+    assert sorted(p.name for p in folder.iterdir()) == ["notes.txt"]
+    init_shot(hero, folder, force=True)
+    assert (folder / "notes.txt").read_text() == "mine"
+    assert (folder / "shot.usda").is_file()
+
+
+def test_init_cli_json_and_errors(tmp_path, capsys):
+    char = _copy("bcn_epileptic.usdc", tmp_path)
+    assert main(["init", str(char), "-o", str(tmp_path / "s"), "--target", BCN_MESHES[1],
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["targets"] == [BCN_MESHES[1]] and out["upAxis"] == "Z"
+    assert out["skeletons"][0]["joints"] == 54
+    assert [m["points"] for m in out["meshes"]] == [1170]
+    stage = Usd.Stage.Open(str(tmp_path / "s" / "shot.usda"))
+    legs = stage.GetPrimAtPath(BCN_MESHES[0])
+    assert not legs.GetVariantSets().HasVariantSet("vdPose")  # not targeted, untouched
+    assert main(["init", str(char), "-o", str(tmp_path / "s")]) == 2
+    assert "not empty" in capsys.readouterr().err
