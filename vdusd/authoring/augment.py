@@ -16,6 +16,7 @@ from vdusd.atomic import check_output_path, export_layer
 from vdusd.authoring.viewspace import add_pose_sample
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import resolve_camera, sample_camera
+from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.schema import CameraPath, KeyView, ViewSpace
 from vdusd.schema.query import resolve_targets
 
@@ -84,8 +85,9 @@ def add_sample_layer(
     found = resolve_targets(vs)
     if found.problems or not found.targets:
         what = found.problems[0].message if found.problems else "vd:target names no Mesh"
-        raise VdError(f"the view space's vd:target is not a Mesh ({what})", file=file,
-                      prim=str(vs.GetPath()))
+        raise VdError(f"the view space's vd:target is not a Mesh ({what}); set it with "
+                      "`vdusd recover-camera --target MESH` (or `vdusd init --target MESH`)",
+                      file=file, prim=str(vs.GetPath()))
     for target in found.targets:
         names = target.variant_names
         if pose not in names:
@@ -123,6 +125,9 @@ def add_sample_layer(
         sp = add_pose_sample(composed, kv_path, distance=distance, focal_length=focal_length,
                              pose=pose, sampling_time=sampling_time, camera_path=cam_path)
     sample = str(sp.GetPath())
+    copy_stage_metadata(stage, layer)  # the shot's upAxis, units, rates and range (item g)
+    if stage.GetDefaultPrim():
+        layer.defaultPrim = stage.GetDefaultPrim().GetName()
     written = export_layer(layer, out_path, comment=comment)
     return AddedSample(written, sample, kv_path, float(distance), float(focal_length),
                        float(sampling_time), pose, cam_path)

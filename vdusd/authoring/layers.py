@@ -37,6 +37,7 @@ from vdusd.authoring.viewspace import (
 from vdusd.errors import VdError
 from vdusd.eval.data import BlendSettings
 from vdusd.eval.normals import VertexNormals
+from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.schema import KeyView
 from vdusd.schema.pose_variants import (
     DEFAULT_VARIANT_SET,
@@ -141,9 +142,16 @@ class ShotFiles:
                    f / SHOT)
 
 
-def _set_stage_metrics(layer: Sdf.Layer, *, default_prim: str | None = "Character") -> None:
+def _set_stage_metrics(layer: Sdf.Layer, *, default_prim: str | None = "Character",
+                       source: Usd.Stage | None = None) -> None:
+    """Author upAxis and metersPerUnit on `layer`: those of `source`'s layer stack
+    (:func:`vdusd.layer_metadata.copy_stage_metadata`, the character's) when given and
+    authored there, else vdusd's own convention for the layers it builds from scratch (Y up,
+    1 m per unit)."""
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y)
     layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, 1.0)
+    if source is not None:
+        copy_stage_metadata(source, layer, fields=("upAxis", "metersPerUnit"), fallbacks=False)
     if default_prim:
         layer.defaultPrim = default_prim
 
@@ -263,7 +271,7 @@ def write_shot_layer(files: ShotFiles, extra_sublayers: Sequence[str] = (), *,
     shot = Sdf.Layer.CreateAnonymous("shot.usda")
     shot.subLayerPaths = [*extra_sublayers, f"./{files.camera.name}", f"./{files.viewspace.name}",
                           f"./{files.character.name}"]
-    _set_stage_metrics(shot)
+    _set_stage_metrics(shot, source=stage)
     cam_layer = Sdf.Layer.FindOrOpen(str(files.camera)) if files.camera.exists() else None
     if time_range is None and cam_layer is not None and cam_layer.HasStartTimeCode():
         time_range = (cam_layer.startTimeCode, cam_layer.endTimeCode)
@@ -462,3 +470,82 @@ def insert_sublayer(layer_file: str | os.PathLike[str], sublayer: str | os.PathL
     copy.TransferContent(layer)
     copy.subLayerPaths = [rel, *paths]
     return export_layer(copy, target, comment="")
+
+
+def _is_bake_layer(layer: Sdf.Layer) -> bool:
+    """A layer `vdusd bake` wrote (its provenance names a view space, camera and frames)."""
+    info = dict(layer.customLayerData).get("vdusd", {})
+    return isinstance(info, dict) and {"viewSpace", "camera", "frames"} <= set(info)
+
+
+def _resolves_to(anchor: Sdf.Layer, asset: str, target: Path) -> bool:
+    found = Sdf.Layer.FindRelativeToLayer(anchor, asset)
+    real = found.realPath if found is not None else ""
+    try:
+        return bool(real) and Path(real).resolve() == target.resolve()
+    except OSError:
+        return False
+
+
+def add_to_shot(shot_file: str | os.PathLike[str], layer_file: str | os.PathLike[str], *,
+                strongest: bool = False, time_range: tuple[float, float] | None = None,
+                ) -> Path:
+    """Add the layer file `layer_file` (a command's output) to the shot `shot_file`'s
+    subLayers, what ``--into SHOT.usda`` does: with `strongest` (a bake) as the first entry,
+    else just below the bakes already there (so a key view, pose or sample layer is stronger
+    than the rest, view space and character layers, and a bake still wins). An entry for the
+    same file is moved, not repeated. Sublayer entries of `layer_file` that resolve to the shot
+    (a layer written over ``STAGE`` = the shot) are removed first, so the shot does not
+    sublayer itself. `time_range` (start, end) is set on the shot when it has none. Each file
+    is rewritten atomically; returns the shot's absolute path. VdError when `shot_file` is not
+    an existing USD layer or is `layer_file`."""
+    target = Path(shot_file).absolute()
+    layer = Sdf.Layer.FindOrOpen(str(target)) if target.is_file() else None
+    if layer is None:
+        raise VdError("--into must name an existing USD layer file (e.g. the shot.usda of "
+                      "`vdusd init`)", file=str(target))
+    added = Path(layer_file).absolute()
+    if added.resolve() == target.resolve():
+        raise VdError("--into names the command's own output", file=str(target))
+    out = Sdf.Layer.FindOrOpen(str(added))
+    if out is None:
+        raise VdError("USD could not open the layer to add to the shot", file=str(added))
+    keep = [p for p in out.subLayerPaths if not _resolves_to(out, p, target)]
+    if keep != list(out.subLayerPaths):
+        offsets = [o for p, o in zip(out.subLayerPaths, out.subLayerOffsets, strict=False)
+                   if p in keep]
+        copy = Sdf.Layer.CreateAnonymous(added.suffix)
+        copy.TransferContent(out)
+        copy.subLayerPaths = keep
+        for i, o in enumerate(offsets):
+            copy.subLayerOffsets[i] = o
+        export_layer(copy, added, comment="")
+    rel = Path(os.path.relpath(added, target.parent)).as_posix()
+    rel = rel if rel.startswith(".") else f"./{rel}"
+    paths = [p for p in layer.subLayerPaths if not _resolves_to(layer, p, added)]
+    index = 0
+    if not strongest:
+        while index < len(paths):
+            sub = Sdf.Layer.FindRelativeToLayer(layer, paths[index])
+            if sub is None or not _is_bake_layer(sub):
+                break
+            index += 1
+    copy = Sdf.Layer.CreateAnonymous(target.suffix)
+    copy.TransferContent(layer)
+    copy.subLayerPaths = [*paths[:index], rel, *paths[index:]]
+    if time_range is not None and not (layer.HasStartTimeCode() and layer.HasEndTimeCode()):
+        copy.startTimeCode, copy.endTimeCode = float(time_range[0]), float(time_range[1])
+    return export_layer(copy, target, comment="")
+
+
+def check_into(shot_file: str | os.PathLike[str] | None) -> Path | None:
+    """`shot_file` (an ``--into`` argument) as an absolute path, checked before a command
+    writes anything: VdError unless it is an existing USD layer file. None stays None."""
+    if shot_file is None:
+        return None
+    target = Path(shot_file).absolute()
+    if not target.is_file() or Sdf.Layer.FindOrOpen(str(target)) is None:
+        raise VdError("--into must name an existing USD layer file (e.g. the shot.usda of "
+                      "`vdusd init`)", file=str(target))
+    return target
+

@@ -25,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sampling-time", type=float, default=0.0)
     p.add_argument("--time", type=float, help="time code to read the camera at")
     p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="also add OUT to this shot's subLayers (below any bake, above the "
+                   "rest; rewritten atomically), so the next command sees it")
     add_common(p)
     p.set_defaults(func=run)
 
@@ -33,10 +36,12 @@ def run(args: argparse.Namespace) -> int:
     # the library is imported here, not at the top: building the parser imports every command
     from vdusd.atomic import check_output_path
     from vdusd.authoring.augment import add_sample_layer
+    from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.eval.camera_sampling import resolve_camera
     from vdusd.schema import KeyView
 
     check_output_path(args.output)
+    check_into(args.into)
     stage = open_stage(args.stage)
     file = stage.GetRootLayer().identifier
     kv = KeyView(prim_at(stage, args.key_view))
@@ -47,9 +52,11 @@ def run(args: argparse.Namespace) -> int:
         kv, args.pose, args.output, camera=camera, distance=args.distance,
         focal_length=args.focal_length, sampling_time=args.sampling_time, time=args.time,
         comment="vdusd add-sample: compose above the view space layer")
+    if args.into:
+        add_to_shot(args.into, added.output)
     summary = {"output": str(added.output), "sample": added.sample, "distance": added.distance,
                "focalLength": added.focal_length, "samplingTime": added.sampling_time,
-               "pose": added.pose}
+               "pose": added.pose, "into": args.into}
     emit(args, summary, [f"wrote {added.output}: {added.sample} (d = {added.distance:.4g}, "
                          f"f = {added.focal_length:.4g}, t = {added.sampling_time:g}, "
                          f"pose {added.pose})"])

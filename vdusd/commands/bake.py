@@ -26,14 +26,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="OUT.usdc or OUT.usda")
     p.add_argument("--into", metavar="SHOT.usda",
                    help="also add OUT as the strongest sublayer of this layer (rewritten "
-                   "atomically; nothing else in it changes)")
+                   "atomically; nothing else in it changes but its time range, set to the "
+                   "baked frames when it has none)")
     add_common(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     # the library is imported here, not at the top: building the parser imports every command
-    from vdusd.authoring.layers import insert_sublayer
+    from vdusd.authoring.layers import add_to_shot
     from vdusd.eval.bake import bake
 
     if args.into and not Path(args.into).is_file():  # checked before anything is written
@@ -47,10 +48,11 @@ def run(args: argparse.Namespace) -> int:
     result = bake(view_space, camera, args.output, frames=frames, weights=args.weights,
                   quiet=args.quiet or args.json)
     warn_all(result.warnings)
-    if args.into:
-        insert_sublayer(args.into, result.path)
     n = len(result.frames)
     first, last = (float(result.frames[0]), float(result.frames[-1]))
+    if args.into:
+        rng = (first, last) if math.isfinite(first) and math.isfinite(last) else None
+        add_to_shot(args.into, result.path, strongest=True, time_range=rng)
     summary = {"output": str(result.path), "viewspace": vs, "camera": args.camera,
                "frames": n, "first": first if math.isfinite(first) else None,
                "last": last if math.isfinite(last) else None, "into": args.into,

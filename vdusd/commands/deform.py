@@ -75,6 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", metavar="OUT.usda",
                    help="output layer (default: STAGE_deform.usdc beside the stage; a .usda "
                    "name writes ASCII)")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="also add OUT to this shot's subLayers (below any bake, above the "
+                   "rest; rewritten atomically), so the next command sees it")
     add_common(p)
     p.set_defaults(func=run)
 
@@ -84,7 +87,11 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
     from vdusd.authoring.deform.pairs import read_points_file, write_points_file
     from vdusd.authoring.deform.view_deform import deform_key_pose, write_key_pose_deformation
+    from vdusd.authoring.layers import add_to_shot, check_into
 
+    check_into(args.into)
+    if args.into and args.propose_only:
+        raise VdError("--into adds the deformed pose layer; --propose-only writes none")
     size = parse_image_size(args.image_size) if args.image_size is not None else None
     if args.variant == "rest":
         raise VdError(f"--variant {args.variant!r} must be a valid identifier other than "
@@ -149,6 +156,8 @@ def run(args: argparse.Namespace) -> int:
         write_key_pose_deformation(d, stage_path, out,
                                    comment=f"vdusd deform --variant {args.variant}")
         wrote.append(str(out))
+        if args.into:
+            add_to_shot(args.into, out)
     if write_pairs_to is not None:
         write_points_file(write_pairs_to, d.pairs)
         wrote.append(str(write_pairs_to))
@@ -172,6 +181,7 @@ def run(args: argparse.Namespace) -> int:
         "output": None if args.propose_only else str(out),
         "points_file": None if write_pairs_to is None else str(write_pairs_to),
         "warnings": d.warnings,
+        "into": args.into,
     }
     lines = [
         f"{d.mesh_path} pose {d.variant!r}: {len(d.pairs)} input points"

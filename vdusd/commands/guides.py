@@ -20,20 +20,27 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write the guide opinions only (default: the layer sublayers STAGE, so "
                    "`usdview guides.usda` shows the shot with its guides)")
     p.add_argument("-o", "--output", required=True, help="guides.usda (or .usdc)")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="add OUT (the guide opinions only, as --no-sublayer) to "
+                   "this shot's subLayers (below any bake; rewritten atomically)")
     add_common(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     # the library is imported here, not at the top: building the parser imports every command
+    from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.preview.guides import write_guides
     from vdusd.stage_io import open_stage
 
+    check_into(args.into)
     stage = open_stage(args.stage)
     frames = parse_frames(args.frames) if args.frames else None
     path, summaries = write_guides(stage, args.output, camera=args.camera, frames=frames,
-                                   sublayer_stage=not args.no_sublayer)
+                                   sublayer_stage=not (args.no_sublayer or args.into))
+    if args.into:
+        add_to_shot(args.into, path)
     warn_all(w for s in summaries for w in s["warnings"])
     lines = [f"wrote {path}"]
     for s in summaries:
@@ -42,5 +49,5 @@ def run(args: argparse.Namespace) -> int:
         lines.append(f"  {s['viewSpace']}: {s['keyViews']} key view(s), {s['samples']} "
                      f"sample(s), {s['viewSpheres']} view sphere(s){cam}, "
                      f"{s['sketchCards']} sketch card(s)")
-    emit(args, {"output": str(path), "viewSpaces": summaries}, lines)
+    emit(args, {"output": str(path), "viewSpaces": summaries, "into": args.into}, lines)
     return 0

@@ -27,8 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Back-project 2D joint targets through a USD camera and solve inverse "
         "kinematics root-outwards (book Algorithm 3.1); write the key pose as a pose variant "
         "(skinned points) and a SkelAnimation.")
-    p.add_argument("--stage", required=True, help="the character stage (UsdSkel Skeleton + "
-                   "bound Mesh)")
+    p.add_argument("--stage", help="the character stage (UsdSkel Skeleton + bound Mesh; "
+                   "default: the --into shot)")
     p.add_argument("--camera", required=True, help="UsdGeomCamera prim path in the stage")
     p.add_argument("--targets", required=True, help="TARGETS.json (joint -> pixel)")
     p.add_argument("--variant", required=True, help="pose variant name to write")
@@ -44,16 +44,26 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "vd:reachCone joint limits")
     p.add_argument("-o", "--output", help="write the variant to this new layer (which "
                    "sublayers the stage) instead of into the stage file")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="write the pose layer (-o, default SHOT's folder/pose_VARIANT.usda) "
+                   "and add it to this shot's subLayers (below any bake; rewritten "
+                   "atomically); --stage defaults to SHOT")
     add_common(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     # the library is imported here, not at the top: building the parser imports every command
+    from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.authoring.posing.key_pose import author_key_pose, find_skeleton
     from vdusd.authoring.posing.targets import read_targets_file
 
-    stage_file = str(Path(args.stage).absolute())
+    into = check_into(args.into)
+    if args.stage is None and into is None:
+        raise VdError("give --stage CHARACTER.usda (or --into SHOT.usda)")
+    if into is not None and args.output is None:
+        args.output = str(into.parent / f"pose_{args.variant}.usda")
+    stage_file = str(Path(args.stage or into).absolute())
     stage = open_stage(stage_file)
     if not Sdf.Path.IsValidIdentifier(args.variant) or args.variant == "rest":
         raise VdError(f"--variant {args.variant!r} must be a valid identifier other than "
@@ -83,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     result = author_key_pose(skeleton, camera, targets, args.variant, image_size=size,
                              time=args.time, meshes=meshes, use_limits=not args.no_limits,
                              variant_set=args.variant_set, output=out_path)
+    if into is not None:
+        add_to_shot(into, result.output)
     warn_all(result.warnings)
     pose = result.solution.pose
     summary = {
@@ -91,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         "output": str(result.output), "skeleton": result.skeleton,
         "animation": result.animation, "meshes": result.meshes,
         "targets": len(pose.errors_px), "errors_px": pose.errors_px,
-        "limits": len(result.solution.limits),
+        "limits": len(result.solution.limits), "into": args.into,
     }
     lines = [f"{name}: {err:.3f} px" for name, err in pose.errors_px.items()]
     lines.append(f"posed {len(pose.errors_px)} joint target(s): rms {pose.rms_px:.3f} px, "

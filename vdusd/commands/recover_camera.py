@@ -52,9 +52,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fixed scale of the orthographic model (overrides image.pixels_per_unit)")
     p.add_argument("--stage", metavar="CHARACTER.usda",
                    help="character stage resolving 'joint' and 'vertex' points")
-    p.add_argument("--viewspace", default=DEFAULT_VIEW_SPACE, metavar="PRIM",
-                   help=f"VdViewSpace prim path (default {DEFAULT_VIEW_SPACE}); with --stage "
-                   "it must be a VdViewSpace there or not exist")
+    p.add_argument("--viewspace", default=None, metavar="PRIM",
+                   help="VdViewSpace prim path (default: the stage's only VdViewSpace, else "
+                   f"<defaultPrim>/ViewSpace, else {DEFAULT_VIEW_SPACE}); with --stage it must "
+                   "be a VdViewSpace there or not exist")
+    p.add_argument("--target", action="append", metavar="PRIM",
+                   help="Mesh the view space drives (vd:target; repeatable). Default: the "
+                   "clicked vertices' mesh, else the view space's existing target, else every "
+                   "Mesh of --stage")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="add OUT to this shot's subLayers (below any bake; rewritten "
+                   "atomically); --stage defaults to SHOT")
     p.add_argument("--name", default=None, metavar="KEYVIEW",
                    help="name of the NEW key view (default: from the file name); with --stage "
                    "it must not exist yet")
@@ -123,16 +131,59 @@ def _check_key_view_is_new(char, stage_arg: str, vs_path, name: str) -> None:
                           "pose samples)", file=stage_arg, prim=str(path))
 
 
+def _default_view_space(char) -> str:
+    """--viewspace's default: the --stage's only VdViewSpace, else ``<defaultPrim>/ViewSpace``
+    (the view space lives under the character's root), else /Character/ViewSpace."""
+    if char is None:
+        return DEFAULT_VIEW_SPACE
+    spaces = [p for p in char.Traverse() if p.GetTypeName() == "VdViewSpace"]
+    if len(spaces) == 1:
+        return str(spaces[0].GetPath())
+    root = char.GetDefaultPrim()
+    return f"{root.GetPath()}/ViewSpace" if root else DEFAULT_VIEW_SPACE
+
+
+def _targets(char, stage_arg: str | None, given: list[str] | None, vs_path) -> list[str] | None:
+    """The meshes for the key view layer's vd:target: `given` (--target, each checked to be a
+    Mesh of --stage), else None when the --stage's view space already has a target, else every
+    Mesh of --stage (None without a stage)."""
+    from pxr import UsdGeom
+
+    if given:
+        if char is not None:
+            for t in given:
+                ok = Sdf.Path.IsValidPathString(t) and Sdf.Path(t).IsAbsoluteRootOrPrimPath()
+                prim = char.GetPrimAtPath(Sdf.Path(t)) if ok else None
+                if not prim or not prim.IsA(UsdGeom.Mesh):
+                    got = (prim.GetTypeName() or "an untyped prim") if prim else "no prim"
+                    raise VdError(f"--target {t} is not a Mesh (found {got})", file=stage_arg,
+                                  prim=t)
+        return list(given)
+    if char is None:
+        return None
+    vs = char.GetPrimAtPath(vs_path)
+    rel = vs.GetRelationship("vd:target") if vs else None
+    if rel and rel.GetTargets():
+        return None
+    meshes = [str(p.GetPath()) for p in char.Traverse() if p.IsA(UsdGeom.Mesh)]
+    return meshes or None
+
+
 def run(args: argparse.Namespace) -> int:
     # the library is imported here, not at the top: building the parser imports every command
     from vdusd.authoring.camera_recovery.correspondences import load_correspondences
     from vdusd.authoring.camera_recovery.estimate import get_model
     from vdusd.authoring.camera_recovery.key_view import recover_key_view
+    from vdusd.authoring.layers import add_to_shot, check_into
 
+    into = check_into(args.into)
+    if args.stage is None and into is not None:
+        args.stage = str(into)
     out = check_output_path(args.output)
     if out.suffix not in (".usda", ".usdc", ".usd"):
         raise VdError("output must end in .usda, .usdc or .usd", file=str(out))
-    vs_path = view_space_path(args.viewspace)
+    char = open_stage(args.stage) if args.stage else None
+    vs_path = view_space_path(args.viewspace or _default_view_space(char))
     name = args.name or _default_name(args.correspondences)
     if not Sdf.Path.IsValidIdentifier(name) or name == "KeyCameras":
         raise VdError(f"--name {name!r} is not a valid prim name (or is reserved)")
@@ -143,18 +194,23 @@ def run(args: argparse.Namespace) -> int:
     if ppu is not None and not (math.isfinite(ppu) and ppu > 0):
         raise VdError(f"--pixels-per-unit {ppu!r} must be a finite number > 0")
     model = get_model(args.model)
-    char = open_stage(args.stage) if args.stage else None
+    targets = _targets(char, args.stage, args.target, vs_path)
     if char is not None:
         _check_not_an_input(out, char, args.stage)
         _check_key_view_is_new(char, args.stage, vs_path, name)
     corr = load_correspondences(args.correspondences, stage=char,
                                 view_space_path=str(vs_path))
+    if corr.mesh_path is not None and args.target is None:
+        targets = None  # the clicked vertices' mesh, as before
     kvl = recover_key_view(
         corr, out, name=name, model=model, view_space_path=vs_path, character=char,
         pixels_per_unit=ppu, ransac=args.ransac, ransac_threshold_px=thr,
         provenance={"command": "recover-camera",
                     **({"stage": str(args.stage)} if args.stage else {})},
-        comment=f"vdusd recover-camera {Path(corr.file).name} --model {model.name}")
+        comment=f"vdusd recover-camera {Path(corr.file).name} --model {model.name}",
+        targets=targets)
+    if into is not None:
+        add_to_shot(into, kvl.output)
 
     est, d = kvl.estimate, kvl.estimate.decomposition
     rejected = [{"index": i, "name": n, "error_px": e} for i, n, e in kvl.rejected]
@@ -182,6 +238,9 @@ def run(args: argparse.Namespace) -> int:
         "rejected": rejected,
         "warnings": kvl.warnings,
         "output": str(out),
+        "targets": targets if targets is not None else
+        ([kvl.target] if kvl.target else []),
+        "into": args.into,
     }
     if not args.quiet:
         warn_all(kvl.warnings)

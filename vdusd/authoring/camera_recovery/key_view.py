@@ -31,6 +31,7 @@ from vdusd.authoring.camera_recovery.estimate import recover_camera as estimate_
 from vdusd.authoring.viewspace import KEY_CAMERAS, define_key_view
 from vdusd.camera.matrix import define_usd_camera_from_matrix
 from vdusd.errors import VdError
+from vdusd.layer_metadata import TIME_RANGE, copy_stage_metadata
 from vdusd.layer_metadata import layer_stack_metadata as stack_metadata
 from vdusd.schema import ViewSpace
 
@@ -55,7 +56,7 @@ def write_key_view(
     *,
     points3d: np.ndarray | None = None,
     sketch: str | None = None,
-    target: str | Sdf.Path | None = None,
+    target: str | Sdf.Path | Sequence[str | Sdf.Path] | None = None,
     names: Sequence[str] | None = None,
 ) -> tuple[Usd.Prim, UsdGeom.Camera]:
     """Write the recovered camera as ``<view space>/KeyCameras/<name>`` (a UsdGeomCamera under a
@@ -74,7 +75,8 @@ def write_key_view(
     if not vs:
         schema = ViewSpace.Define(stage, vs_path)
         if target:
-            schema.CreateTargetRel().SetTargets([Sdf.Path(str(target))])
+            many = [target] if isinstance(target, (str, Sdf.Path)) else list(target)
+            schema.CreateTargetRel().SetTargets([Sdf.Path(str(t)) for t in many])
     elif vs.GetTypeName() != "VdViewSpace":
         raise VdError(f"prim is a {vs.GetTypeName() or 'typeless prim'}, expected a VdViewSpace",
                       prim=str(vs_path))
@@ -157,6 +159,7 @@ def write_key_view_layer(
     character: Usd.Stage | None = None,
     provenance: Mapping[str, object] | None = None,
     comment: str = "",
+    targets: Sequence[str] | None = None,
 ) -> KeyViewLayer:
     """Write `estimate` as key view `name` of the view space at `view_space_path` into a new
     layer file `out` (.usda/.usdc/.usd, atomically): no sublayers and no ``over``s; the view
@@ -172,7 +175,7 @@ def write_key_view_layer(
     corr = correspondences
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    target = corr.mesh_path
+    target = list(targets) if targets else corr.mesh_path
     meters = UsdGeom.LinearUnits.meters  # the vdusd convention when nothing says otherwise
     if character is not None:
         if target is None:
@@ -185,6 +188,10 @@ def write_key_view_layer(
         if isinstance(mpu, (int, float)) and math.isfinite(mpu) and mpu > 0:
             meters = float(mpu)
     UsdGeom.SetStageMetersPerUnit(stage, meters)
+    if character is not None:  # rates and time range too (item g), never USD's fallbacks
+        copy_stage_metadata(character, stage.GetRootLayer(),
+                            fields=("timeCodesPerSecond", "framesPerSecond", *TIME_RANGE),
+                            fallbacks=False)
     for anc in reversed(vs_path.GetParentPath().GetPrefixes()):
         # typeless def, with or without a character: the layer always composes over a
         # character, whose layer gives the type (an Xform here would hide a SkelRoot)
@@ -207,7 +214,8 @@ def write_key_view_layer(
         estimate=estimate, correspondences=corr, output=written, view_space=str(vs_path),
         key_view=str(kv.GetPath()), camera=str(cam.GetPath()), image_size=corr.image_size,
         focal_length_mm=focal, horizontal_aperture_mm=float(cam.GetHorizontalApertureAttr().Get()),
-        skew_error_px=float(made["skewErrorPx"]), target=target,
+        skew_error_px=float(made["skewErrorPx"]),
+        target=target if target is None or isinstance(target, str) else ",".join(target),
         warnings=list(estimate.warnings))
 
 
@@ -224,6 +232,7 @@ def recover_key_view(
     ransac_threshold_px: float | None = None,
     provenance: Mapping[str, object] | None = None,
     comment: str = "",
+    targets: Sequence[str] | None = None,
 ) -> KeyViewLayer:
     """Recover the camera of `correspondences` with `model` (orthographic scale:
     `pixels_per_unit`, else the file's ``image.pixels_per_unit``; optional RANSAC with
@@ -236,4 +245,5 @@ def recover_key_view(
                           scale=scale, ransac=ransac, ransac_threshold_px=ransac_threshold_px,
                           source=corr.file, names=corr.names)
     return write_key_view_layer(est, corr, out, name=name, view_space_path=view_space_path,
-                                character=character, provenance=provenance, comment=comment)
+                                character=character, provenance=provenance, comment=comment,
+                                targets=targets)
