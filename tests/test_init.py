@@ -213,3 +213,173 @@ def test_init_cli_json_and_errors(tmp_path, capsys):
     assert not legs.GetVariantSets().HasVariantSet("vdPose")  # not targeted, untouched
     assert main(["init", str(char), "-o", str(tmp_path / "s")]) == 2
     assert "not empty" in capsys.readouterr().err
+
+
+def _look_camera(centre, target, up, f=1500.0, w=1280, h=960):
+    """3x4 pinhole P (pixels, y down) at `centre` looking at `target` (as cli_probe.py)."""
+    z = (target - centre) / np.linalg.norm(target - centre)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+    return K @ np.c_[R, -R @ centre]
+
+
+def _clicks(char: Path, folder: Path) -> tuple[Path, Path, np.ndarray]:
+    """Correspondences and pose targets: the rest joints projected through a known camera
+    30 degrees off the front, 20 above; returns the files and the true view direction."""
+    stage = Usd.Stage.Open(str(char))
+    skel = next(UsdSkel.Skeleton(p) for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
+    world = np.array(UsdSkel.Cache().GetSkelQuery(skel).ComputeJointWorldTransforms(
+        UsdGeom.XformCache(), True))[:, 3, :3]
+    joints = [str(j) for j in skel.GetJointsAttr().Get()]
+    up, front = np.array([0, 0, 1.0]), np.array([0, -1.0, 0])
+    side = np.cross(up, front)
+    look = (world.min(0) + world.max(0)) / 2
+    a, e = np.radians(30), np.radians(20)
+    d = np.cos(e) * (np.cos(a) * front + np.sin(a) * side) + np.sin(e) * up
+    centre = look + 2.2 * float(np.ptp(world[:, 2])) * d
+    P = _look_camera(centre, look, up)
+    hom = np.c_[world, np.ones(len(world))] @ P.T
+    px = hom[:, :2] / hom[:, 2:]
+    corr, targets = folder / "clicks.json", folder / "targets.json"
+    image = {"width": 1280, "height": 960}
+    corr.write_text(json.dumps({"image": image, "points": [
+        {"joint": j, "pixel": px[i].tolist()} for i, j in enumerate(joints)]}))
+    moved = px.copy()
+    hand = [i for i, j in enumerate(joints) if "hand_left" in j.lower()]
+    moved[hand] += np.array([0.0, -20.0])
+    targets.write_text(json.dumps({"image": image, "targets": {
+        j: moved[i].tolist() for i, j in enumerate(joints)}}))
+    return corr, targets, -d
+
+
+def _meta(path: Path) -> tuple:
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    return (layer.pseudoRoot.GetInfo("upAxis"), layer.pseudoRoot.GetInfo("metersPerUnit"),
+            layer.timeCodesPerSecond)
+
+
+def test_cli_chain_with_into(tmp_path, capsys):
+    """init -> recover-camera --into -> pose --into -> add-sample --into -> bake --into ->
+    validate on the Blender export, with no hand-written layer. The view space targets the
+    Torso only: driving several meshes through the bake is another change (i/multimesh)."""
+    char = _copy("bcn_epileptic.usdc", tmp_path)
+    before = _sha(char)
+    shot_dir = tmp_path / "shot"
+    shot = str(shot_dir / "shot.usda")
+    corr, targets, true_dir = _clicks(char, tmp_path)
+
+    def run(*argv) -> dict:
+        code = main([*argv, "--json"])
+        out = capsys.readouterr()
+        assert code == 0, out.err
+        return json.loads(out.out)
+
+    run("init", str(char), "-o", str(shot_dir), "--target", BCN_MESHES[1])
+    rec = run("recover-camera", str(corr), "--into", shot, "--name", "Diag",
+              "-o", str(shot_dir / "diag_view.usda"))
+    assert rec["key_view_prim"] == "/root/ViewSpace/Diag"  # under the root, the init's space
+    err = np.degrees(np.arccos(np.clip(np.dot(rec["view_direction"], true_dir), -1, 1)))
+    assert err < 1e-3
+    posed = run("pose", "--into", shot, "--camera", rec["camera_prim"], "--targets",
+                str(targets), "--variant", "diag", "--no-limits")
+    assert posed["rms_px"] < 0.5
+    run("add-sample", shot, "--key-view", rec["key_view_prim"], "--pose", "diag",
+        "--into", shot, "-o", str(shot_dir / "diag_sample.usda"))
+    run("bake", shot, "--camera", rec["camera_prim"], "--frames", "1:3", "--into", shot,
+        "-o", str(shot_dir / "bake.usdc"))
+    layer = Sdf.Layer.FindOrOpen(shot)
+    layer.Reload()
+    assert list(layer.subLayerPaths) == [
+        "./bake.usdc", "./diag_sample.usda", "./pose_diag.usda", "./diag_view.usda",
+        "./viewspace.usda", "./rest.usdc", "./character.usda"]
+    assert (layer.startTimeCode, layer.endTimeCode) == (1.0, 3.0)  # set by bake --into
+    for name in ("shot.usda", "diag_view.usda", "pose_diag.usda", "diag_sample.usda",
+                 "bake.usdc", "rest.usdc", "viewspace.usda"):
+        assert _meta(shot_dir / name) == ("Z", 1.0, 24.0), name
+    for name in ("pose_diag.usda", "diag_sample.usda", "diag_view.usda"):
+        assert not list(Sdf.Layer.FindOrOpen(str(shot_dir / name)).subLayerPaths), name
+    report = run("validate", shot)
+    assert report["errors"] == 0, report["findings"]
+    assert _sha(char) == before
+    # the pose is visible in the composed shot: with 'diag' selected the torso moved
+    stage = Usd.Stage.Open(shot)
+    torso = stage.GetPrimAtPath(BCN_MESHES[1])
+    vset = torso.GetVariantSets().GetVariantSet("vdPose")
+    assert set(vset.GetVariantNames()) == {"rest", "diag"}
+    original = Usd.Stage.Open(str(char))
+    rest_pts = np.array(UsdGeom.Mesh(original.GetPrimAtPath(BCN_MESHES[1]))
+                        .GetPointsAttr().Get())
+    with Usd.EditContext(stage, stage.GetSessionLayer()):
+        vset.SetVariantSelection("diag")
+    diag = np.array(UsdGeom.Mesh(torso).GetPointsAttr().Get(Usd.TimeCode.Default()))
+    assert np.linalg.norm(diag - rest_pts, axis=1).max() > 1e-3
+    baked = np.array(UsdGeom.Mesh(torso).GetPointsAttr().Get(1.0))  # the key camera: the pose
+    np.testing.assert_allclose(baked, diag, atol=1e-5)
+
+
+def test_recover_camera_targets_every_mesh_and_add_sample_remedy(tmp_path, capsys):
+    """Item 3: several meshes and no --target: every mesh (recover-camera over the plain
+    character); an explicit --target wins; add-sample on a view space without a target names
+    the flag that fixes it."""
+    char = _copy("bcn_epileptic.usdc", tmp_path)
+    corr, _, _ = _clicks(char, tmp_path)
+    assert main(["recover-camera", str(corr), "--stage", str(char), "--name", "A",
+                 "-o", str(tmp_path / "a.usda"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["key_view_prim"] == "/root/ViewSpace/A"  # item 7: under the defaultPrim
+    layer = Sdf.Layer.FindOrOpen(str(tmp_path / "a.usda"))
+    rel = layer.GetRelationshipAtPath("/root/ViewSpace.vd:target")
+    assert sorted(map(str, rel.targetPathList.GetAddedOrExplicitItems())) == sorted(BCN_MESHES)
+    assert main(["recover-camera", str(corr), "--stage", str(char), "--name", "B",
+                 "--target", BCN_MESHES[2], "-o", str(tmp_path / "b.usda")]) == 0
+    b_layer = Sdf.Layer.FindOrOpen(str(tmp_path / "b.usda"))
+    rel = b_layer.GetRelationshipAtPath("/root/ViewSpace.vd:target")
+    assert list(map(str, rel.targetPathList.GetAddedOrExplicitItems())) == [BCN_MESHES[2]]
+    capsys.readouterr()
+    assert main(["recover-camera", str(corr), "--stage", str(char), "--name", "C",
+                 "--target", "/root/_dummy_root", "-o", str(tmp_path / "c.usda")]) == 2
+    assert "--target /root/_dummy_root is not a Mesh" in capsys.readouterr().err
+    # a view space with no target: add-sample says how to fix it
+    shot = Sdf.Layer.CreateNew(str(tmp_path / "s.usda"))
+    shot.subLayerPaths = ["./b.usda", f"./asset/{char.name}"]
+    shot.Save()
+    nt = Sdf.Layer.FindOrOpen(str(tmp_path / "b.usda"))
+    nt.GetRelationshipAtPath("/root/ViewSpace.vd:target").targetPathList.ClearEdits()
+    nt.Save()
+    assert main(["add-sample", str(tmp_path / "s.usda"), "--key-view", "/root/ViewSpace/B",
+                 "--pose", "x", "-o", str(tmp_path / "x.usda")]) == 2
+    err = capsys.readouterr().err
+    assert "/root/ViewSpace" in err and "recover-camera --target" in err
+
+
+def test_add_to_shot_order_cycles_and_time_range(tmp_path):
+    from vdusd.authoring.layers import add_to_shot
+
+    shot = Sdf.Layer.CreateNew(str(tmp_path / "shot.usda"))
+    shot.subLayerPaths = ["./base.usda"]
+    shot.Save()
+    Sdf.Layer.CreateNew(str(tmp_path / "base.usda")).Save()
+    bake = Sdf.Layer.CreateNew(str(tmp_path / "bake.usda"))
+    bake.customLayerData = {"vdusd": {"viewSpace": "/V", "camera": "/C", "frames": [1, 2]}}
+    bake.Save()
+    add_to_shot(tmp_path / "shot.usda", tmp_path / "bake.usda", strongest=True,
+                time_range=(4, 9))
+    over = Sdf.Layer.CreateNew(str(tmp_path / "over.usda"))
+    over.subLayerPaths = ["./shot.usda"]  # a layer written over STAGE = the shot
+    over.Save()
+    add_to_shot(tmp_path / "shot.usda", tmp_path / "over.usda")
+    add_to_shot(tmp_path / "shot.usda", tmp_path / "over.usda")  # again: moved, not repeated
+    for layer in (shot, over):
+        layer.Reload()
+    assert list(shot.subLayerPaths) == ["./bake.usda", "./over.usda", "./base.usda"]
+    assert list(over.subLayerPaths) == []  # no cycle
+    assert (shot.startTimeCode, shot.endTimeCode) == (4.0, 9.0)
+    add_to_shot(tmp_path / "shot.usda", tmp_path / "bake.usda", strongest=True,
+                time_range=(0, 100))
+    shot.Reload()
+    assert (shot.startTimeCode, shot.endTimeCode) == (4.0, 9.0)  # only set where it has none
+    with pytest.raises(VdError, match=r"missing\.usda.*--into must name an existing"):
+        add_to_shot(tmp_path / "missing.usda", tmp_path / "over.usda")

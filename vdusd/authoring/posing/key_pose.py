@@ -146,8 +146,10 @@ def _pose_warnings(stage: Usd.Stage, skeleton: Skeleton, skel_prim: Usd.Prim,
         if attr.GetNumTimeSamples():
             out.append(f"{mp}.points has time samples (a bake?) in the composed stage: they "
                        "hide every pose variant while that layer is composed")
-        for spec in attr.GetPropertyStack(Usd.TimeCode.Default()):
-            if "{" not in str(spec.path) and spec.HasDefaultValue():
+        for spec in attr.GetPropertyStack(Usd.TimeCode.Default()):  # strongest first
+            if "{" in str(spec.path):
+                break  # a variant opinion is stronger (e.g. a referenced character)
+            if spec.HasDefaultValue():
                 out.append(f"{mp}.points is authored outside the {variant_set!r} variant set "
                            f"in {spec.layer.identifier}: a local opinion hides every pose "
                            "variant (put the base pose in a 'rest' variant)")
