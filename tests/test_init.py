@@ -290,16 +290,37 @@ def test_cli_chain_with_into(tmp_path, capsys):
         "--into", shot, "-o", str(shot_dir / "diag_sample.usda"))
     run("bake", shot, "--camera", rec["camera_prim"], "--frames", "1:3", "--into", shot,
         "-o", str(shot_dir / "bake.usdc"))
+    run("guides", shot, "--camera", rec["camera_prim"], "--frames", "1:3", "--into", shot,
+        "-o", str(shot_dir / "guides.usda"))
+    # deform --into: three torso points seen 6 px to the right in the sketch
+    work = Usd.Stage.Open(shot)
+    mesh = UsdGeom.Mesh(work.GetPrimAtPath(BCN_MESHES[1]))
+    with Usd.EditContext(work, work.GetSessionLayer()):
+        mesh.GetPrim().GetVariantSets().GetVariantSet("vdPose").SetVariantSelection("diag")
+    pts = np.array(mesh.GetPointsAttr().Get(Usd.TimeCode.Default()), dtype=np.float64)
+    xf = np.array(mesh.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    P = np.array(rec["camera_matrix"])
+    hom = (np.c_[pts, np.ones(len(pts))] @ xf) @ P.T
+    px = hom[:, :2] / hom[:, 2:]
+    (tmp_path / "pts.json").write_text(json.dumps({"version": 1, "radius": 0.2, "pairs": [
+        {"point": i, "pixel": (px[i] + [6.0, 0.0]).tolist()} for i in (10, 200, 400)]}))
+    del work
+    deformed = run("deform", "--stage", shot, "--camera", rec["key_view_prim"], "--variant",
+                   "diag", "--mesh", BCN_MESHES[1], "--points", str(tmp_path / "pts.json"),
+                   "--cells", "500", "--into", shot, "-o", str(shot_dir / "deform.usda"))
+    assert deformed["rms_px"]["after"] < 0.5
     layer = Sdf.Layer.FindOrOpen(shot)
     layer.Reload()
     assert list(layer.subLayerPaths) == [
-        "./bake.usdc", "./diag_sample.usda", "./pose_diag.usda", "./diag_view.usda",
-        "./viewspace.usda", "./rest.usdc", "./character.usda"]
+        "./bake.usdc", "./deform.usda", "./guides.usda", "./diag_sample.usda",
+        "./pose_diag.usda", "./diag_view.usda", "./viewspace.usda", "./rest.usdc",
+        "./character.usda"]
     assert (layer.startTimeCode, layer.endTimeCode) == (1.0, 3.0)  # set by bake --into
     for name in ("shot.usda", "diag_view.usda", "pose_diag.usda", "diag_sample.usda",
-                 "bake.usdc", "rest.usdc", "viewspace.usda"):
+                 "bake.usdc", "rest.usdc", "viewspace.usda", "guides.usda", "deform.usda"):
         assert _meta(shot_dir / name) == ("Z", 1.0, 24.0), name
-    for name in ("pose_diag.usda", "diag_sample.usda", "diag_view.usda"):
+    for name in ("pose_diag.usda", "diag_sample.usda", "diag_view.usda", "guides.usda",
+                 "deform.usda"):
         assert not list(Sdf.Layer.FindOrOpen(str(shot_dir / name)).subLayerPaths), name
     report = run("validate", shot)
     assert report["errors"] == 0, report["findings"]
@@ -316,8 +337,11 @@ def test_cli_chain_with_into(tmp_path, capsys):
         vset.SetVariantSelection("diag")
     diag = np.array(UsdGeom.Mesh(torso).GetPointsAttr().Get(Usd.TimeCode.Default()))
     assert np.linalg.norm(diag - rest_pts, axis=1).max() > 1e-3
-    baked = np.array(UsdGeom.Mesh(torso).GetPointsAttr().Get(1.0))  # the key camera: the pose
-    np.testing.assert_allclose(baked, diag, atol=1e-5)
+    # the bake was made before the deform: at the key camera it is the undeformed key pose
+    baked = np.array(UsdGeom.Mesh(torso).GetPointsAttr().Get(1.0))
+    np.testing.assert_allclose(baked, pts, atol=1e-5)
+    moved_by_deform = np.linalg.norm(diag - pts, axis=1)
+    assert moved_by_deform.max() > 1e-4  # the deform layer's variant is what composes
 
 
 def test_recover_camera_targets_every_mesh_and_add_sample_remedy(tmp_path, capsys):
@@ -383,3 +407,32 @@ def test_add_to_shot_order_cycles_and_time_range(tmp_path):
     assert (shot.startTimeCode, shot.endTimeCode) == (4.0, 9.0)  # only set where it has none
     with pytest.raises(VdError, match=r"missing\.usda.*--into must name an existing"):
         add_to_shot(tmp_path / "missing.usda", tmp_path / "over.usda")
+
+
+def test_init_on_the_demo_character(tmp_path):
+    """The demo's character already has a rest variant and key poses: through init every
+    variant composes to the same points as in the character itself."""
+    from vdusd.demo.shot import build_demo
+
+    demo = tmp_path / "demo"
+    build_demo(demo, resolution="small", frames=(1, 6), preview=False)
+    char = demo / "character.usdc"
+    before = _sha(char)
+    res = init_shot(char, tmp_path / "shot")
+    assert _sha(char) == before and res.view_space == "/Character/ViewSpace"
+    assert res.targets == ["/Character/Body"] and res.meshes[0].skinned
+    shot, orig = Usd.Stage.Open(str(res.shot)), Usd.Stage.Open(str(char))
+    names = None
+    for stage in (shot, orig):
+        vset = stage.GetPrimAtPath("/Character/Body").GetVariantSets().GetVariantSet("vdPose")
+        assert vset.GetVariantSelection() == "rest"
+        names = names or vset.GetVariantNames()
+        assert vset.GetVariantNames() == names and len(names) > 2
+    for name in names:
+        got = []
+        for stage in (shot, orig):
+            prim = stage.GetPrimAtPath("/Character/Body")
+            with Usd.EditContext(stage, stage.GetSessionLayer()):
+                prim.GetVariantSets().GetVariantSet("vdPose").SetVariantSelection(name)
+            got.append(np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get()))
+        np.testing.assert_array_equal(got[0], got[1], err_msg=name)
