@@ -436,3 +436,28 @@ def test_init_on_the_demo_character(tmp_path):
                 prim.GetVariantSets().GetVariantSet("vdPose").SetVariantSelection(name)
             got.append(np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get()))
         np.testing.assert_array_equal(got[0], got[1], err_msg=name)
+
+
+def test_recover_camera_with_vertex_clicks_keeps_the_inits_targets(tmp_path, capsys):
+    char = _copy("bcn_epileptic.usdc", tmp_path)
+    init_shot(char, tmp_path / "shot")
+    corr, _, _ = _clicks(char, tmp_path)
+    data = json.loads(corr.read_text())
+    stage = Usd.Stage.Open(str(char))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(BCN_MESHES[1]))
+    pts = np.array(mesh.GetPointsAttr().Get(), dtype=np.float64)
+    xf = np.array(mesh.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    assert main(["recover-camera", str(corr), "--stage", str(char), "--name", "J",
+                 "-o", str(tmp_path / "j.usda"), "--json"]) == 0
+    P = np.array(json.loads(capsys.readouterr().out)["camera_matrix"])
+    hom = (np.c_[pts[[5, 50, 500]], np.ones(3)] @ xf) @ P.T
+    data["mesh"] = BCN_MESHES[1]
+    data["points"] += [{"vertex": v, "pixel": (hom[k, :2] / hom[k, 2]).tolist()}
+                       for k, v in enumerate((5, 50, 500))]
+    corr.write_text(json.dumps(data))
+    shot = str(tmp_path / "shot" / "shot.usda")
+    assert main(["recover-camera", str(corr), "--into", shot, "--name", "V",
+                 "-o", str(tmp_path / "shot" / "v.usda")]) == 0
+    composed = Usd.Stage.Open(shot)
+    rel = composed.GetPrimAtPath("/root/ViewSpace").GetRelationship("vd:target")
+    assert sorted(map(str, rel.GetTargets())) == sorted(BCN_MESHES)

@@ -145,8 +145,9 @@ def _default_view_space(char) -> str:
 
 def _targets(char, stage_arg: str | None, given: list[str] | None, vs_path) -> list[str] | None:
     """The meshes for the key view layer's vd:target: `given` (--target, each checked to be a
-    Mesh of --stage), else None when the --stage's view space already has a target, else every
-    Mesh of --stage (None without a stage)."""
+    Mesh of --stage), else the --stage's view space's existing targets (kept, even when
+    vertices of one mesh are clicked), else every Mesh of --stage (None without a stage:
+    the clicked vertices' mesh, if any)."""
     from pxr import UsdGeom
 
     if given:
@@ -164,9 +165,15 @@ def _targets(char, stage_arg: str | None, given: list[str] | None, vs_path) -> l
     vs = char.GetPrimAtPath(vs_path)
     rel = vs.GetRelationship("vd:target") if vs else None
     if rel and rel.GetTargets():
-        return None
+        return [str(t) for t in rel.GetTargets()]
     meshes = [str(p.GetPath()) for p in char.Traverse() if p.IsA(UsdGeom.Mesh)]
     return meshes or None
+
+
+def _has_target(char, vs_path) -> bool:
+    vs = char.GetPrimAtPath(vs_path) if char is not None else None
+    rel = vs.GetRelationship("vd:target") if vs else None
+    return bool(rel and rel.GetTargets())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -200,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
         _check_key_view_is_new(char, args.stage, vs_path, name)
     corr = load_correspondences(args.correspondences, stage=char,
                                 view_space_path=str(vs_path))
-    if corr.mesh_path is not None and args.target is None:
+    if corr.mesh_path is not None and args.target is None and not _has_target(char, vs_path):
         targets = None  # the clicked vertices' mesh, as before
     kvl = recover_key_view(
         corr, out, name=name, model=model, view_space_path=vs_path, character=char,
