@@ -13,7 +13,19 @@ scaled-orthographic    6     3      Gold Standard, rows orthogonal with equal no
                                     (eq. A.6); 3 points / coplanar: closed form
 orthographic           5     3      as scaled-orthographic with the known scale
                                     (pixels per frame unit, eq. A.5 in pixels)
+pinhole                7     6      DLT decomposition projected onto the model (f =
+                                    sqrt(fx·fy), principal point fixed), and SQPnP
+                                    (cv2.solvePnP) for that and generic focal lengths
+calibrated             6     4      SQPnP and iterative PnP (cv2.solvePnP), K known
 =====================  ====  =====  ==================================================
+
+``pinhole`` is the perspective camera a sketch's clicks can support: zero skew, square pixels
+and the principal point fixed (at the image centre, or given); only the rotation, the centre and
+one focal length in pixels are estimated. ``calibrated`` knows the focal length as well (a PnP).
+Both are refined in their own parameterisation, a rotation vector (about the start's rotation),
+the camera centre C and, for pinhole, f, so P = K(f, principal point) R [I | −C] always satisfies
+the constraints; every start is refined and the camera of least reprojection error with every
+point in front is kept.
 
 The refinement keeps every model's constraints exact by its parameterisation: the projective
 camera as K (fx, fy, skew, cx, cy), rotation vector and translation; the affine camera as its
@@ -42,6 +54,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
@@ -68,6 +81,8 @@ MODELS: dict[str, CameraModel] = {
         CameraModel("weak-perspective", "weakPerspective", 7, 4),
         CameraModel("scaled-orthographic", "scaledOrthographic", 6, 3),
         CameraModel("orthographic", "orthographic", 5, 3),
+        CameraModel("pinhole", "perspective", 7, 6),
+        CameraModel("calibrated", "perspective", 6, 4),
     )
 }
 _ALIASES = {"perspective": "projective", "weakPerspective": "weak-perspective",
@@ -86,6 +101,34 @@ POINT_WARNING_FRACTION = 0.02
 #: The zero-skew perspective camera written for the projective model (10 DOF); used by
 #: ``refine`` only, not a CLI model.
 ZERO_SKEW_PROJECTIVE = CameraModel("projective-zero-skew", "perspective", 10, 6)
+
+
+#: Models whose principal point (and, for calibrated, focal length) is fixed: see Intrinsics.
+FIXED_INTRINSICS_MODELS = ("pinhole", "calibrated")
+#: Generic focal lengths (× the image diagonal) the pinhole model also starts SQPnP from.
+PINHOLE_FOCAL_GUESSES = (0.5, 1.0, 2.0)
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """The fixed intrinsics of the pinhole and calibrated models, in pixels (origin top-left,
+    y down): the principal point (cx, cy) and, for calibrated, the focal length f (square
+    pixels, zero skew)."""
+
+    principal_point: tuple[float, float]
+    focal_px: float | None = None
+    image_size: tuple[float, float] | None = None
+
+    def K(self, f: float | None = None) -> np.ndarray:
+        """3×3 K = [[f, 0, cx], [0, f, cy], [0, 0, 1]] with f (default focal_px)."""
+        f = self.focal_px if f is None else f
+        cx, cy = self.principal_point
+        return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+
+def _is_finite_model(model: CameraModel) -> bool:
+    """The model's camera has a finite centre (points must lie in front of it)."""
+    return model.token == "perspective"
 
 
 def get_model(name: str) -> CameraModel:
@@ -264,13 +307,78 @@ def perspective_from_affine(X: np.ndarray, x: np.ndarray, distance_factor: float
     return cameras.compose(K, d.R, -d.R @ center)
 
 
-def linear_candidates(X: np.ndarray, x: np.ndarray, model: CameraModel,
-                      scale: float | None = None, *, planar: bool | None = None
-                      ) -> list[np.ndarray]:
-    """Linear camera estimates of ``model`` (one, or the two flips for nearly coplanar points).
+def solve_pnp(X: np.ndarray, x: np.ndarray, K: np.ndarray) -> list[np.ndarray]:
+    """Cameras K [R | t] placing frame points X (n, 3) on pixels x (n, 2) for a known K:
+    cv2.solvePnP with SOLVEPNP_SQPNP (globally optimal for n ≥ 3) and, for n ≥ 6 (4 when
+    coplanar), SOLVEPNP_ITERATIVE (its own DLT/homography start, then Levenberg–Marquardt).
+    Either may be missing when OpenCV rejects the configuration; both unrefined here."""
+    X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 1, 3)
+    x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1, 1, 2)
+    out = []
+    for flag in (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_ITERATIVE):
+        try:
+            ok, rvec, tvec = cv2.solvePnP(X, x, K, None, flags=flag)
+        except cv2.error:
+            continue
+        if not ok or not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+            continue
+        R, _ = cv2.Rodrigues(rvec)
+        out.append(cameras.compose(K, R, tvec.ravel()))
+    return out
 
-    ``scale`` is the orthographic model's fixed pixels per frame unit. Raises DegenerateError
-    when the points cannot determine the model."""
+
+def _to_fixed_k(P: np.ndarray, intrinsics: Intrinsics, f: float | None = None) -> np.ndarray:
+    """The camera K(f, principal point) R [I | −C] with P's rotation R and centre C (its
+    focal length f defaults to sqrt(fx·fy) of P's K, or the calibrated model's)."""
+    d = cameras.decompose(P)
+    if f is None:
+        f = (intrinsics.focal_px if intrinsics.focal_px is not None
+             else float(np.sqrt(abs(d.K[0, 0] * d.K[1, 1]))))
+    return cameras.compose(intrinsics.K(f), d.R, -d.R @ d.center)
+
+
+def _fixed_intrinsics_candidates(X: np.ndarray, x: np.ndarray, model: CameraModel,
+                                 intrinsics: Intrinsics, planar: bool) -> list[np.ndarray]:
+    """Starts of the pinhole / calibrated refinement: for calibrated, PnP with the known K;
+    for pinhole, the DLT's rotation and centre with f = sqrt(fx·fy) (and the flip through the
+    points' plane when nearly coplanar), then PnP for the DLT's focal lengths and
+    PINHOLE_FOCAL_GUESSES × the image diagonal (the only starts when the DLT is degenerate)."""
+    if model.name == "calibrated":
+        return solve_pnp(X, x, intrinsics.K())
+    cands: list[np.ndarray] = []
+    focals: list[float] = []
+    if len(X) >= 6:
+        try:
+            P = dlt(X, x)
+            dlts = [P, cameras.normalize_matrix(P @ reflection_through_plane(X))] if planar \
+                else [P]
+            for Q in dlts:
+                K = cameras.decompose(Q).K
+                f = float(np.sqrt(abs(K[0, 0] * K[1, 1])))
+                if np.isfinite(f) and f > 0:
+                    cands.append(_to_fixed_k(Q, intrinsics, f))
+                    focals.append(f)
+        except (DegenerateError, ValueError, np.linalg.LinAlgError):
+            pass
+    if intrinsics.image_size is not None:
+        diag = float(np.hypot(*intrinsics.image_size))
+    else:
+        spread = float(np.linalg.norm(x - x.mean(axis=0), axis=1).max())
+        diag = 4.0 * max(spread, 1.0)
+    for f in [*focals[:1], *(g * diag for g in PINHOLE_FOCAL_GUESSES)]:
+        cands.extend(solve_pnp(X, x, intrinsics.K(f)))
+    return cands
+
+
+def linear_candidates(X: np.ndarray, x: np.ndarray, model: CameraModel,
+                      scale: float | None = None, *, planar: bool | None = None,
+                      intrinsics: Intrinsics | None = None) -> list[np.ndarray]:
+    """Linear camera estimates of ``model`` (one, or the two flips for nearly coplanar points;
+    for pinhole and calibrated the several starts of _fixed_intrinsics_candidates).
+
+    ``scale`` is the orthographic model's fixed pixels per frame unit, ``intrinsics`` the
+    pinhole / calibrated model's fixed principal point and focal length. Raises
+    DegenerateError when the points cannot determine the model."""
     X = np.asarray(X, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
     _, sv, _ = _plane_frame(X)
@@ -279,6 +387,13 @@ def linear_candidates(X: np.ndarray, x: np.ndarray, model: CameraModel,
     ratio = sv[2] / sv[0]
     if planar is None:
         planar = ratio < COPLANAR_WARNING_RATIO
+    if model.name in FIXED_INTRINSICS_MODELS:
+        if intrinsics is None:
+            raise ValueError(f"the {model.name} model needs its fixed intrinsics")
+        cands = _fixed_intrinsics_candidates(X, x, model, intrinsics, planar)
+        if not cands:
+            raise DegenerateError("no PnP solution")
+        return cands
     if model.name == "projective":
         P = dlt(X, x)
         if planar:
@@ -316,10 +431,32 @@ def _rotations(w: np.ndarray, R0: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(w).as_matrix() @ R0
 
 
-def _pack(P: np.ndarray, model: CameraModel, scale: float | None
-          ) -> tuple[np.ndarray, object]:
+def _pack(P: np.ndarray, model: CameraModel, scale: float | None,
+          intrinsics: Intrinsics | None = None) -> tuple[np.ndarray, object]:
     """Parameter vector of P for ``model`` and a vectorised builder params (m, p) -> P
     (m, 3, 4) whose output satisfies the model's constraints exactly."""
+    if model.name in FIXED_INTRINSICS_MODELS:
+        if intrinsics is None:
+            raise ValueError(f"the {model.name} model needs its fixed intrinsics")
+        d = cameras.decompose(P)
+        R0, C0 = d.R, d.center
+        cx, cy = (float(v) for v in intrinsics.principal_point)
+        calibrated = model.name == "calibrated"
+        f_fixed = float(intrinsics.focal_px) if calibrated else None
+        f0 = float(np.sqrt(abs(d.K[0, 0] * d.K[1, 1])))
+        theta = np.array([0.0, 0.0, 0.0, *C0] if calibrated else [f0, 0.0, 0.0, 0.0, *C0])
+
+        def build_fixed(th):
+            m = len(th)
+            f = np.full(m, f_fixed) if calibrated else th[:, 0]
+            w, c = (th[:, 0:3], th[:, 3:6]) if calibrated else (th[:, 1:4], th[:, 4:7])
+            R = _rotations(w, R0)
+            Km = np.zeros((m, 3, 3))
+            Km[:, 0, 0] = Km[:, 1, 1] = f
+            Km[:, 0, 2], Km[:, 1, 2], Km[:, 2, 2] = cx, cy, 1.0
+            Rt = np.concatenate([R, -np.einsum("mij,mj->mi", R, c)[:, :, None]], axis=2)
+            return Km @ Rt
+        return theta, build_fixed
     if model.name == ZERO_SKEW_PROJECTIVE.name:
         d = cameras.decompose(P)
         R0 = d.R
@@ -394,15 +531,17 @@ def rms_px(residuals: np.ndarray) -> float:
 
 
 def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | str,
-           scale: float | None = None, *, max_nfev: int | None = None) -> np.ndarray:
+           scale: float | None = None, *, max_nfev: int | None = None,
+           intrinsics: Intrinsics | None = None) -> np.ndarray:
     """The camera of ``model`` minimising the sum of squared pixel reprojection errors
     (scipy least_squares, Levenberg–Marquardt when there are at least as many residuals as
     parameters), started from P0 (which must already satisfy the model's constraints, up to
-    the projection onto them done here)."""
+    the projection onto them done here: pinhole and calibrated keep P0's rotation and centre,
+    and take their principal point, and calibrated its focal length, from ``intrinsics``)."""
     model = get_model(model) if isinstance(model, str) else model
     X = np.asarray(X, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
-    theta0, build_many = _pack(np.asarray(P0, dtype=np.float64), model, scale)
+    theta0, build_many = _pack(np.asarray(P0, dtype=np.float64), model, scale, intrinsics)
     Xh = np.hstack([X, np.ones((len(X), 1))])
 
     def residuals_many(th: np.ndarray) -> np.ndarray:
@@ -490,7 +629,8 @@ class CameraEstimate:
 
 
 def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
-         warnings: list[str], where: str) -> tuple[np.ndarray, np.ndarray, bool]:
+         warnings: list[str], where: str, intrinsics: Intrinsics | None = None
+         ) -> tuple[np.ndarray, np.ndarray, bool]:
     """Linear candidates -> refined cameras -> the best valid one (P, P_linear, flipped)."""
     _, sv, _ = _plane_frame(X)
     ratio = sv[2] / sv[0]
@@ -508,10 +648,12 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
                         f"{COPLANAR_WARNING_RATIO}): the camera is unique only up to a flip "
                         "about their plane; add points off the plane to be sure")
     try:
-        cands = linear_candidates(X, x, model, scale, planar=planar)
+        cands = linear_candidates(X, x, model, scale, planar=planar, intrinsics=intrinsics)
     except DegenerateError as exc:
         raise VdError(f"{exc}: the {model.name} camera is not determined", file=where) from None
     flips = [False] + [True] * (len(cands) - 1)
+    if model.name in FIXED_INTRINSICS_MODELS:
+        flips = [False] * len(cands)  # several starts, not flips of one solution
     if model.name == "projective":
         P0 = cands[0]
         if np.any(cameras.depths(P0, X) <= 0) and len(cands) == 1:
@@ -520,24 +662,26 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
     results = []
     for P_lin, flip in zip(cands, flips, strict=True):
         try:
-            P = refine(P_lin, X, x, model, scale)
+            P = refine(P_lin, X, x, model, scale, intrinsics=intrinsics)
         except (ValueError, np.linalg.LinAlgError):
             continue
         if not np.all(np.isfinite(P)):
             continue
-        front = model.name != "projective" or bool(np.all(cameras.depths(P, X) > 0))
+        front = not _is_finite_model(model) or bool(np.all(cameras.depths(P, X) > 0))
         rms = rms_px(reprojection_residuals(P, X, x))
         results.append((not front, rms, flip, P, P_lin))
     if not results:
         raise VdError(f"no {model.name} camera could be fitted to the points", file=where)
     results.sort(key=lambda r: (r[0], r[1]))
-    if results[0][0] and model.name == "projective":
+    if results[0][0] and _is_finite_model(model):
         # Every refined DLT-based camera has points behind it: start once more from a distant
         # perspective camera built on the scaled-orthographic fit, which has all points in
         # front, and keep it if its refinement stays in front.
         try:
             P_lin = perspective_from_affine(X, x)
-            P = refine(P_lin, X, x, model, scale)
+            if model.name in FIXED_INTRINSICS_MODELS:
+                P_lin = _to_fixed_k(P_lin, intrinsics)
+            P = refine(P_lin, X, x, model, scale, intrinsics=intrinsics)
             if np.all(np.isfinite(P)) and np.all(cameras.depths(P, X) > 0):
                 results.insert(0, (False, rms_px(reprojection_residuals(P, X, x)), False, P,
                                    P_lin))
@@ -600,7 +744,7 @@ def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
 
 def _ransac(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
             threshold: float, rng: np.random.Generator, max_iterations: int = 2000,
-            confidence: float = 0.999) -> np.ndarray:
+            confidence: float = 0.999, intrinsics: Intrinsics | None = None) -> np.ndarray:
     """MSAC over minimal samples; returns the inlier mask of the best hypothesis."""
     n = len(X)
     s = model.min_points
@@ -613,7 +757,7 @@ def _ransac(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | Non
         it += 1
         idx = rng.choice(n, s, replace=False)
         try:
-            cands = linear_candidates(X[idx], x[idx], model, scale)
+            cands = linear_candidates(X[idx], x[idx], model, scale, intrinsics=intrinsics)
         except (DegenerateError, np.linalg.LinAlgError, ValueError):
             continue
         for P in cands:
@@ -622,7 +766,7 @@ def _ransac(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | Non
             with np.errstate(all="ignore"):
                 r2 = np.sum((cameras.project(P, X) - x) ** 2, axis=1)
             r2 = np.where(np.isfinite(r2), r2, np.inf)
-            if model.name == "projective":
+            if _is_finite_model(model):
                 r2 = np.where(cameras.depths(P, X) > 0, r2, np.inf)
             score = float(np.sum(np.minimum(r2, thr2)))
             if score < best_score:
@@ -650,6 +794,8 @@ def recover_camera(
     seed: int = 0,
     source: str | None = None,
     names: Sequence[str] | None = None,
+    principal_point: Sequence[float] | None = None,
+    focal_px: float | None = None,
 ) -> CameraEstimate:
     """Recover a camera of ``model`` from frame points (n, 3) and their pixels (n, 2).
 
@@ -662,6 +808,9 @@ def recover_camera(
                           on the inliers.
     source:               file name for error messages.
     names:                point names for warnings (default "point <i>").
+    principal_point:      (cx, cy) pixels of the pinhole and calibrated models (default the
+                          image centre; inside the image).
+    focal_px:             the calibrated model's focal length in pixels (required, > 0).
 
     The projective model's P is the zero-skew camera refined from the 11-DOF one (see
     CameraEstimate). When the image size is known and the refined RMS exceeds
@@ -670,6 +819,7 @@ def recover_camera(
     affine) coplanar points, a missing orthographic scale, a bad RANSAC threshold, or no
     camera in front."""
     m = get_model(model) if isinstance(model, str) else model
+    intrinsics = fixed_intrinsics(m, image_size, principal_point, focal_px, source)
     X = np.asarray(points3d, dtype=np.float64)
     x = np.asarray(pixels, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 3 or x.shape != (len(X), 2):
@@ -700,18 +850,20 @@ def recover_camera(
             ransac_threshold_px = (0.01 * float(np.hypot(*image_size)) if image_size is not None
                                    else 10.0)
         rng = np.random.default_rng(seed)
-        inliers = _ransac(X, x, m, scale, float(ransac_threshold_px), rng)
+        inliers = _ransac(X, x, m, scale, float(ransac_threshold_px), rng,
+                          intrinsics=intrinsics)
         if inliers.sum() < m.min_points:
             raise VdError(f"RANSAC kept only {int(inliers.sum())} points within "
                           f"{ransac_threshold_px:g} px; the {m.name} camera needs "
                           f"{m.min_points}", file=source)
         for _ in range(3):  # refit on inliers, re-classify with the refined camera
-            P, P_lin, flipped = _fit(X[inliers], x[inliers], m, scale, [], source)
+            P, P_lin, flipped = _fit(X[inliers], x[inliers], m, scale, [], source,
+                                     intrinsics)
             new = reprojection_residuals(P, X, x) < ransac_threshold_px
             if new.sum() < m.min_points or np.array_equal(new, inliers):
                 break
             inliers = new
-    P, P_lin, flipped = _fit(X[inliers], x[inliers], m, scale, warnings, source)
+    P, P_lin, flipped = _fit(X[inliers], x[inliers], m, scale, warnings, source, intrinsics)
     P = cameras.normalize_matrix(P)
     P11 = rms11 = None
     if m.name == "projective":
@@ -734,6 +886,55 @@ def recover_camera(
         look_at=look, distance=dist, flipped=flipped,
         rejected=[int(i) for i in np.flatnonzero(~inliers)], warnings=warnings,
         P_11dof=P11, rms_px_11dof=rms11)
+
+
+def fixed_intrinsics(model: CameraModel, image_size: Sequence[float] | None,
+                     principal_point: Sequence[float] | None, focal_px: float | None,
+                     source: str | None = None) -> Intrinsics | None:
+    """The fixed Intrinsics of the pinhole / calibrated model (principal point default: the
+    image centre), None for the other models; VdError (one line) for a principal point or
+    focal length given to a model that does not fix it, a calibrated model without a focal
+    length, a focal length that is not a finite number > 0, or a principal point that is not
+    finite or lies outside the W×H image."""
+    if model.name not in FIXED_INTRINSICS_MODELS:
+        if principal_point is not None:
+            raise VdError(f"a principal point is fixed only by --model pinhole or calibrated, "
+                          f"not {model.name}", file=source)
+        if focal_px is not None:
+            raise VdError(f"--focal-px {focal_px!r} needs --model calibrated (the {model.name} "
+                          "model estimates its focal length)", file=source)
+        return None
+    if model.name == "calibrated":
+        if focal_px is None:
+            raise VdError("the calibrated camera needs its focal length in pixels (--focal-px F)",
+                          file=source)
+        if not (isinstance(focal_px, (int, float, np.integer, np.floating))
+                and math.isfinite(float(focal_px)) and float(focal_px) > 0):
+            raise VdError(f"--focal-px {focal_px!r} must be a finite number of pixels > 0",
+                          file=source)
+    elif focal_px is not None:
+        raise VdError(f"--focal-px {focal_px!r} needs --model calibrated (the pinhole model "
+                      "estimates its focal length)", file=source)
+    size = None if image_size is None else (float(image_size[0]), float(image_size[1]))
+    if principal_point is None:
+        if size is None:
+            raise VdError(f"the {model.name} camera needs the image size or a principal point",
+                          file=source)
+        pp = (size[0] / 2.0, size[1] / 2.0)
+    else:
+        try:
+            pp = tuple(float(v) for v in principal_point)
+        except (TypeError, ValueError):
+            pp = ()
+        if len(pp) != 2 or not all(math.isfinite(v) for v in pp):
+            raise VdError(f"--principal-point {principal_point!r} must be two finite pixel "
+                          "coordinates X Y", file=source)
+        if size is not None and not (0.0 <= pp[0] <= size[0] and 0.0 <= pp[1] <= size[1]):
+            raise VdError(f"--principal-point ({pp[0]:g}, {pp[1]:g}) lies outside the "
+                          f"{size[0]:g}x{size[1]:g} image; expected 0 <= X <= W, 0 <= Y <= H",
+                          file=source)
+    return Intrinsics(principal_point=pp,
+                      focal_px=None if focal_px is None else float(focal_px), image_size=size)
 
 
 def _rms_warning(rms: float, diag: float, res: np.ndarray, inliers: np.ndarray,
