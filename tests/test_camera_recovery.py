@@ -67,6 +67,9 @@ def _camera(rng, model: str, X: np.ndarray, skew: float = 0.0) -> np.ndarray:
     center = target - d * dist
     R = C.look_at_matrix(center, target, up=np.array([0.0, 1.0, 0.0]) + rng.normal(size=3) * .1)
     f = dist * rng.uniform(350, 450)
+    if model in cr.FIXED_INTRINSICS_MODELS:  # zero skew, square pixels, centred
+        K = np.array([[f, 0.0, W / 2], [0.0, f, H / 2], [0.0, 0.0, 1.0]])
+        return C.compose(K, R, -R @ center)
     if model == "projective":
         K = np.array([[f, skew, W / 2 + rng.uniform(-60, 60)],
                       [0.0, f * rng.uniform(0.95, 1.05), H / 2 + rng.uniform(-60, 60)],
@@ -83,6 +86,11 @@ def _camera(rng, model: str, X: np.ndarray, skew: float = 0.0) -> np.ndarray:
 
 def _scale(P: np.ndarray, model: str) -> float | None:
     return C.decompose(P).pixels_per_unit[0] if model == "orthographic" else None
+
+
+def _focal(P: np.ndarray, model: str) -> float | None:
+    """The calibrated model's known focal length (px) of the true camera P, else None."""
+    return float(C.decompose(P).K[0, 0]) if model == "calibrated" else None
 
 
 # ------------------------------------------------------------------------------ estimators
@@ -110,7 +118,8 @@ def test_noise_free_round_trip(model, n):
     P = _camera(rng, model, X)
     idx = rng.choice(len(X), k, replace=False)
     x = C.project(P, X[idx])
-    est = cr.recover_camera(X[idx], x, model, image_size=(W, H), scale=_scale(P, model))
+    est = cr.recover_camera(X[idx], x, model, image_size=(W, H), scale=_scale(P, model),
+                            focal_px=_focal(P, model))
     assert est.rms_px < 1e-6
     assert est.model.token == C.model_token(model)
     if k == 3:

@@ -77,6 +77,8 @@ MODEL_TOKENS: dict[str, str] = {
     "scaledOrthographic": "scaledOrthographic",
     "scaled-orthographic": "scaledOrthographic",
     "orthographic": "orthographic",
+    "pinhole": "perspective",
+    "calibrated": "perspective",
 }
 #: Tokens of the affine family (camera centre at infinity, written as orthographic USD cameras).
 AFFINE_TOKENS = frozenset({"affine", "weakPerspective", "scaledOrthographic", "orthographic"})
@@ -93,7 +95,8 @@ def model_token(model: str) -> str:
     except KeyError:
         raise VdError(
             f"unknown camera model {model!r}; expected one of "
-            "projective, affine, weak-perspective, scaled-orthographic, orthographic") from None
+            "projective, affine, weak-perspective, scaled-orthographic, orthographic, pinhole, "
+            "calibrated") from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -511,6 +514,7 @@ def usd_camera_params(
     horizontal_aperture: float = 36.0,
     clipping_range: tuple[float, float] | None = None,
     ortho_distance: float | None = None,
+    clip_points: np.ndarray | None = None,
 ) -> UsdCameraParams:
     """UsdGeomCamera values reproducing camera matrix P on a W×H image (see UsdCameraParams).
 
@@ -523,13 +527,16 @@ def usd_camera_params(
     (default: three times the radius of ``points`` about it, else 10 units).
 
     ``points`` (n, 3, frame units), when given, set the clipping range (half the nearest depth
-    to twice the farthest) and the points over which skew_error_px is measured."""
+    to twice the farthest) and the points over which skew_error_px is measured;
+    ``clip_points`` (m, 3, frame units; e.g. the corners of the character's bounding box) only
+    widen the clipping range."""
     P = np.asarray(P, dtype=np.float64)
     W, H = float(image_size[0]), float(image_size[1])
     if W <= 0 or H <= 0:
         raise ValueError(f"image size must be positive, got {image_size}")
     token = model_token(model)
     pts = None if points is None else _as_points(points, 3)
+    extra = None if clip_points is None else _as_points(clip_points, 3)
     dec = decompose(P)
     if token in AFFINE_TOKENS or dec.is_affine:
         if not dec.is_affine:
@@ -557,6 +564,9 @@ def usd_camera_params(
         else:
             skew_err = abs(dec.skew) * (H / 2.0) / ay
             depth = None
+        if extra is not None and len(extra):
+            more = (extra - C) @ dec.view_direction
+            depth = more if depth is None else np.concatenate([depth, more])
         clip = clipping_range or _clipping(depth, (ortho_distance * 0.1, ortho_distance * 10.0))
         fl = 50.0
         hO = vO = 0.0
@@ -577,6 +587,10 @@ def usd_camera_params(
         else:
             skew_err = abs(dec.skew) * max(abs(cy), abs(H - cy)) / fy
             depth = None
+        if extra is not None and len(extra):
+            more = ((extra - C) @ R.T)[:, 2]
+            more = more[more > 0]
+            depth = more if depth is None else np.concatenate([depth, more])
         (fl, hA, vA, hO, vO), qerr = _quantized_perspective(fx, fy, cx, cy, W, H,
                                                              horizontal_aperture, extent)
         clip = clipping_range or _clipping(depth, (1.0, 1.0e6))
@@ -608,22 +622,51 @@ def define_usd_camera_from_matrix(
     horizontal_aperture: float = 36.0,
     clipping_range: tuple[float, float] | None = None,
     ortho_distance: float | None = None,
+    clip_points: np.ndarray | None = None,
+    frame_xform: np.ndarray | None = None,
 ) -> UsdGeom.Camera:
     """Define (or redefine) a UsdGeomCamera at ``path`` whose projection reproduces P on the
     W×H pixel grid; see :func:`usd_camera_params` for the arguments and what cannot be
     represented (skew; float32 rounding). Authors focalLength, horizontalAperture,
     verticalAperture, both aperture offsets, projection, clippingRange and a single
-    ``xformOp:transform`` equal to the camera-to-frame pose, so the camera must sit where its
-    parent's world transform is the frame's (e.g. under a Scope below the view space prim).
+    ``xformOp:transform``. P maps points of the frame whose 4×4 row-vector world transform is
+    ``frame_xform`` (default identity), which must also be the world transform of the camera's
+    parent prim (e.g. a Scope below the view space prim).
+
+    The camera is rigid and unscaled in the world, whatever ``frame_xform`` holds (a
+    centimetre asset's scale 100 on its root, say): its parameters are those of P's world
+    camera P·F⁻¹ (F the column-vector frame-to-world map), its local transform is that camera's
+    rigid camera-to-world pose times frame_xform⁻¹ (compensating the ancestors' scale), and its
+    clippingRange is in world units (the camera's own, as renderers use it), from the depths of
+    ``points`` and ``clip_points`` mapped to the world. A frame_xform with shear or unequal
+    axis scales gives P·F⁻¹ skew or non-square pixels; skew is then dropped (skew_error_px) and
+    unequal scales give usdview_error_px. ``camera_matrix_from_usd(camera, frame_xform=F)``
+    gives P back.
 
     The image size and the error bounds (skew_error_px, quantization_error_px,
     usdview_error_px) are also stored in the prim's customData under
     ``vdusd:cameraFromMatrix``: for provenance, and because the recorded image size makes
     :func:`camera_matrix_from_usd` read the camera back with the pixel grid it was made for
     (:func:`camera_conform_policy`)."""
-    params = usd_camera_params(P, image_size, model, points=points,
+    F = None if frame_xform is None else np.asarray(frame_xform, dtype=np.float64)
+    if F is not None and np.allclose(F, np.eye(4), rtol=0.0, atol=1e-15):
+        F = None
+    if F is None:
+        P_cam, pts, extra = np.asarray(P, dtype=np.float64), points, clip_points
+    else:
+        if F.shape != (4, 4) or not np.all(np.isfinite(F)) or abs(np.linalg.det(F)) < 1e-300:
+            raise ValueError(f"frame_xform must be an invertible 4x4 transform, got {F!r}")
+
+        def to_world(X):
+            return None if X is None else _as_points(X, 3) @ F[:3, :3] + F[3, :3]
+        P_cam = normalize_matrix(np.asarray(P, dtype=np.float64) @ np.linalg.inv(F.T)) \
+            if not is_affine(P) else np.asarray(P, dtype=np.float64) @ np.linalg.inv(F.T)
+        pts, extra = to_world(points), to_world(clip_points)
+    params = usd_camera_params(P_cam, image_size, model, points=pts,
                                horizontal_aperture=horizontal_aperture,
-                               clipping_range=clipping_range, ortho_distance=ortho_distance)
+                               clipping_range=clipping_range, ortho_distance=ortho_distance,
+                               clip_points=extra)
+    local = params.camera_to_frame if F is None else params.camera_to_frame @ np.linalg.inv(F)
     cam = UsdGeom.Camera.Define(stage, path)
     cam.CreateProjectionAttr().Set(params.projection)
     cam.CreateFocalLengthAttr().Set(params.focal_length)
@@ -633,7 +676,7 @@ def define_usd_camera_from_matrix(
     cam.CreateVerticalApertureOffsetAttr().Set(params.vertical_aperture_offset)
     cam.CreateClippingRangeAttr().Set(Gf.Vec2f(*params.clipping_range))
     cam.ClearXformOpOrder()
-    cam.AddTransformOp().Set(Gf.Matrix4d(params.camera_to_frame.tolist()))
+    cam.AddTransformOp().Set(Gf.Matrix4d(local.tolist()))
     cam.GetPrim().SetCustomDataByKey(FROM_MATRIX_KEY, {
         "imageSize": Gf.Vec2i(int(image_size[0]), int(image_size[1])),
         "skewErrorPx": params.skew_error_px,

@@ -43,7 +43,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("correspondences", metavar="CORRESPONDENCES.json")
     p.add_argument("--model", default="projective",
                    choices=["projective", "affine", "weak-perspective", "scaled-orthographic",
-                            "orthographic"], help="camera model (default projective)")
+                            "orthographic", "pinhole", "calibrated"],
+                   help="camera model (default projective); pinhole: zero skew, square pixels, "
+                   "principal point fixed (7 DOF), the model a sketch's clicks support best; "
+                   "calibrated: pinhole with a known --focal-px (a PnP, 6 DOF)")
+    p.add_argument("--principal-point", type=float, nargs=2, metavar=("X", "Y"),
+                   help="fixed principal point in pixels of --model pinhole or calibrated "
+                   "(default the image centre)")
+    p.add_argument("--focal-px", type=float, metavar="F",
+                   help="known focal length in pixels, > 0 (--model calibrated only)")
     p.add_argument("--ransac", action="store_true", help="reject mis-clicked points (RANSAC)")
     p.add_argument("--ransac-threshold", type=float, metavar="PX",
                    help="RANSAC inlier threshold in pixels, > 0 (default 1%% of the image "
@@ -143,6 +151,14 @@ def run(args: argparse.Namespace) -> int:
     if ppu is not None and not (math.isfinite(ppu) and ppu > 0):
         raise VdError(f"--pixels-per-unit {ppu!r} must be a finite number > 0")
     model = get_model(args.model)
+    if args.focal_px is not None and model.name != "calibrated":
+        raise VdError(f"--focal-px {args.focal_px:g} needs --model calibrated (the "
+                      f"{model.name} model estimates its focal length)")
+    if args.focal_px is not None and not (math.isfinite(args.focal_px) and args.focal_px > 0):
+        raise VdError(f"--focal-px {args.focal_px!r} must be a finite number of pixels > 0")
+    if args.principal_point is not None and model.name not in ("pinhole", "calibrated"):
+        raise VdError("--principal-point needs --model pinhole or calibrated (the "
+                      f"{model.name} model estimates its principal point)")
     char = open_stage(args.stage) if args.stage else None
     if char is not None:
         _check_not_an_input(out, char, args.stage)
@@ -152,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
     kvl = recover_key_view(
         corr, out, name=name, model=model, view_space_path=vs_path, character=char,
         pixels_per_unit=ppu, ransac=args.ransac, ransac_threshold_px=thr,
+        principal_point=args.principal_point, focal_px=args.focal_px,
         provenance={"command": "recover-camera",
                     **({"stage": str(args.stage)} if args.stage else {})},
         comment=f"vdusd recover-camera {Path(corr.file).name} --model {model.name}")

@@ -37,6 +37,7 @@ from vdusd.schema import ViewSpace
 __all__ = [
     "DEFAULT_VIEW_SPACE",
     "KeyViewLayer",
+    "character_frame",
     "layer_stack_metadata",
     "recover_key_view",
     "write_key_view",
@@ -57,6 +58,8 @@ def write_key_view(
     sketch: str | None = None,
     target: str | Sdf.Path | None = None,
     names: Sequence[str] | None = None,
+    frame_xform: np.ndarray | None = None,
+    clip_points: np.ndarray | None = None,
 ) -> tuple[Usd.Prim, UsdGeom.Camera]:
     """Write the recovered camera as ``<view space>/KeyCameras/<name>`` (a UsdGeomCamera under a
     UsdGeom.Scope; see vdusd.camera.matrix.define_usd_camera_from_matrix, `points3d` the frame
@@ -65,7 +68,15 @@ def write_key_view(
     asset path) in the stage's edit target. Defines the VdViewSpace prim (with vd:target when
     `target` is given) if it does not exist. Provenance (model, RMS, distance, focal length,
     rejected points by their `names`) goes into the key view's customData
-    ``vdusd:cameraRecovery``. Returns (key view prim, camera)."""
+    ``vdusd:cameraRecovery``. Returns (key view prim, camera).
+
+    The key camera is rigid and unscaled in the world: `frame_xform` is the view space frame's
+    4×4 row-vector world transform (default: the view space prim's in `stage`; pass the
+    character's when `stage` holds only this layer), which the camera's local transform
+    compensates (a centimetre asset's scale 100 on its root does not reach the camera), and its
+    clippingRange is in world units, from half the nearest to twice the farthest depth of
+    `points3d` and `clip_points` (frame units, e.g. the corners of the character's bounding
+    box). vd:cameraMatrix stays P in the view space frame."""
     vs_path = Sdf.Path(str(view_space_path))
     if not Sdf.Path.IsValidIdentifier(name):
         raise VdError(f"key view name {name!r} is not a valid prim name",
@@ -82,8 +93,12 @@ def write_key_view(
     if not stage.GetPrimAtPath(scope_path):
         UsdGeom.Scope.Define(stage, scope_path)
     cam_path = scope_path.AppendChild(name)
+    if frame_xform is None:
+        frame_xform = np.asarray(UsdGeom.XformCache().GetLocalToWorldTransform(
+            stage.GetPrimAtPath(vs_path)), dtype=np.float64)
     cam = define_usd_camera_from_matrix(stage, str(cam_path), estimate.P, image_size,
-                                        estimate.model.token, points=points3d)
+                                        estimate.model.token, points=points3d,
+                                        clip_points=clip_points, frame_xform=frame_xform)
     kv = define_key_view(stage, vs_path, name, direction=estimate.view_direction,
                          look_at=estimate.look_at, camera_path=cam_path,
                          camera_matrix=estimate.P, image_size=image_size,
@@ -112,6 +127,38 @@ def layer_stack_metadata(stage: Usd.Stage, key: str):
     is only read from the root layer, so a root layer that sublayers the character would
     otherwise report USD's fallback rather than the character's value."""
     return stack_metadata(stage).get(key)
+
+
+def character_frame(character: Usd.Stage, view_space_path: str | Sdf.Path
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
+    """(F, corners): the world transform (4×4, row vectors) the view space at
+    `view_space_path` has over `character` — that of its deepest prim existing there (the
+    view space itself, else its nearest ancestor; identity at the root) — and the 8 corners,
+    in that frame, of the world bounding box of that ancestor's subtree (the whole stage when
+    none exists; default and render purposes, default time), or None when it is empty."""
+    path = Sdf.Path(str(view_space_path))
+    prim = None
+    for p in [path, *reversed(path.GetParentPath().GetPrefixes())]:
+        prim = character.GetPrimAtPath(p)
+        if prim:
+            break
+    if not prim:
+        prim = character.GetPseudoRoot()
+    F = np.asarray(UsdGeom.XformCache().GetLocalToWorldTransform(prim), dtype=np.float64)
+    root = prim if prim.GetPath() != path else (prim.GetParent() or prim)
+    cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(),
+                              [UsdGeom.Tokens.default_, UsdGeom.Tokens.render],
+                              useExtentsHint=True)
+    box = cache.ComputeWorldBound(root).ComputeAlignedRange()
+    if box.IsEmpty():
+        return F, None
+    lo, hi = np.array(box.GetMin()), np.array(box.GetMax())
+    corners = np.array([[(hi if i & b else lo)[b.bit_length() - 1] for b in (1, 2, 4)]
+                        for i in range(8)], dtype=np.float64)
+    if not np.all(np.isfinite(corners)):
+        return F, None
+    inv = np.linalg.inv(F)
+    return F, corners @ inv[:3, :3] + inv[3, :3]
 
 
 @dataclass
@@ -193,8 +240,11 @@ def write_key_view_layer(
     if corr.image_file is not None:
         sketch = Path(os.path.relpath(corr.image_file, out_path.parent)).as_posix()
     inliers = corr.points3d[estimate.inliers]
+    frame, corners = (character_frame(character, vs_path) if character is not None
+                      else (np.eye(4), None))
     kv, cam = write_key_view(stage, vs_path, name, estimate, corr.image_size,
-                             points3d=inliers, sketch=sketch, target=target, names=corr.names)
+                             points3d=inliers, sketch=sketch, target=target, names=corr.names,
+                             frame_xform=frame, clip_points=corners)
     stage.SetDefaultPrim(stage.GetPrimAtPath(vs_path.GetPrefixes()[0]))
     stage.GetRootLayer().customLayerData = {
         "vdusd": {"correspondences": str(Path(corr.file).name), "model": estimate.model.name,
@@ -222,18 +272,22 @@ def recover_key_view(
     pixels_per_unit: float | None = None,
     ransac: bool = False,
     ransac_threshold_px: float | None = None,
+    principal_point: Sequence[float] | None = None,
+    focal_px: float | None = None,
     provenance: Mapping[str, object] | None = None,
     comment: str = "",
 ) -> KeyViewLayer:
     """Recover the camera of `correspondences` with `model` (orthographic scale:
-    `pixels_per_unit`, else the file's ``image.pixels_per_unit``; optional RANSAC with
-    `ransac_threshold_px`) and write it as key view `name` into the new layer `out` (see
+    `pixels_per_unit`, else the file's ``image.pixels_per_unit``; pinhole / calibrated:
+    `principal_point` (default the image centre) and calibrated's `focal_px`; optional RANSAC
+    with `ransac_threshold_px`) and write it as key view `name` into the new layer `out` (see
     :func:`write_key_view_layer`). Nothing is written when the recovery fails (VdError)."""
     m = get_model(model) if isinstance(model, str) else model
     corr = correspondences
     scale = pixels_per_unit if pixels_per_unit is not None else corr.pixels_per_unit
     est = estimate_camera(corr.points3d, corr.pixels, m, image_size=corr.image_size,
                           scale=scale, ransac=ransac, ransac_threshold_px=ransac_threshold_px,
-                          source=corr.file, names=corr.names)
+                          source=corr.file, names=corr.names, principal_point=principal_point,
+                          focal_px=focal_px)
     return write_key_view_layer(est, corr, out, name=name, view_space_path=view_space_path,
                                 character=character, provenance=provenance, comment=comment)
