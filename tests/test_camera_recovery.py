@@ -938,3 +938,250 @@ def test_write_key_view_defines_the_view_space_with_the_schema_class():
     stage.DefinePrim("/Mesh", "Mesh")
     with pytest.raises(vdusd.VdError, match="expected a VdViewSpace"):
         write_key_view(stage, "/Mesh", "Side", est, (W, H))
+
+
+# ------------------------------------------------------------------ pinhole and calibrated
+
+def _pinhole_camera(rng, X: np.ndarray, pp=(W / 2, H / 2), dist=None) -> np.ndarray:
+    """A zero-skew, square-pixel camera with principal point `pp` framing the points X."""
+    d = rng.normal(size=3)
+    d[1] *= 0.4
+    d /= np.linalg.norm(d)
+    target = X.mean(axis=0)
+    dist = rng.uniform(2.5, 6.0) if dist is None else dist
+    center = target - d * dist
+    R = C.look_at_matrix(center, target, up=np.array([0.0, 1.0, 0.0]) + rng.normal(size=3) * .1)
+    f = dist * rng.uniform(350, 450)
+    K = np.array([[f, 0.0, pp[0]], [0.0, f, pp[1]], [0.0, 0.0, 1.0]])
+    return C.compose(K, R, -R @ center)
+
+
+@pytest.mark.parametrize("model", ["pinhole", "calibrated"])
+@pytest.mark.parametrize("pp", [None, (1010.0, 500.0)])
+@pytest.mark.parametrize("n", [6, 12, 27])
+def test_fixed_intrinsics_noise_free_recovery_is_exact(model, pp, n):
+    rng = np.random.default_rng(n + (7 if pp else 0) + (100 if model == "calibrated" else 0))
+    X = rng.uniform(-0.5, 0.5, size=(n, 3)) * [0.6, 1.8, 0.4] + [0.0, 0.9, 0.0]
+    P = _pinhole_camera(rng, X, pp or (W / 2, H / 2))
+    f = float(C.decompose(P).K[0, 0])
+    est = cr.recover_camera(X, C.project(P, X), model, image_size=(W, H), principal_point=pp,
+                            focal_px=f if model == "calibrated" else None)
+    assert C.relative_difference(P, est.P) < 1e-8
+    assert est.rms_px < 1e-6
+    assert est.model.dof == (7 if model == "pinhole" else 6)
+    K = est.decomposition.K
+    assert K[0, 1] == pytest.approx(0.0, abs=1e-9 * K[0, 0])
+    assert K[0, 0] == pytest.approx(K[1, 1], rel=1e-12)
+    np.testing.assert_allclose(K[:2, 2], pp or (W / 2, H / 2), atol=1e-6)
+
+
+@pytest.mark.parametrize("model", ["pinhole", "calibrated"])
+def test_fixed_intrinsics_keep_their_constraints_under_noise(model):
+    rng = np.random.default_rng(31)
+    X = rng.uniform(-0.5, 0.5, size=(27, 3)) * [0.6, 1.8, 0.4] + [0.0, 0.9, 0.0]
+    P = _camera(rng, "projective", X, skew=3.0)  # pixels no camera of the model fits
+    x = C.project(P, X) + rng.normal(size=(27, 2)) * 2.0
+    f = 1234.5
+    est = cr.recover_camera(X, x, model, image_size=(W, H), principal_point=(900.0, 600.0),
+                            focal_px=f if model == "calibrated" else None)
+    K = est.decomposition.K
+    assert abs(K[0, 1]) < 1e-9 * K[0, 0]
+    assert K[0, 0] == pytest.approx(K[1, 1], rel=1e-12)
+    np.testing.assert_allclose(K[:2, 2], (900.0, 600.0), atol=1e-7)
+    if model == "calibrated":
+        assert K[0, 0] == pytest.approx(f, rel=1e-12)
+    assert np.all(C.depths(est.P, X) > 0)
+    # every start of the model is refined: none of them does better than the estimate
+    intr = cr.fixed_intrinsics(est.model, (W, H), (900.0, 600.0),
+                               f if model == "calibrated" else None)
+    for start in cr.linear_candidates(X, x, est.model, intrinsics=intr):
+        Q = cr.refine(start, X, x, est.model, intrinsics=intr)
+        if np.all(C.depths(Q, X) > 0):
+            assert est.rms_px <= cr.rms_px(cr.reprojection_residuals(Q, X, x)) + 1e-9
+
+
+@pytest.mark.parametrize("model", ["pinhole", "calibrated"])
+def test_fixed_intrinsics_noisy_direction_within_bound(model):
+    # sigma = 1 px, 27 points: the issue's target is a median view-direction error <= 1 deg
+    # for pinhole; the calibrated model knows more and must do at least as well.
+    rng = np.random.default_rng(5)
+    errs = []
+    for _ in range(15):
+        X = rng.uniform(-0.5, 0.5, size=(27, 3)) * [0.6, 1.8, 0.4] + [0.0, 0.9, 0.0]
+        P = _pinhole_camera(rng, X)
+        x = C.project(P, X) + rng.normal(size=(27, 2))
+        est = cr.recover_camera(X, x, model, image_size=(W, H),
+                                focal_px=C.decompose(P).K[0, 0] if model == "calibrated"
+                                else None)
+        v = C.decompose(P).view_direction
+        errs.append(np.degrees(np.arccos(np.clip(est.view_direction @ v, -1, 1))))
+    assert np.median(errs) < 1.0
+    assert max(errs) < 3.0
+
+
+def test_pinhole_recovers_from_coplanar_points():
+    # the DLT is degenerate on a plane; the PnP starts still determine the 7-DOF camera
+    rng = np.random.default_rng(3)
+    X = np.column_stack([rng.uniform(-0.4, 0.4, 12), rng.uniform(0, 1.8, 12), np.zeros(12)])
+    P = _pinhole_camera(rng, X)
+    P = _pinhole_camera(np.random.default_rng(4), X) if abs(C.decompose(P).view_direction[2]) \
+        < 0.3 else P
+    est = cr.recover_camera(X, C.project(P, X), "pinhole", image_size=(W, H))
+    assert C.relative_difference(P, est.P) < 1e-7
+
+
+@pytest.mark.parametrize("kwargs, expect", [
+    ({"model": "pinhole", "principal_point": (2000.0, 500.0)}, "outside the 1920x1080 image"),
+    ({"model": "pinhole", "principal_point": (900.0, -1.0)}, "outside the 1920x1080 image"),
+    ({"model": "pinhole", "principal_point": (float("nan"), 500.0)}, "two finite"),
+    ({"model": "calibrated", "focal_px": 0.0}, "finite number of pixels > 0"),
+    ({"model": "calibrated", "focal_px": -5.0}, "finite number of pixels > 0"),
+    ({"model": "calibrated", "focal_px": float("nan")}, "finite number of pixels > 0"),
+    ({"model": "calibrated"}, "needs its focal length"),
+    ({"model": "pinhole", "focal_px": 1500.0}, "needs --model calibrated"),
+    ({"model": "projective", "focal_px": 1500.0}, "needs --model calibrated"),
+    ({"model": "affine", "principal_point": (900.0, 500.0)}, "pinhole or calibrated"),
+])
+def test_fixed_intrinsics_bad_input(kwargs, expect):
+    X, _ = _skeleton_points()
+    P = _pinhole_camera(np.random.default_rng(0), X)
+    kwargs = dict(kwargs)
+    model = kwargs.pop("model")
+    with pytest.raises(vdusd.VdError, match=expect) as info:
+        cr.recover_camera(X, C.project(P, X), model, image_size=(W, H), source="a.json",
+                          **kwargs)
+    assert "\n" not in str(info.value) and "a.json" in str(info.value)
+
+
+@pytest.mark.parametrize("extra, expect", [
+    (["--model", "pinhole", "--principal-point", "2000", "10"], "outside the 1920x1080"),
+    (["--model", "calibrated", "--focal-px", "0"], "finite number of pixels > 0"),
+    (["--model", "calibrated", "--focal-px", "nan"], "finite number of pixels > 0"),
+    (["--model", "pinhole", "--focal-px", "1500"], "needs --model calibrated"),
+    (["--focal-px", "1500"], "needs --model calibrated"),
+    (["--model", "affine", "--principal-point", "900", "500"], "pinhole or calibrated"),
+])
+def test_cli_fixed_intrinsics_bad_input_exits_2(tmp_path, capsys, extra, expect):
+    f, char_path, _, _, _ = _sketch_case(tmp_path)
+    out = tmp_path / "out.usda"
+    rc = cli_main(["recover-camera", f, "--stage", char_path, "-o", str(out), *extra])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert expect in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("model", ["pinhole", "calibrated"])
+def test_cli_fixed_intrinsics_writes_a_camera_reproducing_p(tmp_path, capsys, model):
+    char_path, Xc, frame = _character(tmp_path)
+    rng = np.random.default_rng(12)
+    P = _pinhole_camera(rng, Xc, pp=(1000.0, 520.0))
+    x = C.project(P, Xc)
+    pts = [{"world": Xc[i].tolist(), "pixel": x[i].tolist()} for i in range(len(Xc))]
+    f = _write_json(tmp_path / "front.json",
+                    {"image": {"width": W, "height": H}, "points": pts})
+    out = tmp_path / "kv.usda"
+    extra = ["--focal-px", repr(float(C.decompose(P).K[0, 0]))] if model == "calibrated" else []
+    rc = cli_main(["recover-camera", f, "--model", model, "--principal-point", "1000", "520",
+                   "--stage", char_path, "--name", "Front", "-o", str(out), "--json", *extra])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["model"] == model and summary["projection"] == "perspective"
+    assert summary["rms_px"] < 1e-6
+    assert C.relative_difference(np.array(summary["camera_matrix"]), P) < 1e-8
+    np.testing.assert_allclose(summary["principal_point"], (1000.0, 520.0), atol=1e-6)
+    shot = tmp_path / "shot.usda"
+    layer = Sdf.Layer.CreateNew(str(shot))
+    layer.subLayerPaths = [str(out), char_path]
+    layer.Save()
+    stage = Usd.Stage.Open(str(shot))
+    kv = stage.GetPrimAtPath("/Character/ViewSpace/Front")
+    stored = np.array(kv.GetAttribute("vd:cameraMatrix").Get(), dtype=float).reshape(3, 4)
+    assert C.relative_difference(stored, P) < 1e-8
+    assert kv.GetAttribute("vd:projection").Get() == "perspective"
+    cam = stage.GetPrimAtPath("/Character/ViewSpace/KeyCameras/Front")
+    from vdusd.camera import CameraMatrix
+    back = CameraMatrix.from_usd(cam, image_size=(W, H), frame_xform=frame)
+    assert back.relative_difference(P) < 1e-6  # float32 attributes
+    assert kv.GetCustomDataByKey("vdusd:cameraRecovery")["model"] == model
+
+
+# ------------------------------------------------------- key cameras of a centimetre asset
+
+CM_FIXTURE = Path(__file__).parent / "fixtures" / "real" / "bcn_epileptic_cm.usdc"
+
+
+def test_key_camera_of_a_centimetre_asset_is_rigid_and_clips_the_character(tmp_path, capsys):
+    from vdusd.camera import CameraMatrix
+
+    char = Usd.Stage.Open(str(CM_FIXTURE))
+    assert UsdGeom.GetStageMetersPerUnit(char) == pytest.approx(0.01)
+    vs_path = "/root/_dummy_root/ViewSpace"
+    frame = np.array(UsdGeom.XformCache().GetLocalToWorldTransform(
+        char.GetPrimAtPath("/root/_dummy_root")), dtype=float)
+    assert np.linalg.norm(frame[0, :3]) == pytest.approx(100.0)  # the asset's scale
+    skel = UsdSkel.Skeleton(char.GetPrimAtPath("/root/_dummy_root/skin"))
+    query = UsdSkel.Cache().GetSkelQuery(skel)
+    joints = [str(j) for j in query.GetJointOrder()]
+    skel_world = np.array(skel.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    rest = np.array([np.array(m)[3, :3] for m in
+                     query.ComputeJointSkelTransforms(Usd.TimeCode.Default(), True)])
+    world = rest @ skel_world[:3, :3] + skel_world[3, :3]
+    inv = np.linalg.inv(frame)
+    Xf = world @ inv[:3, :3] + inv[3, :3]  # the joints in the view space frame (metres)
+    # A known pinhole camera 3.19 frame units (319 world units, cm) from the character.
+    rng = np.random.default_rng(8)
+    P = _pinhole_camera(rng, Xf, dist=3.19)
+    P = C.normalize_matrix(P)
+    x = C.project(P, Xf)
+    assert np.all((x > 0) & (x < (W, H)))
+    f = _write_json(tmp_path / "front.json", {
+        "image": {"width": W, "height": H},
+        "points": [{"joint": j, "pixel": p.tolist()} for j, p in zip(joints, x, strict=True)]})
+    out = tmp_path / "kv.usda"
+    rc = cli_main(["recover-camera", f, "--model", "pinhole", "--stage", str(CM_FIXTURE),
+                   "--viewspace", vs_path, "--name", "Front", "-o", str(out), "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["rms_px"] < 1e-3  # float32 rest transforms
+    shot = tmp_path / "shot.usda"
+    layer = Sdf.Layer.CreateNew(str(shot))
+    layer.subLayerPaths = [str(out), str(CM_FIXTURE)]
+    layer.Save()
+    stage = Usd.Stage.Open(str(shot))
+    cam = stage.GetPrimAtPath(vs_path + "/KeyCameras/Front")
+    assert cam.IsA(UsdGeom.Camera)
+    M = np.array(UsdGeom.XformCache().GetLocalToWorldTransform(cam), dtype=float)
+    # rigid: orthonormal rotation rows, no scale or shear, det +1
+    np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(M[:3, :3]) == pytest.approx(1.0, abs=1e-9)
+    np.testing.assert_allclose(M[:3, 3], 0.0, atol=1e-12)
+    # its world position is the true camera centre carried to the world (cm)
+    c_true = C.decompose(P).center @ frame[:3, :3] + frame[3, :3]
+    np.testing.assert_allclose(M[3, :3], c_true, atol=1e-3)
+    # the camera read back in the view space frame is P
+    vs_frame = np.array(UsdGeom.XformCache().GetLocalToWorldTransform(
+        stage.GetPrimAtPath(vs_path)), dtype=float)
+    np.testing.assert_allclose(vs_frame, frame, atol=1e-12)
+    back = CameraMatrix.from_usd(cam, image_size=(W, H), frame_xform=vs_frame)
+    assert back.relative_difference(P) < 1e-5
+    stored = np.array(stage.GetPrimAtPath(vs_path + "/Front").GetAttribute(
+        "vd:cameraMatrix").Get(), dtype=float).reshape(3, 4)
+    assert C.relative_difference(stored, P) < 1e-6
+    # every mesh point of the character lies inside the clipping range (world units)
+    near, far = UsdGeom.Camera(cam).GetClippingRangeAttr().Get()
+    view = np.linalg.inv(M)
+    depths = []
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            pts = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=float)
+            L = np.array(UsdGeom.XformCache().GetLocalToWorldTransform(prim), dtype=float)
+            pw = pts @ L[:3, :3] + L[3, :3]
+            depths.append(-(pw @ view[:3, :3] + view[3, :3])[:, 2])  # USD cameras: -Z forward
+    depths = np.concatenate(depths)
+    assert depths.min() > 200.0 and depths.max() < 450.0  # the character is ~319 cm away
+    assert near < depths.min() and depths.max() < far
+    # from the extent in world units (half the nearest depth of the bounding box, twice the
+    # farthest, at least ten times near), not in the scaled frame's units (~1.5-15)
+    assert 0.3 * depths.min() <= near <= 0.5 * depths.min()
+    assert far == pytest.approx(max(2.0 * depths.max(), 10.0 * near), rel=0.3)
