@@ -17,8 +17,18 @@ the viewing distance; affine family: centre at infinity, n/a), reprojection RMS 
 ratios ours ÷ ML and ours ÷ OpenCV of the median errors on the same trials. Targets (issue 7):
 RMS ÷ floor within 5%, direction and centre errors within 10% of the ML reference.
 
+Pinhole (zero skew, square pixels, principal point at the image centre: 7 DOF) and calibrated
+(focal length known as well: a PnP, 6 DOF) cameras are drawn with square pixels and the centred
+principal point; the calibrated model is given the true focal length.
+
+--sketch prints the table of issue 11 instead: the view-direction error against click noise as
+a sketch has it (σ = 0.3, 1, 2 px; n = 12 and 27 points) for each model against that model's ML
+reference, with the 90th percentile, the RMS ÷ floor, and, for pinhole and calibrated, the
+projective model's (zero-skew, written) error on the same clicks. Target: ≤ 1° median at σ = 1 px
+with 27 points for pinhole.
+
 Usage: python benchmarks/camera_recovery.py [--trials 200] [--models projective,affine,...]
-       [--seed 0]; --quick is --trials 30.
+       [--seed 0] [--sketch]; --quick is --trials 30.
 """
 
 from __future__ import annotations
@@ -37,6 +47,8 @@ from vdusd.errors import VdError
 W, H = 1920, 1080
 NS = (6, 12, 20, 40)
 SIGMAS = (0.5, 1.0, 2.0)
+SKETCH_NS = (12, 27)
+SKETCH_SIGMAS = (0.3, 1.0, 2.0)
 BOX = np.array([0.6, 1.8, 0.4])
 
 
@@ -51,6 +63,10 @@ def make_trial(rng: np.random.Generator, model: str, n: int):
     center = target - d * dist
     R = C.look_at_matrix(center, target, np.array([0.0, 1.0, 0.0]) + rng.normal(size=3) * 0.1)
     k = rng.uniform(380.0, 520.0)  # pixels per unit at the target: 1.8 units = 680-940 px
+    if model in cr.FIXED_INTRINSICS_MODELS:
+        f = k * dist
+        K = np.array([[f, 0.0, W / 2], [0.0, f, H / 2], [0.0, 0.0, 1.0]])
+        return X, C.compose(K, R, -R @ center)
     if model == "projective":
         f = k * dist
         K = np.array([[f, 0.0, W / 2 + rng.uniform(-40, 40)],
@@ -111,6 +127,18 @@ def opencv_pnp(X: np.ndarray, x: np.ndarray, K: np.ndarray) -> np.ndarray | None
     return C.compose(K, R, tvec.ravel())
 
 
+def model_kwargs(model: str, P_true: np.ndarray) -> dict:
+    """What the model is told besides the clicks: the calibrated model's true focal length."""
+    return {"focal_px": float(C.decompose(P_true).K[0, 0])} if model == "calibrated" else {}
+
+
+def ml_reference(P_true: np.ndarray, X: np.ndarray, x: np.ndarray, m: cr.CameraModel,
+                 scale: float | None) -> np.ndarray:
+    """The ML camera of model m: the reprojection error minimised from the TRUE camera."""
+    intr = cr.fixed_intrinsics(m, (W, H), None, model_kwargs(m.name, P_true).get("focal_px"))
+    return cr.refine(P_true, X, x, m, scale, intrinsics=intr)
+
+
 def _med(values) -> float:
     v = np.asarray([a for a in values if np.isfinite(a)])
     return float(np.median(v)) if len(v) else math.nan
@@ -154,7 +182,8 @@ def run(trials: int, models: list[str], seed: int) -> None:
                              if model == "orthographic" else None)
                     t0 = time.perf_counter()
                     try:
-                        est = cr.recover_camera(X, x, m, image_size=(W, H), scale=scale)
+                        est = cr.recover_camera(X, x, m, image_size=(W, H), scale=scale,
+                                                **model_kwargs(model, P_true))
                     except VdError:
                         failed += 1
                         continue
@@ -166,7 +195,7 @@ def run(trials: int, models: list[str], seed: int) -> None:
                     P_fit = est.P_11dof if getattr(est, "P_11dof", None) is not None else est.P
                     rows["ours"].append(errors(P_fit, P_true, X, x))
                     rows["written"].append(errors(est.P, P_true, X, x))
-                    P_ml = cr.refine(P_true, X, x, m, scale)
+                    P_ml = ml_reference(P_true, X, x, m, scale)
                     rows["ml"].append(errors(P_ml, P_true, X, x))
                     if model == "projective":
                         t0 = time.perf_counter()
@@ -210,6 +239,62 @@ def run(trials: int, models: list[str], seed: int) -> None:
           "solvePnP given the true K (6 DOF), an upper bound no uncalibrated method can reach.")
 
 
+def run_sketch(trials: int, models: list[str], seed: int) -> None:
+    """The issue-11 table: view-direction error (degrees) against click noise, per model."""
+    t_start = time.perf_counter()
+    print(f"camera recovery against click noise: {trials} trials per setting, image {W}x{H}, "
+          f"n in {SKETCH_NS}, sigma in {SKETCH_SIGMAS} px; view-direction error in degrees")
+    head = (f"{'model':<20} {'k':>2} {'n':>3} {'sigma':>5} | {'med ours':>8} {'med ML':>7} "
+            f"{'÷ML':>5} {'p90 ours':>8} {'p90 ML':>7} | {'rms÷floor':>9} | "
+            f"{'projective med':>14}")
+    print(head)
+    print("-" * len(head))
+    for model in models:
+        m = cr.get_model(model)
+        for n in SKETCH_NS:
+            for sigma in SKETCH_SIGMAS:
+                rng = np.random.default_rng([seed, 1000 + list(cr.MODELS).index(model), n,
+                                             int(sigma * 10)])
+                ours, ml, rms, proj = [], [], [], []
+                failed = 0
+                for _ in range(trials):
+                    X, P_true = make_trial(rng, model, n)
+                    x = C.project(P_true, X) + rng.normal(size=(n, 2)) * sigma
+                    scale = (C.decompose(P_true).pixels_per_unit[0]
+                             if model == "orthographic" else None)
+                    v = C.decompose(P_true).view_direction
+                    try:
+                        est = cr.recover_camera(X, x, m, image_size=(W, H), scale=scale,
+                                                **model_kwargs(model, P_true))
+                    except VdError:
+                        failed += 1
+                        continue
+                    ours.append(angle_deg(est.view_direction, v))
+                    rms.append(est.rms_px)
+                    ml.append(angle_deg(C.decompose(ml_reference(P_true, X, x, m, scale))
+                                        .view_direction, v))
+                    if model in cr.FIXED_INTRINSICS_MODELS:
+                        try:
+                            pe = cr.recover_camera(X, x, "projective", image_size=(W, H))
+                            proj.append(angle_deg(pe.view_direction, v))
+                        except VdError:
+                            proj.append(math.nan)
+                o, r = np.asarray(ours), np.asarray(ml)
+                om, rm = _med(o), _med(r)
+                line = (f"{model:<20} {m.dof:>2} {n:>3} {sigma:>5.1f} | {om:>8.3f} {rm:>7.3f} "
+                        f"{om / rm:>5.2f} {np.percentile(o, 90):>8.3f} "
+                        f"{np.percentile(r, 90):>7.3f} | "
+                        f"{_rms_ratio(rms, cr.ml_floor(sigma, m, n)):>9.3f} | "
+                        f"{_fmt(_med(proj)) if proj else '':>14}")
+                if failed:
+                    line += f"  ({failed} trials raised)"
+                print(line, flush=True)
+    print(f"total {time.perf_counter() - t_start:.1f} s")
+    print("ML: the same model's reprojection error minimised from the true camera (the floor the "
+          "data set); rms÷floor: RMS over trials of the per-coordinate RMS ÷ σ·sqrt(1 − k/2n); "
+          "'projective med': the 11-DOF-then-zero-skew projective model on the same clicks.")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=200, help="trials per setting (default 200)")
@@ -217,7 +302,13 @@ def main() -> None:
     ap.add_argument("--models", default=",".join(cr.MODELS),
                     help="comma-separated models (default: all)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sketch", action="store_true",
+                    help="the issue-11 table: direction error against click noise per model")
     a = ap.parse_args()
+    if a.sketch:
+        run_sketch(30 if a.quick else a.trials,
+                   [s.strip() for s in a.models.split(",") if s.strip()], a.seed)
+        return
     run(30 if a.quick else a.trials, [s.strip() for s in a.models.split(",") if s.strip()],
         a.seed)
 

@@ -1185,3 +1185,40 @@ def test_key_camera_of_a_centimetre_asset_is_rigid_and_clips_the_character(tmp_p
     # farthest, at least ten times near), not in the scaled frame's units (~1.5-15)
     assert 0.3 * depths.min() <= near <= 0.5 * depths.min()
     assert far == pytest.approx(max(2.0 * depths.max(), 10.0 * near), rel=0.3)
+
+
+@pytest.mark.parametrize("model", ["projective", "scaled-orthographic"])
+def test_camera_under_a_scaled_rotated_parent_is_rigid_and_reproduces_p(tmp_path, model):
+    # The camera's parent carries a similarity (scale 40, a rotation, a translation): the
+    # camera's world transform must be rigid and reading it back in the frame must give P.
+    from scipy.spatial.transform import Rotation
+
+    from vdusd.camera import CameraMatrix
+
+    rng = np.random.default_rng(17)
+    X, _ = _skeleton_points()
+    P = C.normalize_matrix(_camera(rng, model, X)) if model == "projective" else \
+        _camera(rng, model, X)
+    F = np.eye(4)
+    F[:3, :3] = 40.0 * Rotation.from_rotvec([0.3, -0.7, 0.2]).as_matrix()
+    F[3, :3] = (5.0, -2.0, 11.0)
+    path = tmp_path / "cam.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    parent = UsdGeom.Xform.Define(stage, "/Char")
+    parent.AddTransformOp().Set(Gf.Matrix4d(F.tolist()))
+    C.define_usd_camera_from_matrix(stage, "/Char/Cam", P, (W, H), C.model_token(model),
+                                    points=X, frame_xform=F)
+    stage.GetRootLayer().Save()
+    fresh = Usd.Stage.Open(str(path))
+    cam = fresh.GetPrimAtPath("/Char/Cam")
+    M = np.array(UsdGeom.XformCache().GetLocalToWorldTransform(cam), dtype=float)
+    np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-9)
+    back = CameraMatrix.from_usd(cam, image_size=(W, H), frame_xform=F)
+    assert back.relative_difference(P) < 1e-5
+    # the clipping range is in world units: the points' world depths lie inside it
+    near, far = UsdGeom.Camera(cam).GetClippingRangeAttr().Get()
+    Xw = X @ F[:3, :3] + F[3, :3]
+    inv = np.linalg.inv(M)
+    depth = -(Xw @ inv[:3, :3] + inv[3, :3])[:, 2]
+    assert near < depth.min() <= depth.max() < far
+    assert near >= 0.45 * depth.min()
