@@ -1222,3 +1222,19 @@ def test_camera_under_a_scaled_rotated_parent_is_rigid_and_reproduces_p(tmp_path
     depth = -(Xw @ inv[:3, :3] + inv[3, :3])[:, 2]
     assert near < depth.min() <= depth.max() < far
     assert near >= 0.45 * depth.min()
+
+
+@pytest.mark.parametrize("model", ["pinhole", "calibrated"])
+def test_fixed_intrinsics_ransac_rejects_misclicks(model):
+    X, _ = _skeleton_points()
+    rng = np.random.default_rng(9)
+    P = _pinhole_camera(rng, X)
+    x = C.project(P, X) + rng.normal(size=(len(X), 2)) * 0.5
+    bad = [2, 9, 13]
+    x[bad] += [[80.0, -40.0], [-60.0, 90.0], [120.0, 10.0]]
+    f = float(C.decompose(P).K[0, 0]) if model == "calibrated" else None
+    est = cr.recover_camera(X, x, model, image_size=(W, H), ransac=True, focal_px=f)
+    assert est.rejected == bad
+    assert est.rms_px < 1.0
+    v = C.decompose(P).view_direction
+    assert np.degrees(np.arccos(min(1.0, est.view_direction @ v))) < 1.0
