@@ -41,7 +41,10 @@ attribute                         type        one entry per …
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -50,17 +53,26 @@ from numpy.typing import ArrayLike, NDArray
 from pxr import Sdf, Usd, Vt
 
 from vdusd.authoring.posing import expmap
+from vdusd.authoring.posing.targets import resolve_joint
 from vdusd.errors import VdError
 from vdusd.schema.classes import ReachConeAPI
 
 __all__ = [
+    "HUMANOID_PRESET",
     "KINDS",
     "JointLimit",
+    "LimitsFile",
     "ReachCone",
+    "ResolvedLimits",
     "automatic_visible_point",
     "cyclic_order",
+    "humanoid_forward",
     "humanoid_limits",
+    "humanoid_part",
+    "parse_limits",
     "read_joint_limits",
+    "read_limits_file",
+    "resolve_limits",
     "segment_axes",
     "write_joint_limits",
 ]
@@ -759,68 +771,450 @@ def limits_summary(limits: Mapping[str, JointLimit]) -> list[str]:
 
 # ------------------------------------------------------------------------ default humanoid limits
 
-def humanoid_limits(parents: ArrayLike, rest_local: ArrayLike, joints: Sequence[str],
-                    forward: ArrayLike = (0.0, 0.0, 1.0)) -> dict[str, JointLimit]:
-    """Plausible human joint limits for a skeleton whose joint names follow the usual
-    conventions (case-insensitive substrings of the last path component), in each joint's rest
-    frame, for a character facing ``forward`` (skeleton space) with identity-like rest frames:
+#: Body part of a normalised joint name (see :func:`humanoid_part`). Limb parts need a side.
+_PARTS: dict[str, str] = {
+    **dict.fromkeys(("upperarm", "uparm", "arm"), "upper_arm"),
+    **dict.fromkeys(("lowerarm", "forearm", "elbow", "lowerarmroll"), "lower_arm"),
+    **dict.fromkeys(("hand", "wrist"), "hand"),
+    **dict.fromkeys(("clavicle", "collar", "collarbone", "shoulder"), "clavicle"),
+    **dict.fromkeys(("upperleg", "upleg", "thigh", "hip"), "upper_leg"),
+    **dict.fromkeys(("lowerleg", "leg", "shin", "knee", "calf"), "lower_leg"),
+    **dict.fromkeys(("foot", "ankle"), "foot"),
+    **dict.fromkeys(("toe", "toes", "toebase"), "toe"),
+    **dict.fromkeys(("spine", "chest", "upperchest", "torso"), "spine"),
+    "neck": "neck",
+    "head": "head",
+}
+_CENTRAL = ("spine", "neck", "head")
+_SIDES = {"left": "L", "l": "L", "right": "R", "r": "R"}
+#: Leading name tokens of rig conventions that say nothing about the body part.
+_RIG_PREFIXES = ("b", "def", "org", "mch", "bip01", "bip001", "jnt", "j", "bn")
+_TOKEN = re.compile(r"[A-Z]+(?![a-z])|[A-Z]?[a-z]+|\d+")
 
-    * ``LowerArm``/``ForeArm``/``Elbow``: hinge 0..150° bending the forearm forward;
-    * ``LowerLeg``/``Shin``/``Knee``/``Calf``: hinge 0..150° bending the shin backward;
-    * ``Hand``/``Wrist``: universal, elliptical cone 70° × 35°;
-    * ``Foot``/``Ankle``: universal, elliptical cone 45° × 25°;
-    * ``Toe``: hinge −40..60° about the lateral axis;
-    * ``UpperArm``/``Shoulder``: ball, 85° cone about the rest arm, twist ±90°;
-    * ``UpperLeg``/``Thigh``/``UpLeg``: ball, 80° cone about the rest leg, twist ±45°;
-    * ``Clavicle``/``Collar``: ball, 20° cone, twist ±10°;
-    * ``Spine``/``Chest``: ball, 30° cone, twist ±30°; ``Neck``: 40°, ±45°; ``Head``: 55°, ±60°.
+
+def humanoid_part(joint: str) -> tuple[str, str | None] | None:
+    """(body part, side ``"L"``/``"R"``/None) of a joint named after a usual convention, or
+    None when the name is not recognised. Only the last path component counts, after its
+    namespace (``mixamorig:LeftArm`` → ``LeftArm``). It is split into words (camelCase, ``_``,
+    ``.``, ``-``, spaces, digits); a side word (``Left``/``Right``/``L``/``R``, anywhere), rig
+    prefixes (``B``, ``DEF``, ``ORG``, ``MCH``, ``Bip01``, ...) and numbers are dropped and the
+    rest, joined in lower case, must be one of the known names exactly, so that
+    ``LeftHandIndex1`` (a finger) is not a hand.
+
+    Parts: ``upper_arm`` (UpperArm, upper_arm, Mixamo Arm), ``lower_arm`` (LowerArm, ForeArm,
+    forearm, Elbow), ``hand`` (Hand, Wrist), ``clavicle`` (Clavicle, Collar, and Shoulder as
+    Mixamo and rigify use it), ``upper_leg`` (UpperLeg, UpLeg, thigh, B_Hip_*), ``lower_leg``
+    (LowerLeg, Mixamo Leg, shin, Knee, Calf), ``foot`` (Foot, Ankle), ``toe`` (Toe, ToeBase),
+    and, with no side, ``spine`` (Spine, Spine1, spine.003, Chest, UpperChest), ``neck``,
+    ``head``. Limb parts need a side; central parts must have none."""
+    leaf = str(joint).rsplit("/", 1)[-1].rsplit(":", 1)[-1]
+    words = _TOKEN.findall(leaf)
+    if words and words[0].lower() in _RIG_PREFIXES and len(words) > 1:
+        words = words[1:]
+    side = None
+    core = []
+    for w in words:
+        lw = w.lower()
+        if lw in _SIDES:
+            if side is not None and side != _SIDES[lw]:
+                return None
+            side = _SIDES[lw]
+        elif not w.isdigit():
+            core.append(lw)
+    part = _PARTS.get("".join(core))
+    if part is None or (part in _CENTRAL) != (side is None):
+        return None
+    return part, side
+
+
+def _rest_world_linear(parents: Array, M: Array) -> Array:
+    """(J, 3, 3) skeleton-space linear parts of the rest frames (row-vector products)."""
+    world = M[:, :3, :3].copy()
+    for j in range(len(parents)):
+        if parents[j] >= 0:
+            world[j] = M[j, :3, :3] @ world[parents[j]]
+    return world
+
+
+def _rest_world_positions(parents: Array, M: Array) -> Array:
+    W = M.copy()
+    for j in range(len(parents)):
+        if parents[j] >= 0:
+            W[j] = M[j] @ W[parents[j]]
+    return W[:, 3, :3]
+
+
+def humanoid_forward(parents: ArrayLike, rest_local: ArrayLike, joints: Sequence[str],
+                     up: ArrayLike = (0.0, 1.0, 0.0)) -> Array:
+    """The direction (skeleton space, unit, ⟂ ``up``) a humanoid faces in its rest pose:
+    ``left × up``, where ``left`` is the mean of (left joint − right joint) over the joint
+    pairs :func:`humanoid_part` recognises on both sides, projected ⟂ ``up``. Without such
+    pairs: +Z for a Y-up skeleton, −Y otherwise (Blender's front view)."""
+    parents = np.asarray(parents, dtype=np.int64)
+    M = np.asarray(rest_local, dtype=np.float64)
+    u = _unit(up)
+    pos = _rest_world_positions(parents, M)
+    by: dict[tuple[str, str], list[int]] = {}
+    for j, name in enumerate(joints):
+        hit = humanoid_part(name)
+        if hit is not None and hit[1] is not None:
+            by.setdefault((hit[0], hit[1]), []).append(j)
+    diffs = [pos[by[(part, "L")]].mean(axis=0) - pos[by[(part, "R")]].mean(axis=0)
+             for part, side in by if side == "L" and (part, "R") in by]
+    if diffs:
+        left = np.mean(diffs, axis=0)
+        left = left - (left @ u) * u
+        if np.linalg.norm(left) > 1e-9:
+            return _unit(expmap.cross(_unit(left), u))
+    return np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([0.0, -1.0, 0.0])
+
+
+def humanoid_limits(parents: ArrayLike, rest_local: ArrayLike, joints: Sequence[str],
+                    forward: ArrayLike | None = None, *,
+                    up: ArrayLike = (0.0, 1.0, 0.0)) -> dict[str, JointLimit]:
+    """Plausible human joint limits (the ``humanoid`` preset) for the joints whose names
+    :func:`humanoid_part` recognises, in each joint's rest frame, for a character standing
+    along ``up`` (skeleton space) and facing ``forward`` (default: :func:`humanoid_forward`):
+
+    * ``lower_arm``: hinge 0..150° bending the forearm forward;
+    * ``lower_leg``: hinge 0..150° bending the shin backward;
+    * ``hand``: universal, elliptical cone 70° × 35°; ``foot``: universal, 45° × 25°;
+    * ``toe``: hinge −40..60° about the lateral axis;
+    * ``upper_arm``: ball, 85° cone about the rest arm, twist ±90°;
+    * ``upper_leg``: ball, 80° cone about the rest leg, twist ±45°;
+    * ``clavicle``: ball, 20° cone, twist ±10°;
+    * ``spine``: ball, 30° cone, twist ±30°; ``neck``: 40°, ±45°; ``head``: 55°, ±60°.
 
     Roots and unrecognised joints get no limit. The rest pose is always inside every limit."""
     parents = np.asarray(parents, dtype=np.int64)
     M = np.asarray(rest_local, dtype=np.float64)
     axes = segment_axes(parents, M)
-    fwd_world = _unit(forward)
-    # skeleton-space linear part of every joint's rest frame (row-vector products)
-    world = M[:, :3, :3].copy()
-    for j in range(len(parents)):
-        if parents[j] >= 0:
-            world[j] = M[j, :3, :3] @ world[parents[j]]
+    up_world = _unit(up)
+    fwd_world = (humanoid_forward(parents, M, joints, up_world) if forward is None
+                 else _unit(forward))
+    world = _rest_world_linear(parents, M)
     out: dict[str, JointLimit] = {}
     deg = math.radians
+    balls = {"upper_arm": (85, 90), "upper_leg": (80, 45), "clavicle": (20, 10),
+             "neck": (40, 45), "head": (55, 60), "spine": (30, 30)}
     for j, path in enumerate(joints):
-        if parents[j] < 0:
+        hit = humanoid_part(path)
+        if parents[j] < 0 or hit is None:
             continue
-        name = str(path).rsplit("/", 1)[-1].lower()
+        part = hit[0]
         a = axes[j]
-        fwd = _unit(fwd_world @ np.linalg.inv(world[j]))  # forward in the joint's frame
-
-        def has(*keys: str, _n: str = name) -> bool:
-            return any(k in _n for k in keys)
-
-        if has("lowerarm", "forearm", "elbow"):
-            h = _unit(expmap.cross(a, fwd))
-            out[path] = JointLimit.hinge(h, 0.0, deg(150))
-        elif has("lowerleg", "shin", "knee", "calf"):
-            h = _unit(expmap.cross(a, -fwd))
-            out[path] = JointLimit.hinge(h, 0.0, deg(150))
-        elif has("toe"):
-            lateral = _unit(expmap.cross(fwd, [0.0, 1.0, 0.0]) if abs(fwd[1]) < 0.9
+        inv = np.linalg.inv(world[j])
+        fwd = _unit(fwd_world @ inv)  # forward in the joint's frame
+        if part == "lower_arm":
+            out[path] = JointLimit.hinge(_unit(expmap.cross(a, fwd)), 0.0, deg(150))
+        elif part == "lower_leg":
+            out[path] = JointLimit.hinge(_unit(expmap.cross(a, -fwd)), 0.0, deg(150))
+        elif part == "toe":
+            upj = _unit(up_world @ inv)
+            lateral = _unit(expmap.cross(fwd, upj) if abs(fwd @ upj) < 0.9
                             else expmap.cross(fwd, a))
             out[path] = JointLimit.hinge(lateral, -deg(40), deg(60))
-        elif has("hand", "wrist"):
+        elif part == "hand":
             out[path] = JointLimit.universal(a, ReachCone.elliptical(
                 a, deg(70), deg(35), 12, up=fwd, twist=(0.0, 0.0)))
-        elif has("foot", "ankle"):
+        elif part == "foot":
             out[path] = JointLimit.universal(a, ReachCone.elliptical(
                 a, deg(45), deg(25), 12, up=fwd, twist=(0.0, 0.0)))
         else:
-            table = [(("upperarm", "shoulder"), 85, 90), (("upperleg", "thigh", "upleg"), 80, 45),
-                     (("clavicle", "collar"), 20, 10), (("neck",), 40, 45), (("head",), 55, 60),
-                     (("spine", "chest"), 30, 30)]
-            for keys, cone_deg, twist_deg in table:
-                if has(*keys):
-                    cone = ReachCone.circular(a, deg(cone_deg), 12,
-                                              twist=(-deg(twist_deg), deg(twist_deg)))
-                    out[path] = JointLimit.ball(a, cone)
-                    break
+            cone_deg, twist_deg = balls[part]
+            cone = ReachCone.circular(a, deg(cone_deg), 12,
+                                      twist=(-deg(twist_deg), deg(twist_deg)))
+            out[path] = JointLimit.ball(a, cone)
     return out
+
+
+# ------------------------------------------------------------------------------ LIMITS.json
+
+#: ``--limits`` value naming the built-in preset instead of a file.
+HUMANOID_PRESET = "humanoid"
+
+
+@dataclass(frozen=True)
+class LimitsFile:
+    """A parsed, shape-checked LIMITS.json (format in docs/posing.md; see
+    :func:`read_limits_file`). preset: ``"humanoid"`` or None. frame: ``"joint"`` or
+    ``"skeleton"``, the frame of every vector. joints: joint key → entry dict (or None: no
+    limit), in file order. file: where it was read from."""
+
+    preset: str | None
+    frame: str
+    joints: dict[str, dict | None]
+    file: str | None = None
+
+
+@dataclass
+class ResolvedLimits:
+    """Joint limits ready for the IK and the Skeleton: limits (joint path → JointLimit, in
+    the skeleton's joint order), preset (joint path → humanoid part, e.g. ``"upper_arm L"``,
+    for the joints the preset mapped), from_file (joint paths the file's ``joints`` set)."""
+
+    limits: dict[str, JointLimit]
+    preset: dict[str, str] = field(default_factory=dict)
+    from_file: list[str] = field(default_factory=list)
+
+
+class _Strict:
+    """Checks of one JSON document, each error naming the file and the JSON path."""
+
+    def __init__(self, file: str | None) -> None:
+        self.file = file
+
+    def fail(self, where: str, message: str) -> VdError:
+        return VdError(f"{where}: {message}" if where else message, file=self.file)
+
+    def obj(self, value: object, where: str, allowed: Sequence[str]) -> dict:
+        if not isinstance(value, dict):
+            raise self.fail(where, f"expected an object, got {_show(value)}")
+        extra = [k for k in value if k not in allowed]
+        if extra:
+            raise self.fail(where, f"unknown key {extra[0]!r} (expected {', '.join(allowed)})")
+        return value
+
+    def number(self, value: object, where: str, lo: float = -math.inf, hi: float = math.inf,
+               *, open_lo: bool = False, open_hi: bool = False) -> float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        x = float(value) if ok else math.nan
+        if not ok or not math.isfinite(x):
+            raise self.fail(where, f"expected a finite number, got {_show(value)}")
+        if x < lo or x > hi or (open_lo and x == lo) or (open_hi and x == hi):
+            brackets = ("(" if open_lo else "[", ")" if open_hi else "]")
+            raise self.fail(where, f"{x:g} is outside {brackets[0]}{lo:g}, {hi:g}{brackets[1]}")
+        return x
+
+    def vector(self, value: object, where: str) -> list[float]:
+        if not isinstance(value, list) or len(value) != 3:
+            raise self.fail(where, f"expected [x, y, z], got {_show(value)}")
+        v = [self.number(c, f"{where}[{i}]") for i, c in enumerate(value)]
+        if math.hypot(*v) < 1e-12:
+            raise self.fail(where, "the zero vector has no direction")
+        return v
+
+    def range_deg(self, value: object, where: str, lo: float = -180.0,
+                  hi: float = 180.0) -> tuple[float, float]:
+        if not isinstance(value, list) or len(value) != 2:
+            raise self.fail(where, f"expected [min, max] in degrees, got {_show(value)}")
+        a = self.number(value[0], f"{where}[0]", lo, hi)
+        b = self.number(value[1], f"{where}[1]", lo, hi)
+        if a > b:
+            raise self.fail(where, f"min {a:g} is greater than max {b:g}")
+        return a, b
+
+
+def _show(value: object) -> str:
+    text = json.dumps(value) if not isinstance(value, float) else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _key(where: str, name: str) -> str:
+    return f"{where}[{json.dumps(name)}]"
+
+
+_ENTRY_KEYS = ("kind", "enabled", "axis", "cone", "twist_deg", "range_deg")
+_CONE_KEYS = ("axis", "half_angle_deg", "half_angles_deg", "up", "points", "boundary",
+              "visible", "twist_deg")
+
+
+def _check_entry(s: _Strict, value: object, where: str) -> dict | None:
+    """Shape-check one ``joints`` entry (every number finite, every angle in range)."""
+    if value is None:
+        return None
+    e = s.obj(value, where, _ENTRY_KEYS)
+    kind = e.get("kind", "ball")
+    if kind not in KINDS:
+        raise s.fail(f"{where}.kind", f"{_show(kind)} is not one of {', '.join(KINDS)}")
+    if "enabled" in e and not isinstance(e["enabled"], bool):
+        raise s.fail(f"{where}.enabled", f"expected true or false, got {_show(e['enabled'])}")
+    if "axis" in e:
+        s.vector(e["axis"], f"{where}.axis")
+    if kind == "hinge":
+        if "axis" not in e or "range_deg" not in e:
+            raise s.fail(where, "a hinge needs 'axis' (the hinge axis) and 'range_deg'")
+        for bad in ("cone", "twist_deg"):
+            if bad in e:
+                raise s.fail(f"{where}.{bad}", "a hinge has no cone or twist limits")
+        s.range_deg(e["range_deg"], f"{where}.range_deg")
+        return e
+    if "range_deg" in e:
+        raise s.fail(f"{where}.range_deg", f"only a hinge has a range ({kind} joint)")
+    if "twist_deg" in e:
+        if kind == "universal":
+            raise s.fail(f"{where}.twist_deg", "a universal joint has no twist (it is 0)")
+        if "cone" not in e:
+            raise s.fail(f"{where}.twist_deg", "twist limits need a cone")
+        s.range_deg(e["twist_deg"], f"{where}.twist_deg")
+    if "cone" in e:
+        w = f"{where}.cone"
+        c = s.obj(e["cone"], w, _CONE_KEYS)
+        shapes = [k for k in ("half_angle_deg", "half_angles_deg", "boundary") if k in c]
+        if len(shapes) != 1:
+            raise s.fail(w, "give exactly one of half_angle_deg, half_angles_deg, boundary")
+        for k in ("axis", "up", "visible"):
+            if k in c:
+                s.vector(c[k], f"{w}.{k}")
+        if "half_angle_deg" in c:
+            s.number(c["half_angle_deg"], f"{w}.half_angle_deg", 0.0, 180.0, open_lo=True,
+                     open_hi=True)
+        if "half_angles_deg" in c:
+            h = c["half_angles_deg"]
+            if not isinstance(h, list) or len(h) != 2:
+                raise s.fail(f"{w}.half_angles_deg", f"expected [u, v], got {_show(h)}")
+            for i, x in enumerate(h):
+                s.number(x, f"{w}.half_angles_deg[{i}]", 0.0, 180.0, open_lo=True, open_hi=True)
+        if "points" in c and (not isinstance(c["points"], int) or isinstance(c["points"], bool)
+                              or not 3 <= c["points"] <= 360):
+            raise s.fail(f"{w}.points", f"expected an integer 3..360, got {_show(c['points'])}")
+        if "boundary" in c:
+            b = c["boundary"]
+            if not isinstance(b, list) or len(b) < 3:
+                raise s.fail(f"{w}.boundary", f"expected at least 3 [x, y, z] directions, got "
+                             f"{_show(b)}")
+            for i, p in enumerate(b):
+                s.vector(p, f"{w}.boundary[{i}]")
+            for k in ("up", "points"):
+                if k in c:
+                    raise s.fail(f"{w}.{k}", "only a circular or elliptical cone has it")
+            if "twist_deg" in c:
+                t = c["twist_deg"]
+                if not isinstance(t, list) or len(t) != len(b):
+                    raise s.fail(f"{w}.twist_deg", f"expected one [min, max] per boundary point "
+                                 f"({len(b)}), got {_show(t)}")
+                if kind == "universal":
+                    raise s.fail(f"{w}.twist_deg", "a universal joint has no twist (it is 0)")
+                for i, pair in enumerate(t):
+                    s.range_deg(pair, f"{w}.twist_deg[{i}]")
+        elif "visible" in c or "twist_deg" in c:
+            raise s.fail(w, "visible and twist_deg go with a boundary cone")
+    return e
+
+
+def parse_limits(data: object, file: str | None = None) -> LimitsFile:
+    """Shape-check a LIMITS.json document already loaded with :func:`json.load` (format in
+    docs/posing.md). VdError naming `file` and the JSON path of the first bad value."""
+    s = _Strict(file)
+    doc = s.obj(data, "", ("preset", "frame", "joints"))
+    preset = doc.get("preset")
+    if preset is not None and preset != HUMANOID_PRESET:
+        raise s.fail("preset", f"{_show(preset)} is not a known preset (expected "
+                     f"{HUMANOID_PRESET!r})")
+    frame = doc.get("frame", "joint")
+    if frame not in ("joint", "skeleton"):
+        raise s.fail("frame", f"{_show(frame)}: expected \"joint\" or \"skeleton\"")
+    joints = doc.get("joints", {})
+    if not isinstance(joints, dict):
+        raise s.fail("joints", f"expected an object joint -> limit, got {_show(joints)}")
+    if not joints and preset is None:
+        raise s.fail("joints", "no joint limits (and no preset)")
+    entries = {str(k): _check_entry(s, v, _key("joints", str(k))) for k, v in joints.items()}
+    return LimitsFile(preset, frame, entries, file)
+
+
+def read_limits_file(path: str | os.PathLike[str]) -> LimitsFile:
+    """Read and shape-check a LIMITS.json file (format in docs/posing.md). Raises VdError
+    naming the file (and the JSON path of the first bad value) on a missing file, invalid JSON
+    (NaN and Infinity included), unknown keys, non-finite numbers or angles out of range."""
+    file = str(path)
+
+    def no_constant(name: str) -> object:
+        raise ValueError(f"{name} is not a number JSON allows")
+
+    try:
+        with open(file, encoding="utf-8") as fh:
+            data = json.load(fh, parse_constant=no_constant)
+    except FileNotFoundError:
+        raise VdError("no such file (expected a joint limits JSON file or 'humanoid')",
+                      file=file) from None
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise VdError(f"not valid JSON: {exc}", file=file) from None
+    return parse_limits(data, file)
+
+
+def _entry_limit(e: dict, axis_default: Array, to_joint: Array) -> JointLimit:
+    """The JointLimit of one shape-checked entry. ``to_joint`` (3, 3) maps the file's frame to
+    the joint's rest frame (row vectors); ``axis_default`` is the segment axis (joint frame)."""
+    def vec(v: Sequence[float]) -> Array:
+        return _unit(np.asarray(v, dtype=np.float64) @ to_joint)
+
+    kind = e.get("kind", "ball")
+    enabled = bool(e.get("enabled", True))
+    axis = vec(e["axis"]) if "axis" in e else axis_default
+    if kind == "hinge":
+        lo, hi = (math.radians(x) for x in e["range_deg"])
+        return JointLimit.hinge(axis, lo, hi, enabled=enabled)
+    cone = None
+    if "cone" in e:
+        c = e["cone"]
+        twist = (0.0, 0.0) if kind == "universal" else tuple(
+            math.radians(x) for x in e.get("twist_deg", (-180.0, 180.0)))
+        caxis = vec(c["axis"]) if "axis" in c else axis
+        n = int(c.get("points", 12))
+        if "half_angle_deg" in c:
+            cone = ReachCone.circular(caxis, math.radians(c["half_angle_deg"]), n, twist=twist)
+        elif "half_angles_deg" in c:
+            hu, hv = (math.radians(x) for x in c["half_angles_deg"])
+            cone = ReachCone.elliptical(caxis, hu, hv, n, twist=twist,
+                                        up=vec(c["up"]) if "up" in c else None)
+        else:
+            pts = np.array([vec(p) for p in c["boundary"]])
+            tw = np.radians(np.array(c["twist_deg"], dtype=np.float64)) if "twist_deg" in c \
+                else np.tile(twist, (len(pts), 1))
+            cone = ReachCone.create(pts, vec(c["visible"]) if "visible" in c else None,
+                                    twist_min=tw[:, 0], twist_max=tw[:, 1])
+    if kind == "universal":
+        return JointLimit.universal(axis, cone, enabled=enabled)
+    return JointLimit.ball(axis, cone, enabled=enabled)
+
+
+def resolve_limits(spec: LimitsFile | str, parents: ArrayLike, rest_local: ArrayLike,
+                   joints: Sequence[str], *, up: ArrayLike = (0.0, 1.0, 0.0)
+                   ) -> ResolvedLimits:
+    """The joint limits a LIMITS.json (or the preset name ``"humanoid"``) gives a skeleton
+    (``parents``, ``rest_local`` (J, 4, 4) row-vector local rest transforms, ``joints``
+    paths; ``up`` its up direction in skeleton space, for the preset). The preset comes
+    first; each ``joints`` entry, keyed by joint path or unique path suffix
+    (:func:`vdusd.authoring.posing.targets.resolve_joint`), then replaces that joint's limit
+    (null removes it). VdError naming the file and JSON path for an unknown or ambiguous
+    joint, or a cone that does not fit together (e.g. eq. C.2)."""
+    if isinstance(spec, str):
+        if spec != HUMANOID_PRESET:
+            raise VdError(f"unknown joint limits preset {spec!r} (expected {HUMANOID_PRESET!r})")
+        spec = LimitsFile(HUMANOID_PRESET, "joint", {}, None)
+    parents = np.asarray(parents, dtype=np.int64)
+    M = np.asarray(rest_local, dtype=np.float64)
+    joints = [str(j) for j in joints]
+    out: dict[str, JointLimit] = {}
+    preset: dict[str, str] = {}
+    if spec.preset == HUMANOID_PRESET:
+        out.update(humanoid_limits(parents, M, joints, up=up))
+        for name in out:
+            part, side = humanoid_part(name)  # type: ignore[misc]
+            preset[name] = part if side is None else f"{part} {side}"
+    axes = segment_axes(parents, M)
+    world = _rest_world_linear(parents, M)
+    s = _Strict(spec.file)
+    from_file: list[str] = []
+    for key, entry in spec.joints.items():
+        where = _key("joints", key)
+        try:
+            j = resolve_joint(joints, key)
+        except VdError as exc:
+            raise s.fail(where, str(exc)) from None
+        name = joints[j]
+        if name in from_file:
+            raise s.fail(where, f"names joint {name!r} again")
+        from_file.append(name)
+        if entry is None:
+            out.pop(name, None)
+            continue
+        to_joint = np.linalg.inv(world[j]) if spec.frame == "skeleton" else np.eye(3)
+        try:
+            out[name] = _entry_limit(entry, axes[j], to_joint)
+        except VdError as exc:
+            raise s.fail(where, str(exc)) from None
+    order = {n: i for i, n in enumerate(joints)}
+    ordered = dict(sorted(out.items(), key=lambda kv: order[kv[0]]))
+    return ResolvedLimits(ordered, preset, from_file)
