@@ -24,6 +24,9 @@ __all__ = [
     "TIME_RANGE",
     "copy_stage_metadata",
     "layer_stack_metadata",
+    "stage_meters_per_unit",
+    "stage_up_axis",
+    "up_vector",
 ]
 
 TIME_RANGE = ("startTimeCode", "endTimeCode")
@@ -125,3 +128,21 @@ def copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer, *,
         layer.pseudoRoot.SetInfo(key, value)
         written[key] = value
     return written
+
+
+def stage_up_axis(stage: Usd.Stage) -> str:
+    """``"Y"`` or ``"Z"``: the up axis of `stage`'s layer stack (:func:`layer_stack_metadata`,
+    the first opinion), else what USD reports (``UsdGeom.GetStageUpAxis``, fallback Y)."""
+    value = layer_stack_metadata(stage).get("upAxis") or UsdGeom.GetStageUpAxis(stage)
+    return "Z" if str(value).upper() == "Z" else "Y"
+
+
+def stage_meters_per_unit(stage: Usd.Stage) -> float:
+    """Metres per scene unit of `stage`'s layer stack (first opinion), else USD's value."""
+    value = layer_stack_metadata(stage).get("metersPerUnit")
+    return float(value) if value else float(UsdGeom.GetStageMetersPerUnit(stage))
+
+
+def up_vector(axis: str) -> tuple[float, float, float]:
+    """The unit up direction (world) of up axis ``"Y"`` or ``"Z"``."""
+    return (0.0, 0.0, 1.0) if str(axis).upper() == "Z" else (0.0, 1.0, 0.0)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pxr import Sdf, UsdGeom
+from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.atomic import check_output_path
 from vdusd.commands.console import add_common, emit, parse_image_size, prim_at, warn_all
@@ -42,6 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"variant set (default {DEFAULT_VARIANT_SET})")
     p.add_argument("--no-limits", action="store_true", help="ignore the skeleton's "
                    "vd:reachCone joint limits")
+    p.add_argument("--limits", metavar="LIMITS.json|humanoid", help="joint limits (reach "
+                   "cones, twist, hinges; format in docs/posing.md) or the built-in humanoid "
+                   "preset: used by the IK instead of the skeleton's, and written on the "
+                   "Skeleton (VdReachConeAPI) with the pose")
     p.add_argument("-o", "--output", help="write the variant to this new layer (which "
                    "sublayers the stage) instead of into the stage file")
     add_common(p)
@@ -80,9 +84,13 @@ def run(args: argparse.Namespace) -> int:
         if not prim or not prim.IsA(UsdGeom.Mesh):
             raise VdError("no Mesh here (expected a mesh bound to the skeleton)",
                           file=stage_file, prim=m)
+    if args.limits and args.no_limits:
+        raise VdError("--limits and --no-limits exclude each other")
+    given = _cli_limits(args.limits, stage, skeleton) if args.limits else None
     result = author_key_pose(skeleton, camera, targets, args.variant, image_size=size,
                              time=args.time, meshes=meshes, use_limits=not args.no_limits,
-                             variant_set=args.variant_set, output=out_path)
+                             variant_set=args.variant_set, output=out_path,
+                             limits=given.limits if given else None)
     warn_all(result.warnings)
     pose = result.solution.pose
     summary = {
@@ -94,9 +102,37 @@ def run(args: argparse.Namespace) -> int:
         "limits": len(result.solution.limits),
     }
     lines = [f"{name}: {err:.3f} px" for name, err in pose.errors_px.items()]
+    if given is not None:
+        summary["limits_preset"] = given.preset
+        summary["limits_from_file"] = given.from_file
+        if given.preset:
+            lines.append(f"humanoid preset mapped {len(given.preset)} joint(s): " + ", ".join(
+                f"{name.rsplit('/', 1)[-1]} ({part})" for name, part in given.preset.items()))
+        lines.append(f"{len(given.limits)} joint limit(s) used and written on {result.skeleton}")
     lines.append(f"posed {len(pose.errors_px)} joint target(s): rms {pose.rms_px:.3f} px, "
                  f"max {pose.max_px:.3f} px, {pose.iterations} IK iterations")
     lines.append(f"wrote variant {result.variant!r} ({result.variant_set}) on "
                  f"{', '.join(result.meshes)} and {result.animation} to {result.output}")
     emit(args, summary, lines)
     return 0
+
+
+def _cli_limits(value: str, stage, skeleton):
+    """The ResolvedLimits of ``--limits`` (a LIMITS.json or ``humanoid``) for `skeleton`, the
+    preset told the stage's up axis in skeleton space."""
+    import numpy as np
+
+    from vdusd.authoring.posing.reach_cone import (
+        HUMANOID_PRESET,
+        read_limits_file,
+        resolve_limits,
+    )
+    from vdusd.authoring.posing.skeleton import read_skeleton
+    from vdusd.layer_metadata import stage_up_axis, up_vector
+
+    spec = HUMANOID_PRESET if value == HUMANOID_PRESET else read_limits_file(value)
+    skel = read_skeleton(stage, str(skeleton.GetPath()))
+    to_world = np.array(UsdGeom.Xformable(skeleton).ComputeLocalToWorldTransform(
+        Usd.TimeCode.Default()), dtype=np.float64)[:3, :3]
+    up = np.asarray(up_vector(stage_up_axis(stage))) @ np.linalg.inv(to_world)
+    return resolve_limits(spec, skel.parents, skel.rest_local, skel.joints, up=up)

@@ -29,7 +29,11 @@ from numpy.typing import ArrayLike
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from vdusd.atomic import check_output_path, export_layer
-from vdusd.authoring.posing.reach_cone import JointLimit, read_joint_limits
+from vdusd.authoring.posing.reach_cone import (
+    JointLimit,
+    read_joint_limits,
+    write_joint_limits,
+)
 from vdusd.authoring.posing.skeleton import Skeleton, read_skeleton
 from vdusd.authoring.posing.targets import JointTargets, resolve_targets
 from vdusd.authoring.posing.view_pose import (
@@ -91,7 +95,8 @@ class KeyPoseSolution:
     (joint path → JointLimit; empty when ignored or none are authored). pose: the solved pose
     (local transforms, per-target pixel errors, IK iterations). variant_set: the pose variant
     set. warnings: one line each about what would make the written pose look wrong or be
-    hidden where it is displayed."""
+    hidden where it is displayed. write_limits: the limits were given by the caller (not read
+    from the Skeleton), so :func:`write_key_pose` stores them on the Skeleton too."""
 
     skeleton_prim: Usd.Prim
     skeleton: Skeleton
@@ -102,6 +107,7 @@ class KeyPoseSolution:
     pose: PoseResult
     variant_set: str = DEFAULT_VARIANT_SET
     warnings: list[str] = field(default_factory=list)
+    write_limits: bool = False
 
 
 @dataclass
@@ -166,13 +172,16 @@ def solve_key_pose(
     use_limits: bool = True,
     variant_set: str = DEFAULT_VARIANT_SET,
     settings: PosingSettings | None = None,
+    limits: Mapping[str, JointLimit] | None = None,
 ) -> KeyPoseSolution:
     """Pose `skeleton` so that `camera` (at `time`, default the default time code) sees its
     joints at `targets` — a :class:`~vdusd.authoring.posing.targets.JointTargets` or a mapping
     of joint path, unique path suffix or index → pixel [x, y] — on a W×H `image_size` (default:
     the targets file's). The Skeleton's ``vd:reachCone`` limits are enforced unless
-    `use_limits` is false. `meshes`: the meshes the pose is for (default: every mesh bound to
-    the skeleton). Nothing is written; see :func:`write_key_pose`.
+    `use_limits` is false; `limits` (joint path → JointLimit, e.g. from
+    :func:`vdusd.authoring.posing.reach_cone.resolve_limits`) replaces them, and is then
+    written on the Skeleton with the pose. `meshes`: the meshes the pose is for (default:
+    every mesh bound to the skeleton). Nothing is written; see :func:`write_key_pose`.
 
     Raises VdError (naming the stage or the targets file) when the image size is unknown, a
     prim is not a Skeleton/Camera/Mesh, a target names no joint or no mesh is bound."""
@@ -203,7 +212,15 @@ def solve_key_pose(
     frame = np.array(UsdGeom.XformCache(tc).GetLocalToWorldTransform(skel_prim),
                      dtype=np.float64).reshape(4, 4)
     P = camera_matrix_from_usd(cam_prim, tc, size, frame_xform=frame)
-    limits = read_joint_limits(skel_prim) if use_limits else {}
+    given = limits is not None and use_limits
+    if limits is not None:
+        unknown = [k for k in limits if k not in skel.joints]
+        if unknown:
+            raise VdError(f"joint limit for {unknown[0]!r}, which is not in the skeleton's "
+                          "joints", file=file, prim=skel_path)
+        limits = dict(limits) if use_limits else {}
+    else:
+        limits = read_joint_limits(skel_prim) if use_limits else {}
     if meshes is None:
         mesh_paths = bound_meshes(stage, skel_path)
     else:
@@ -223,7 +240,7 @@ def solve_key_pose(
     warnings = _pose_warnings(stage, skel, skel_prim, mesh_paths, P, pose.local, resolved,
                               variant_set)
     return KeyPoseSolution(skel_prim, skel, mesh_paths, P, resolved, limits, pose, variant_set,
-                           warnings)
+                           warnings, write_limits=given)
 
 
 def _copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
@@ -237,7 +254,9 @@ def _copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
 def write_key_pose(solution: KeyPoseSolution, variant: str, *,
                    output: str | os.PathLike[str] | None = None) -> KeyPoseResult:
     """Write `solution` as pose variant `variant` of its variant set on its meshes and as a
-    SkelAnimation (see :func:`vdusd.authoring.posing.view_pose.write_pose`).
+    SkelAnimation (see :func:`vdusd.authoring.posing.view_pose.write_pose`), with the joint
+    limits the caller gave (``solution.write_limits``) as VdReachConeAPI on the Skeleton in the
+    same layer (replacing the Skeleton's earlier limits where that layer is stronger).
 
     output None: into the stage's root layer, saved (atomically) to its file. Otherwise a new
     layer `output` (.usd/.usda/.usdc, not the stage's file) that sublayers the stage's root
@@ -255,6 +274,8 @@ def write_key_pose(solution: KeyPoseSolution, variant: str, *,
         with Usd.EditContext(stage, root):
             info = write_pose(stage, skel_path, variant, solution.pose.local,
                               mesh_paths=solution.meshes, variant_set=solution.variant_set)
+            if solution.write_limits:
+                write_joint_limits(stage.GetPrimAtPath(skel_path), solution.limits)
         written = export_layer(root, stage_file)
     else:
         out_path = check_output_path(output)
@@ -268,6 +289,8 @@ def write_key_pose(solution: KeyPoseSolution, variant: str, *,
         out_stage = Usd.Stage.Open(layer)
         info = write_pose(out_stage, skel_path, variant, solution.pose.local,
                           mesh_paths=solution.meshes, variant_set=solution.variant_set)
+        if solution.write_limits:
+            write_joint_limits(out_stage.GetPrimAtPath(skel_path), solution.limits)
         del out_stage  # no recomposition while the sublayer path becomes relative
         final = Sdf.Layer.CreateAnonymous(".usda")
         final.TransferContent(layer)
@@ -293,11 +316,12 @@ def author_key_pose(
     variant_set: str = DEFAULT_VARIANT_SET,
     output: str | os.PathLike[str] | None = None,
     settings: PosingSettings | None = None,
+    limits: Mapping[str, JointLimit] | None = None,
 ) -> KeyPoseResult:
     """:func:`solve_key_pose` then :func:`write_key_pose`: pose `skeleton` so that `camera`
     sees its joints at `targets`, and write the pose as variant `variant` (into the stage's
     file, or into the new layer `output`). What ``vdusd pose`` runs."""
     solution = solve_key_pose(skeleton, camera, targets, image_size=image_size, time=time,
                               meshes=meshes, use_limits=use_limits, variant_set=variant_set,
-                              settings=settings)
+                              settings=settings, limits=limits)
     return write_key_pose(solution, variant, output=output)

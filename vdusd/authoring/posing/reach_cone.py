@@ -788,7 +788,7 @@ _PARTS: dict[str, str] = {
 _CENTRAL = ("spine", "neck", "head")
 _SIDES = {"left": "L", "l": "L", "right": "R", "r": "R"}
 #: Leading name tokens of rig conventions that say nothing about the body part.
-_RIG_PREFIXES = ("b", "def", "org", "mch", "bip01", "bip001", "jnt", "j", "bn")
+_RIG_PREFIXES = ("b", "def", "org", "mch", "bip", "jnt", "j", "bn", "mixamorig")
 _TOKEN = re.compile(r"[A-Z]+(?![a-z])|[A-Z]?[a-z]+|\d+")
 
 
@@ -796,10 +796,11 @@ def humanoid_part(joint: str) -> tuple[str, str | None] | None:
     """(body part, side ``"L"``/``"R"``/None) of a joint named after a usual convention, or
     None when the name is not recognised. Only the last path component counts, after its
     namespace (``mixamorig:LeftArm`` → ``LeftArm``). It is split into words (camelCase, ``_``,
-    ``.``, ``-``, spaces, digits); a side word (``Left``/``Right``/``L``/``R``, anywhere), rig
-    prefixes (``B``, ``DEF``, ``ORG``, ``MCH``, ``Bip01``, ...) and numbers are dropped and the
-    rest, joined in lower case, must be one of the known names exactly, so that
-    ``LeftHandIndex1`` (a finger) is not a hand.
+    ``.``, ``-``, spaces, digits); a side word (``Left``/``Right``/``L``/``R``, anywhere), a
+    leading rig prefix (``B``, ``DEF``, ``ORG``, ``MCH``, ``Bip01``, ``mixamorig`` as USD
+    exporters write ``mixamorig_LeftArm``, ...) and numbers are dropped and the rest, joined
+    in lower case, must be one of the known names exactly, so that ``LeftHandIndex1`` (a
+    finger) is not a hand.
 
     Parts: ``upper_arm`` (UpperArm, upper_arm, Mixamo Arm), ``lower_arm`` (LowerArm, ForeArm,
     forearm, Elbow), ``hand`` (Hand, Wrist), ``clavicle`` (Clavicle, Collar, and Shoulder as
