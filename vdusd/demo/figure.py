@@ -47,7 +47,9 @@ __all__ = [
     "KEY_POSE_DESCRIPTIONS",
     "KEY_VIEW_DIRECTIONS",
     "SMALL_POINTS",
+    "Y_TO_Z",
     "Figure",
+    "FigureFrame",
     "build_figure",
     "demo_key_poses",
     "figure_skeleton",
@@ -703,3 +705,91 @@ def random_pose(skeleton: Skeleton, rng: np.random.Generator, scale: float = 0.3
     r = np.tile(np.eye(4), (skeleton.num_joints, 1, 1))
     r[:, :3, :3] = np.swapaxes(Rotation.from_rotvec(rv).as_matrix(), -1, -2)
     return r @ skeleton.rest_local
+
+
+# ----------------------------------------------------------------------------------------------
+# Up axis and units
+# ----------------------------------------------------------------------------------------------
+
+#: Row-vector rotation taking the figure's Y-up frame to a Z-up one: x → x, y → z, z → −y
+#: (the figure then faces −Y, Blender's front view, and keeps its left on +X).
+Y_TO_Z = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class FigureFrame:
+    """The frame the demo is built in: ``up_axis`` ``"Y"`` or ``"Z"`` and ``meters_per_unit``
+    (the figure is 1.8 m tall whatever the unit). Everything the figure module makes is in its
+    native frame (Y up, metres); these maps carry it into this one exactly — points by
+    ``p · R · s`` (``R`` = identity or :data:`Y_TO_Z`, ``s`` = 1 / meters_per_unit), directions
+    by ``R``, and transforms by the change of basis ``C⁻¹ M C`` (rotations stay rotations)."""
+
+    up_axis: str = "Y"
+    meters_per_unit: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.up_axis not in ("Y", "Z"):
+            raise VdError(f"up axis {self.up_axis!r} must be Y or Z")
+        m = float(self.meters_per_unit)
+        if not (np.isfinite(m) and m > 0):
+            raise VdError(f"metersPerUnit {self.meters_per_unit!r} must be finite and > 0")
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """(3, 3) row-vector rotation native (Y up) → this frame."""
+        return Y_TO_Z.copy() if self.up_axis == "Z" else np.eye(3)
+
+    @property
+    def scale(self) -> float:
+        """Units per metre."""
+        return 1.0 / float(self.meters_per_unit)
+
+    @property
+    def up(self) -> np.ndarray:
+        """The unit up direction in this frame."""
+        return np.array([0.0, 1.0, 0.0]) @ self.rotation
+
+    @property
+    def native(self) -> bool:
+        """True for Y up in metres (the maps are identities)."""
+        return self.up_axis == "Y" and float(self.meters_per_unit) == 1.0
+
+    def points(self, p) -> np.ndarray:
+        """Native points (..., 3) in this frame (float64)."""
+        return np.asarray(p, dtype=np.float64) @ self.rotation * self.scale
+
+    def directions(self, v) -> np.ndarray:
+        """Native directions (..., 3) in this frame (unit stays unit)."""
+        return np.asarray(v, dtype=np.float64) @ self.rotation
+
+    def _basis(self) -> tuple[np.ndarray, np.ndarray]:
+        C = np.eye(4)
+        C[:3, :3] = self.rotation * self.scale
+        return C, np.linalg.inv(C)
+
+    def transforms(self, M) -> np.ndarray:
+        """Native row-vector transforms (..., 4, 4) (joint transforms, poses) as ``C⁻¹ M C``."""
+        C, Ci = self._basis()
+        return Ci @ np.asarray(M, dtype=np.float64) @ C
+
+    def rigid(self, M) -> np.ndarray:
+        """A native rigid camera-to-world transform (4, 4) in this frame, unscaled: the camera's
+        own axes rotate with the world (``R_cam · R``) and its centre moves as a point."""
+        M = np.asarray(M, dtype=np.float64)
+        out = np.eye(4)
+        out[:3, :3] = M[:3, :3] @ self.rotation
+        out[3, :3] = self.points(M[3, :3])
+        return out
+
+    def figure(self, fig: Figure) -> Figure:
+        """`fig` (native) in this frame: points, normals, skeleton rest/bind transforms."""
+        if self.native:
+            return fig
+        sk = fig.skeleton
+        skel = Skeleton(sk.joints, sk.parents, self.transforms(sk.rest_local),
+                        self.transforms(sk.bind_world))
+        normals = None if fig.normals is None else \
+            self.directions(fig.normals).astype(np.float32)
+        return Figure(self.points(fig.points).astype(np.float32), fig.face_vertex_counts,
+                      fig.face_vertex_indices, normals, skel, fig.joint_indices,
+                      fig.joint_weights, fig.parts, fig.part_names, fig.height * self.scale)

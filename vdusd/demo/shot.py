@@ -5,6 +5,13 @@ front, back, left, right, top and bottom, each with a clearly different key pose
 samples along the front direction at other distances (the book's High Jump augmentation, §2.3).
 A shot camera orbits the character once while dollying in from 6 to 2.5 units; the bake turns it
 into time-sampled points, and shot.usda composes every layer.
+
+The demo is built Y up in metres by default, or in any :class:`~vdusd.demo.figure.FigureFrame`
+(``up_axis="Z"``, ``meters_per_unit=0.01``): the figure, its skeleton and joint limits, the key
+view directions, look-at point and distances, the key cameras and the shot camera are all
+authored in that axis and unit (no transform on a root prim), and every layer states the
+frame's upAxis and metersPerUnit. The pictures are the same: each camera is the native one
+carried rigidly into the frame.
 """
 
 from __future__ import annotations
@@ -14,8 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Usd
+from pxr import Gf, Sdf, Usd, UsdGeom
 
+from vdusd.atomic import export_layer
 from vdusd.authoring.layers import (
     DEFAULT_VIEW_SPACE,
     KeySample,
@@ -26,8 +34,11 @@ from vdusd.authoring.layers import (
 )
 from vdusd.authoring.posing.reach_cone import humanoid_limits, write_joint_limits
 from vdusd.authoring.posing.skeleton import pose_points
+from vdusd.authoring.viewspace import KEY_CAMERAS
+from vdusd.camera.projection import look_at_transform
 from vdusd.demo.figure import (
     KEY_VIEW_DIRECTIONS,
+    FigureFrame,
     build_figure,
     demo_key_poses,
     write_figure,
@@ -60,29 +71,87 @@ class DemoResult:
     warnings: list[str] = field(default_factory=list)
 
 
+def _stamp_frame(path: Path, frame: FigureFrame) -> None:
+    """Give the layer file `path` the frame's upAxis and metersPerUnit (rewritten atomically);
+    nothing to do for the native frame."""
+    if frame.native:
+        return
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, frame.up_axis)
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, float(frame.meters_per_unit))
+    export_layer(layer, path, comment="written by vdusd")
+    layer.Reload(force=True)
+
+
+def _rigid_key_cameras(viewspace_file: Path, frame: FigureFrame) -> None:
+    """Re-author the key cameras of the viewspace layer as the native key cameras carried
+    rigidly into `frame` (the authoring writes a look-at camera with +Y as its up; in a Z-up
+    frame that would roll every view by 90 degrees)."""
+    if frame.native:
+        return
+    layer = Sdf.Layer.FindOrOpen(str(viewspace_file))
+    cams = layer.GetPrimAtPath(Sdf.Path(DEFAULT_VIEW_SPACE).AppendChild(KEY_CAMERAS))
+    R, s = frame.rotation, frame.scale
+    for spec in cams.nameChildren if cams else []:
+        attr = spec.attributes.get("xformOp:transform")
+        if attr is None or attr.default is None:
+            continue
+        M = np.array(attr.default, dtype=np.float64).reshape(4, 4)
+        centre = M[3, :3] @ R.T / s
+        forward = -M[2, :3] @ R.T
+        native = look_at_transform(centre, forward / np.linalg.norm(forward))
+        attr.default = Gf.Matrix4d(frame.rigid(native).tolist())
+    export_layer(layer, viewspace_file, comment="written by vdusd")
+    layer.Reload(force=True)
+
+
+def _frame_camera(stage: Usd.Stage, path: str, frame: FigureFrame) -> None:
+    """Carry the native shot camera at `path` (time-sampled matrix, clipping range) into
+    `frame`, rigidly, in the current edit target."""
+    if frame.native:
+        return
+    cam = UsdGeom.Camera(stage.GetPrimAtPath(path))
+    op = UsdGeom.Xformable(cam).GetOrderedXformOps()[0]
+    attr = op.GetAttr()
+    for t in attr.GetTimeSamples():
+        M = np.array(attr.Get(t), dtype=np.float64).reshape(4, 4)
+        attr.Set(Gf.Matrix4d(frame.rigid(M).tolist()), t)
+    near, far = cam.GetClippingRangeAttr().Get()
+    cam.GetClippingRangeAttr().Set(Gf.Vec2f(near * frame.scale, far * frame.scale))
+
+
 def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default",
                frames: tuple[int, int] = (1, 120), quiet: bool = True,
-               preview: bool = True) -> DemoResult:
+               preview: bool = True, up_axis: str = "Y",
+               meters_per_unit: float = 1.0) -> DemoResult:
     """Write the demo shot into folder `out` (created if missing) and bake it; with `preview`
-    also write guides.usdc (the shot with usdview guides) and preview/contact_sheet.png."""
+    also write guides.usdc (the shot with usdview guides) and preview/contact_sheet.png.
+    `up_axis` (``"Y"``/``"Z"``) and `meters_per_unit` choose the frame everything is built in
+    (module doc)."""
+    frame = FigureFrame(str(up_axis).upper(), float(meters_per_unit))
     folder = Path(out).absolute()
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise VdError(f"cannot create the output folder: {exc.strerror}", file=str(folder)) \
             from None
-    fig = build_figure(resolution)
-    poses = demo_key_poses(fig.skeleton)
+    native = build_figure(resolution)
+    fig = frame.figure(native)
+    poses = demo_key_poses(native.skeleton)
     names = [p for _, p, _ in KEY_VIEWS.values()] + [n for n, _ in AUGMENT]
-    skinned = pose_points(fig.skeleton, fig.points, fig.joint_indices, fig.joint_weights,
-                          np.stack([poses[n] for n in names]))
+    skinned = pose_points(native.skeleton, native.points, native.joint_indices,
+                          native.joint_weights, np.stack([poses[n] for n in names]))
+    if not frame.native:
+        skinned = frame.points(skinned).astype(np.float32)
     pts = dict(zip(names, skinned, strict=True))
-    samples = [KeySample(pose_name=pose, points=pts[pose], direction=d, distance=dist,
-                         focal_length=FOCAL, look_at=LOOK_AT, key_view=key)
+    look_at = tuple(float(x) for x in frame.points(LOOK_AT))
+    s = frame.scale
+    samples = [KeySample(pose_name=pose, points=pts[pose], direction=frame.directions(d),
+                         distance=dist * s, focal_length=FOCAL, look_at=look_at, key_view=key)
                for key, (d, pose, dist) in KEY_VIEWS.items()]
-    samples += [KeySample(pose_name=n, points=pts[n], direction=KEY_VIEW_DIRECTIONS[n],
-                          distance=dist,
-                          focal_length=FOCAL, look_at=LOOK_AT) for n, dist in AUGMENT]
+    samples += [KeySample(pose_name=n, points=pts[n],
+                          direction=frame.directions(KEY_VIEW_DIRECTIONS[n]), distance=dist * s,
+                          focal_length=FOCAL, look_at=look_at) for n, dist in AUGMENT]
     settings = BlendSettings(selection="radial", metric="geodesic", threshold=np.pi / 2,
                              max_key_views=3, alpha=2.0)
 
@@ -90,14 +159,20 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
         mesh_path, skel_path = write_figure(stage, fig)
         sk = fig.skeleton  # joint limits (reach cones) so `vdusd pose` on the demo is limited
         write_joint_limits(stage.GetPrimAtPath(skel_path),
-                           humanoid_limits(sk.parents, sk.rest_local, sk.joints))
+                           humanoid_limits(sk.parents, sk.rest_local, sk.joints, up=frame.up))
         return str(mesh_path)
 
+    def camera(st: Usd.Stage) -> None:
+        orbit_camera(st, "/ShotCamera", frames=frames, look_at=LOOK_AT, radius=(6.0, 2.5),
+                     height=(1.6, 1.2), focal_length=FOCAL)
+        _frame_camera(st, "/ShotCamera", frame)
+
     files = write_view_space(
-        folder, samples, write_character=character, settings=settings, look_at=LOOK_AT,
-        write_camera=lambda st: orbit_camera(st, "/ShotCamera", frames=frames, look_at=LOOK_AT,
-                                             radius=(6.0, 2.5), height=(1.6, 1.2),
-                                             focal_length=FOCAL))
+        folder, samples, write_character=character, settings=settings, look_at=look_at,
+        write_camera=camera)
+    _rigid_key_cameras(files.viewspace, frame)
+    for path in (files.character, files.viewspace, files.camera, files.shot):
+        _stamp_frame(path, frame)
     stage = Usd.Stage.Open(str(files.shot))
     result = bake(stage.GetPrimAtPath(DEFAULT_VIEW_SPACE), stage.GetPrimAtPath("/ShotCamera"),
                   folder / "bake.usdc", weights=True, quiet=quiet)
@@ -108,6 +183,8 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
     write_shot_layer(ShotFiles(files.folder, files.character, files.viewspace, files.camera,
                                extras["key poses"]))
     write_shot_layer(files, ["./bake.usdc"])
+    for path in (extras["key poses"], files.shot):
+        _stamp_frame(path, frame)
     if preview:
         shot = Usd.Stage.Open(str(files.shot))
         extras["guides"], guides = write_guides(shot, folder / "guides.usdc",
