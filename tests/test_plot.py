@@ -7,6 +7,7 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 import vdusd  # noqa: F401
+from vdusd.errors import VdError
 from vdusd.preview.images import read_image
 from vdusd.preview.viewspace_plot import _circle_on_sphere, az_el, frame_index, plot_view_space
 
@@ -44,6 +45,28 @@ def test_az_el_of_known_directions():
     wrapped = (az[[0, 1, 2, 4]] - [0, -90, 90, 180] + 180.0) % 360.0 - 180.0  # ±180 alike
     assert np.allclose(wrapped, 0)
     assert np.allclose(el, [0, 0, 0, 90, 0])
+
+
+def test_az_el_z_up_is_the_y_up_map_rotated():
+    """A Z-up scene (the Y-up one rotated by x -> x, y -> z, z -> -y) has the same map: front
+    (-Y) is azimuth 0, +Z is the pole, the left (+X) is still azimuth 90."""
+    from vdusd.demo.figure import Y_TO_Z
+    from vdusd.preview.viewspace_plot import _plot_xyz
+
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(50, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    az_y, el_y = az_el(d)
+    az_z, el_z = az_el(d @ Y_TO_Z, "Z")
+    assert np.allclose(az_y, az_z) and np.allclose(el_y, el_z)
+    az, el = az_el(np.array([[0, 1, 0], [0, 0, -1], [-1, 0, 0.0]]), "Z")  # toward -Y, down, -X
+    assert np.allclose(az, [0, 0, 90]) and np.allclose(el, [0, 90, 0])
+    # the 3-D panel draws the up axis up, with the same picture for both frames
+    p = rng.normal(size=(20, 3))
+    assert np.allclose(np.stack(_plot_xyz(p)), np.stack(_plot_xyz(p @ Y_TO_Z, "Z")))
+    assert np.allclose(np.stack(_plot_xyz(np.array([[0, 0, 2.0]]), "Z"))[:, 0], [0, 0, 2])
+    with pytest.raises(VdError, match="up axis 'X'"):
+        az_el(d, "X")
 
 
 def test_threshold_circle_is_at_the_angle():

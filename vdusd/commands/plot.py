@@ -44,7 +44,10 @@ def run(args: argparse.Namespace) -> int:
     vs = str(resolve_view_space(stage, args.viewspace).GetPath())
     frames = parse_frames(args.frames) if args.frames else None
     scene = build_scene(stage, vs, camera=args.camera, frames=frames)
-    plot = plot_view_space(scene, args.output, frame=args.frame, size=(w, h), dpi=args.dpi)
+    from vdusd.layer_metadata import stage_up_axis
+
+    plot = plot_view_space(scene, args.output, frame=args.frame, size=(w, h), dpi=args.dpi,
+                           up_axis=stage_up_axis(stage))
     sel = ", ".join(f"{name} {weight:.2f}" for name, weight in plot.selected)
     lines = [f"wrote {plot.path}"]
     if plot.camera:

@@ -1,18 +1,19 @@
 """A picture of a view space as PNG (matplotlib, Agg), in the style of the book's Fig. 2.8, 2.9,
 3.13 and 4.10.
 
-Left panel, 3-D (the view space frame, +Y drawn up): the envelope (translucent view spheres),
-the key viewpoints (small spheres at the key camera centres, red) with their view directions
-(lines to the look-at points), the shot camera's trail at its distances (green, the q_v trail of
-Fig. 4.10) and its projection on the envelope (orange, dashed), and at the chosen frame the
-current viewpoint (large green marker, green line along the view direction) with the r-closest
-selected key viewpoints in blue, their size growing with their weight (Fig. 3.13).
+Left panel, 3-D (the view space frame, the stage's up axis drawn up): the envelope (translucent
+view spheres), the key viewpoints (small spheres at the key camera centres, red) with their view
+directions (lines to the look-at points), the shot camera's trail at its distances (green, the
+q_v trail of Fig. 4.10) and its projection on the envelope (orange, dashed), and at the chosen
+frame the current viewpoint (large green marker, green line along the view direction) with the
+r-closest selected key viewpoints in blue, their size growing with their weight (Fig. 3.13).
 
 Right panel, a map of viewpoint directions (azimuth/elevation of u = −v, the unit vector from
-the look-at point toward the camera, in degrees): key views by name, the path, the current
-viewpoint, lines to the selected key views labelled with their weights, and for radial
-selection with the geodesic metric the threshold circle d(v, v_k) = d_thresh around the
-current viewpoint.
+the look-at point toward the camera, in degrees, about the stage's up axis; azimuth 0 is the
+character's front: +Z for a Y-up stage, −Y for a Z-up one, as the DCCs have it): key views by
+name, the path, the current viewpoint, lines to the selected key views labelled with their
+weights, and for radial selection with the geodesic metric the threshold circle d(v, v_k) =
+d_thresh around the current viewpoint.
 """
 
 from __future__ import annotations
@@ -32,19 +33,38 @@ CURRENT_GREEN = "#14b314"
 ENVELOPE_ORANGE = "#f0a000"
 
 
-def _plot_xyz(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """USD (x, y up, z) → matplotlib 3-D (x, −z, y): a proper rotation putting +Y up."""
+#: up axis → (front, up): the unit directions azimuth 0 and elevation 90° point along.
+FRAMES = {"Y": (np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])),
+          "Z": (np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0]))}
+
+
+def _axes(up_axis: str) -> tuple[np.ndarray, np.ndarray]:
+    key = str(up_axis).upper()
+    if key not in FRAMES:
+        raise VdError(f"up axis {up_axis!r} must be Y or Z")
+    return FRAMES[key]
+
+
+def _plot_xyz(p: np.ndarray, up_axis: str = "Y") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """USD points → matplotlib 3-D (x, −front, up): a proper rotation putting the stage's up
+    axis up — (x, −z, y) for Y up, (x, y, z) for Z up."""
+    front, up = _axes(up_axis)
     p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
-    return p[:, 0], -p[:, 2], p[:, 1]
+    return p[:, 0], -(p @ front), p @ up
 
 
-def az_el(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def az_el(directions: np.ndarray, up_axis: str = "Y") -> tuple[np.ndarray, np.ndarray]:
     """Azimuth and elevation in degrees of the viewpoint vectors u = −v of unit view directions
-    v (F, 3): azimuth = atan2(u_x, u_z) (0 = on +Z, the front), elevation = asin(u_y)."""
+    v (F, 3) about the up axis: azimuth = atan2(u_x, u·front) (0 = the front: +Z for Y up, −Y
+    for Z up; 90 = +X, the character's left), elevation = asin(u·up)."""
+    front, up = _axes(up_axis)
     u = -np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     u = u / np.linalg.norm(u, axis=1, keepdims=True)
-    return np.degrees(np.arctan2(u[:, 0], u[:, 2])), np.degrees(np.arcsin(np.clip(u[:, 1], -1,
-                                                                                    1)))
+    return (np.degrees(np.arctan2(u[:, 0], u @ front)),
+            np.degrees(np.arcsin(np.clip(u @ up, -1, 1))))
+
+
+_az_el = az_el
 
 
 def _break_wraps(az: np.ndarray, el: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -126,8 +146,13 @@ class ViewSpacePlot:
 
 def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None = None,
                     size: tuple[float, float] = (13.0, 6.0), dpi: int = 100,
-                    elev: float = 22.0, azim: float = -60.0) -> ViewSpacePlot:
+                    elev: float = 22.0, azim: float = -60.0,
+                    up_axis: str | None = None) -> ViewSpacePlot:
     """Draw `scene` (a vdusd.preview.guides.ViewSpaceScene) to the PNG `out` (atomically).
+
+    up_axis: ``"Y"`` or ``"Z"``, the axis drawn up and the map's pole (default: the scene's
+    ``up_axis`` when it has one, else Y); give the stage's
+    (:func:`vdusd.layer_metadata.stage_up_axis`).
 
     frame: the time code whose selection is shown (nearest sampled one; default the middle);
     VdError when it lies outside the sampled frames or there is no camera (see check_frame).
@@ -140,6 +165,8 @@ def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None =
     out_path = Path(out)
     if out_path.suffix.lower() != ".png":
         raise VdError("the view space picture must be a .png file", file=str(out_path))
+    up_axis = str(up_axis or getattr(scene, "up_axis", None) or "Y").upper()
+    _axes(up_axis)
     check_frame(scene.times, frame, scene.camera)
     fi = frame_index(scene.times, frame)
     selected: list[tuple[str, float]] = []
@@ -151,10 +178,10 @@ def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None =
     fig = plt.figure(figsize=size, dpi=dpi)
     try:
         ax = fig.add_subplot(1, 2, 1, projection="3d")
-        _draw_3d(ax, scene, fi, weights)
+        _draw_3d(ax, scene, fi, weights, up_axis)
         ax.view_init(elev=elev, azim=azim)
         ax2 = fig.add_subplot(1, 2, 2)
-        _draw_map(ax2, scene, fi, weights)
+        _draw_map(ax2, scene, fi, weights, up_axis)
         title = f"view space {scene.path}"
         if fi is not None:
             t = scene.times[fi]
@@ -170,23 +197,31 @@ def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None =
     return ViewSpacePlot(out_path.absolute(), scene.path, scene.camera, shown, selected)
 
 
-def _sphere_mesh(c: np.ndarray, r: float, n: int = 24):
+def _sphere_mesh(c: np.ndarray, r: float, up_axis: str = "Y", n: int = 24):
+    """A latitude-longitude sphere of radius r about c, its poles on the up axis, in plot
+    coordinates."""
+    front, up = _axes(up_axis)
+    east = np.cross(up, front)
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n), np.linspace(0, np.pi, n // 2))
-    p = np.stack([np.cos(u) * np.sin(v), np.cos(v), np.sin(u) * np.sin(v)], axis=-1) * r + c
-    x, y, z = _plot_xyz(p.reshape(-1, 3))
+    p = ((np.cos(u) * np.sin(v))[..., None] * east + np.cos(v)[..., None] * up
+         + (np.sin(u) * np.sin(v))[..., None] * front) * r + c
+    x, y, z = _plot_xyz(p.reshape(-1, 3), up_axis)
     return x.reshape(u.shape), y.reshape(u.shape), z.reshape(u.shape)
 
 
-def _draw_3d(ax, scene, fi: int | None, weights: np.ndarray) -> None:
+def _draw_3d(ax, scene, fi: int | None, weights: np.ndarray, up_axis: str = "Y") -> None:
+    def xyz(p):
+        return _plot_xyz(p, up_axis)
+
     for c, r in zip(scene.sphere_centres, scene.sphere_radii, strict=True):
-        X, Y, Z = _sphere_mesh(c, r)
+        X, Y, Z = _sphere_mesh(c, r, up_axis)
         ax.plot_surface(X, Y, Z, color="#8fb3f2", alpha=0.08, linewidth=0, shade=False)
         ax.plot_wireframe(X, Y, Z, color="#8fb3f2", alpha=0.25, linewidth=0.3)
     sel = weights > 0
     for s, (k, c) in enumerate(zip(scene.sample_key, scene.sample_centres, strict=True)):
         is_sel = bool(sel[k]) if fi is not None else False
         col = SELECTED_BLUE if is_sel else KEY_RED
-        x, y, z = _plot_xyz(np.stack([c, scene.look_ats[k]]))
+        x, y, z = xyz(np.stack([c, scene.look_ats[k]]))
         ax.plot(x, y, z, color=col, linewidth=1.2)
         size = 30 + (220 * weights[k] if is_sel else 0)
         ax.scatter(x[:1], y[:1], z[:1], s=size, color=col, depthshade=False,
@@ -194,15 +229,15 @@ def _draw_3d(ax, scene, fi: int | None, weights: np.ndarray) -> None:
         if s == int(np.nonzero(scene.sample_key == k)[0][0]):
             ax.text(x[0], y[0], z[0], f"  {scene.key_names[k]}", fontsize=8, color=col)
     if len(scene.times) >= 2:
-        x, y, z = _plot_xyz(scene.cam_centres)
+        x, y, z = xyz(scene.cam_centres)
         ax.plot(x, y, z, color=CURRENT_GREEN, linewidth=1.8, label="camera trail (q_v)")
-        x, y, z = _plot_xyz(scene.envelope_points)
+        x, y, z = xyz(scene.envelope_points)
         ax.plot(x, y, z, color=ENVELOPE_ORANGE, linewidth=1.2, linestyle="--",
                 label="projection on envelope")
     if fi is not None:
         c = scene.cam_centres[fi]
         tip = c + 0.5 * scene.scale * scene.cam_directions[fi]
-        x, y, z = _plot_xyz(np.stack([c, tip]))
+        x, y, z = xyz(np.stack([c, tip]))
         ax.plot(x, y, z, color=CURRENT_GREEN, linewidth=2.5)
         ax.scatter(x[:1], y[:1], z[:1], s=160, color=CURRENT_GREEN, depthshade=False,
                    edgecolors="black", linewidths=0.6, label="current viewpoint")
@@ -212,7 +247,7 @@ def _draw_3d(ax, scene, fi: int | None, weights: np.ndarray) -> None:
     if len(scene.times):
         pts.append(scene.cam_centres)
     allp = np.vstack(pts)
-    x, y, z = _plot_xyz(allp)
+    x, y, z = xyz(allp)
     mid = np.array([(x.max() + x.min()) / 2, (y.max() + y.min()) / 2, (z.max() + z.min()) / 2])
     half = 0.5 * max(np.ptp(x), np.ptp(y), np.ptp(z), 1e-9) * 1.05
     ax.set_xlim(mid[0] - half, mid[0] + half)
@@ -220,13 +255,16 @@ def _draw_3d(ax, scene, fi: int | None, weights: np.ndarray) -> None:
     ax.set_zlim(mid[2] - half, mid[2] + half)
     ax.set_box_aspect((1, 1, 1))
     ax.set_xlabel("x")
-    ax.set_ylabel("−z")
-    ax.set_zlabel("y (up)")
+    ax.set_ylabel("−z" if up_axis == "Y" else "y")
+    ax.set_zlabel(f"{up_axis.lower()} (up)")
     if len(scene.times):
         ax.legend(loc="upper left", fontsize=7)
 
 
-def _draw_map(ax, scene, fi: int | None, weights: np.ndarray) -> None:
+def _draw_map(ax, scene, fi: int | None, weights: np.ndarray, up_axis: str = "Y") -> None:
+    def az_el(d):
+        return _az_el(d, up_axis)
+
     kaz, kel = az_el(scene.directions)
     sel = weights > 0
     if len(scene.times) >= 2:
@@ -262,7 +300,8 @@ def _draw_map(ax, scene, fi: int | None, weights: np.ndarray) -> None:
     ax.set_xticks(np.arange(-180, 181, 45))
     ax.set_yticks(np.arange(-90, 91, 30))
     ax.grid(True, alpha=0.3)
-    ax.set_xlabel("azimuth of viewpoint (deg, 0 = front +Z)")
+    ax.set_xlabel("azimuth of viewpoint (deg, 0 = front "
+                  f"{'+Z' if up_axis == 'Y' else '-Y'})")
     ax.set_ylabel("elevation (deg)")
     if s is not None:
         ax.set_title(f"selection {s.selection}, metric {s.metric}, r = {s.max_key_views}, "
