@@ -1,6 +1,7 @@
 """The sketch pipeline end to end through the CLI, on ground truth built here: a known pose seen
 through a known camera is the "sketch"; recover-camera, pose, add-sample and bake must bring
-that pose back when the shot camera sits at the recovered key camera."""
+that pose back when the shot camera sits at the recovered key camera. It runs on the demo built
+Y up in metres and Z up in centimetres."""
 
 from __future__ import annotations
 
@@ -11,12 +12,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import REPO, assert_validator_clean
-from pxr import Sdf, Usd
+from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.authoring.layers import ShotFiles, write_shot_layer
 from vdusd.camera.matrix import compose, look_at_matrix, project
-from vdusd.demo.figure import build_figure
+from vdusd.demo.figure import FigureFrame, build_figure
 
 VS = "/Character/ViewSpace"
 
@@ -29,18 +31,26 @@ def _cli(*args: str) -> dict:
     return json.loads(proc.stdout)
 
 
-def test_sketch_to_bake(tmp_path: Path) -> None:
+@pytest.mark.parametrize("up, mpu", [("Y", 1.0), ("Z", 0.01)], ids=["Y-up-m", "Z-up-cm"])
+def test_sketch_to_bake(tmp_path: Path, up: str, mpu: float) -> None:
     shot = tmp_path / "shot"
-    _cli("demo", "--out", str(shot), "--points", "small", "--frames", "12")
+    _cli("demo", "--out", str(shot), "--points", "small", "--frames", "12", "--up-axis", up,
+         "--meters-per-unit", str(mpu))
+    frame = FigureFrame(up, mpu)
+    stage0 = Usd.Stage.Open(str(shot / "shot.usda"))
+    assert UsdGeom.GetStageUpAxis(stage0) == up
+    assert UsdGeom.GetStageMetersPerUnit(stage0) == pytest.approx(mpu)
+    del stage0
     fig = build_figure("small")
     skel = fig.skeleton
-    joints = skel.rest_world()[:, 3, :3]
+    joints = frame.points(skel.rest_world()[:, 3, :3])  # the demo's joints, in its frame
     # the "sketch": the rest pose seen from a new direction, 45 degrees between front and left,
-    # through a known projective camera (pixels from the top-left, y down)
+    # through a known projective camera (pixels from the top-left, y down), upright in the image
     W, H = 1280, 960
-    look = np.array([0.0, 0.95, 0.0])
-    centre = look + 3.5 * np.array([np.sin(np.pi / 4), 0.15, np.cos(np.pi / 4)])
-    R = look_at_matrix(centre, look)  # rows: camera x right, y down, z forward
+    look = frame.points([0.0, 0.95, 0.0])
+    centre = look + 3.5 * frame.scale * frame.directions(
+        [np.sin(np.pi / 4), 0.15, np.cos(np.pi / 4)])
+    R = look_at_matrix(centre, look, frame.up)  # rows: camera x right, y down, z forward
     K = np.array([[1400.0, 0.0, W / 2], [0.0, 1400.0, H / 2], [0.0, 0.0, 1.0]])
     P = compose(K, R, -R @ centre)
     px = project(P, joints)
@@ -70,8 +80,8 @@ def test_sketch_to_bake(tmp_path: Path) -> None:
     assert abs(added["distance"] - rec["distance"]) < 1e-6  # C to the key view look-at
     final = Sdf.Layer.CreateNew(str(tmp_path / "final.usda"))
     final.subLayerPaths = ["./diag_sample.usda", "./diag_pose.usda"]
-    final.pseudoRoot.SetInfo("upAxis", "Y")
-    final.pseudoRoot.SetInfo("metersPerUnit", 1.0)
+    final.pseudoRoot.SetInfo("upAxis", up)
+    final.pseudoRoot.SetInfo("metersPerUnit", mpu)
     final.defaultPrim = "Character"
     final.Save()
     out = _cli("bake", str(tmp_path / "final.usda"), "--camera", rec["camera_prim"],
@@ -86,7 +96,10 @@ def test_sketch_to_bake(tmp_path: Path) -> None:
     expected = np.asarray(stage.GetPrimAtPath("/Character/Body").GetAttribute("points").Get(
         Usd.TimeCode.Default()))
     assert len(baked) == len(fig.points)
-    np.testing.assert_allclose(baked, expected, atol=1e-5)
+    np.testing.assert_allclose(baked, expected, atol=1e-5 * frame.scale)
+    # the key pose is the rest pose seen from the diagonal: the figure stands along the up axis
+    height = np.ptp(baked @ frame.up)
+    assert height == pytest.approx(fig.height * frame.scale, rel=0.05)
     # everything the pipeline wrote composes into a stage the asset validator accepts
     final.subLayerPaths = ["./diag_bake.usdc", "./diag_sample.usda", "./diag_pose.usda"]
     final.Save()
