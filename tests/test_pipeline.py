@@ -71,15 +71,18 @@ def test_sketch_to_bake(tmp_path: Path, up: str, mpu: float) -> None:
     (tmp_path / "targets.json").write_text(json.dumps(targets))
     posed = _cli("pose", "--stage", str(files.shot), "--camera", rec["camera_prim"],
                  "--targets", str(tmp_path / "targets.json"), "--variant", "diagonal",
-                 "-o", str(tmp_path / "diag_pose.usda"))
+                 "--limits", "humanoid", "-o", str(tmp_path / "diag_pose.usdc"))
     assert posed["rms_px"] < 0.5
+    # the preset, told the stage's up axis, maps all 20 limbs and spine joints of the demo
+    # (its reach cone arrays go in the pose layer: a crate file, for the asset validator)
+    assert len(posed["limits_preset"]) == posed["limits"] == 20
     # the pose layer sublayers the shot; add the sample, then make a shot of all of it
-    added = _cli("add-sample", str(tmp_path / "diag_pose.usda"), "--key-view",
+    added = _cli("add-sample", str(tmp_path / "diag_pose.usdc"), "--key-view",
                  rec["key_view_prim"], "--pose", "diagonal", "-o",
                  str(tmp_path / "diag_sample.usda"))
     assert abs(added["distance"] - rec["distance"]) < 1e-6  # C to the key view look-at
     final = Sdf.Layer.CreateNew(str(tmp_path / "final.usda"))
-    final.subLayerPaths = ["./diag_sample.usda", "./diag_pose.usda"]
+    final.subLayerPaths = ["./diag_sample.usda", "./diag_pose.usdc"]
     final.pseudoRoot.SetInfo("upAxis", up)
     final.pseudoRoot.SetInfo("metersPerUnit", mpu)
     final.defaultPrim = "Character"
@@ -101,7 +104,7 @@ def test_sketch_to_bake(tmp_path: Path, up: str, mpu: float) -> None:
     height = np.ptp(baked @ frame.up)
     assert height == pytest.approx(fig.height * frame.scale, rel=0.05)
     # everything the pipeline wrote composes into a stage the asset validator accepts
-    final.subLayerPaths = ["./diag_bake.usdc", "./diag_sample.usda", "./diag_pose.usda"]
+    final.subLayerPaths = ["./diag_bake.usdc", "./diag_sample.usda", "./diag_pose.usdc"]
     final.Save()
     proc = subprocess.run([str(Path(sys.executable).parent / "omni_asset_validate"),
                            str(tmp_path / "final.usda")], capture_output=True, text=True,
