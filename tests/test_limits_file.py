@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 from conftest import REPO
-from pxr import Gf, Usd, UsdGeom
+from pxr import Gf, Sdf, Usd, UsdGeom
 
 import vdusd  # noqa: F401  (registers the plugin)
 from vdusd.authoring.posing import expmap, ik
@@ -251,7 +251,8 @@ def test_cli_limits_round_trip_and_ik_respects_them(tmp_path, capsys):
     assert np.allclose(shoulder.cone.twist_min, math.radians(-20))
     assert np.allclose(shoulder.cone.twist_max, math.radians(20))
     # the stage itself is not changed
-    assert read_joint_limits(Usd.Stage.Open(str(path)).GetPrimAtPath(skel_path)) == {}
+    base = Usd.Stage.Open(str(path))
+    assert read_joint_limits(base.GetPrimAtPath(skel_path)) == {}
     # the solved pose (read back from the written animation) is inside the limits: the elbow
     # bends at most 60 degrees although the targets ask for 140
     anim_local = read_skel_animation(fresh, out["animation"], SK)
@@ -285,3 +286,81 @@ def test_cli_bad_limits_file_exits_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1
     assert lfile in err and 'joints["Nope"]' in err
+
+
+def test_cli_limits_on_the_real_bcn_character(tmp_path, capsys):
+    """`vdusd pose --limits` on the Blender-exported, Z-up BCN character: the preset (told the
+    stage's up axis) maps its B_* joints, a LIMITS.json entry narrows the left knee, and the
+    solved pose read back from the written SkelAnimation keeps the knee within it."""
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "shot.usda"))
+    layer.subLayerPaths.append(str(BCN))
+    layer.pseudoRoot.SetInfo("upAxis", "Z")
+    layer.pseudoRoot.SetInfo("metersPerUnit", 1.0)
+    stage = Usd.Stage.Open(layer)
+    skel_path = "/root/_dummy_root/skin"
+    sk = read_skeleton(stage, skel_path)
+    centre_of = sk.joint_positions().mean(axis=0)
+    c = centre_of + np.array([0.8, -3.0, 0.3])
+    fwd = (centre_of - c) / np.linalg.norm(centre_of - c)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3], m[3, :3] = right, np.cross(right, fwd), -fwd, c
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTransformOp().Set(Gf.Matrix4d(m.tolist()))
+    cam.CreateFocalLengthAttr(30.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateVerticalApertureAttr(36.0 * SIZE[1] / SIZE[0])
+    layer.Save()
+    skel_xf = np.array(UsdGeom.Xformable(stage.GetPrimAtPath(skel_path))
+                       .ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    del stage
+
+    def idx(leaf: str) -> int:
+        return next(i for i, j in enumerate(sk.joints) if j.endswith(leaf))
+
+    # the sketch: the left knee bent 70 degrees, the right elbow 80, about the preset's axes
+    preset = resolve_limits("humanoid", sk.parents, sk.rest_local, sk.joints, up=(0, 0, 1))
+    knee, elbow = idx("B_Knee_Left"), idx("B_ForeArm_Right")
+    V = np.zeros((len(sk.joints), 3))
+    V[knee] = preset.limits[sk.joints[knee]].axis * math.radians(70)
+    V[elbow] = preset.limits[sk.joints[elbow]].axis * math.radians(80)
+    posed = sk.joint_positions(ik.local_from_params(sk, V))
+    world = np.hstack([posed, np.ones((len(posed), 1))]) @ skel_xf
+    px = pixels(tmp_path / "shot.usda", world[:, :3])
+    leaves = ["B_Knee_Left", "B_Ankle_Left", "B_Toe_Left", "B_ForeArm_Right", "B_Hand_Right",
+              "B_Neck", "B_Ankle_Right", "B_Hand_Left"]
+    tfile = write_json(tmp_path / "targets.json", {
+        "image": {"width": SIZE[0], "height": SIZE[1]},
+        "targets": {n: px[idx(n)].tolist() for n in leaves}})
+    # with the preset alone the sketch is reachable
+    code = main(["pose", "--stage", str(tmp_path / "shot.usda"), "--camera", "/Cam",
+                 "--targets", tfile, "--variant", "kick", "--limits", "humanoid",
+                 "-o", str(tmp_path / "pose.usdc"), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["rms_px"] < 0.5
+    assert len(out["limits_preset"]) == out["limits"] == 21
+    pose_stage = Usd.Stage.Open(str(tmp_path / "pose.usdc"))
+    back = read_joint_limits(pose_stage.GetPrimAtPath(skel_path))
+    assert set(back) == set(preset.limits)
+    # a LIMITS.json narrowing the knee to 0..40 degrees wins over the sketch
+    lfile = write_json(tmp_path / "limits.json", {"preset": "humanoid", "joints": {
+        "B_Knee_Left": {"kind": "hinge", "axis": preset.limits[sk.joints[knee]].axis.tolist(),
+                        "range_deg": [0, 40]}}})
+    code = main(["pose", "--stage", str(tmp_path / "shot.usda"), "--camera", "/Cam",
+                 "--targets", tfile, "--variant", "kick40", "--limits", lfile,
+                 "-o", str(tmp_path / "pose40.usdc"), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["limits_from_file"] == [sk.joints[knee]]
+    fresh = Usd.Stage.Open(str(tmp_path / "pose40.usdc"))
+    local = read_skel_animation(fresh, out["animation"], sk)
+    w_rest, w_pose = sk.world_transforms(sk.rest_local), sk.world_transforms(local)
+    ankle = idx("B_Ankle_Left")
+    hip = sk.parents[knee]
+
+    def shin(w):  # the shin's direction in the thigh's frame
+        return (w[ankle][3, :3] - w[knee][3, :3]) @ np.linalg.inv(w[hip][:3, :3])
+
+    a, b = shin(w_rest), shin(w_pose)
+    bend = math.degrees(math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+    assert 30.0 < bend <= 40.0 + 1e-3
