@@ -116,15 +116,20 @@ def test_several_targets_read_side_by_side_in_a_fresh_stage(tmp_path):
     # the single-mesh accessors name the view space and its meshes
     with pytest.raises(VdError, match=r"drives 2 \(/Character/Body, /Character/Head\)"):
         q.mesh  # noqa: B018
-    # bake drives one mesh: it refuses the view space rather than drive half the character
+    # bake drives the whole character: one over per mesh, each its slice of one blend
     from vdusd.eval.bake import bake
 
     stage = Usd.Stage.Open(str(shot))
     with Usd.EditContext(stage, stage.GetSessionLayer()):
         UsdGeom.Camera.Define(stage, "/ShotCamera").AddTranslateOp().Set(Gf.Vec3d(0, 0, 5))
-    with pytest.raises(VdError, match="exactly one Mesh"):
-        bake(stage, VS, "/ShotCamera", tmp_path / "b.usdc")
-    assert not (tmp_path / "b.usdc").exists()
+    result = bake(stage, VS, "/ShotCamera", tmp_path / "b.usdc")
+    assert result.meshes == list(bases) and result.inert_skinning == []
+    baked = Sdf.Layer.FindOrOpen(str(tmp_path / "b.usdc"))
+    for path, base in bases.items():
+        pts = np.asarray(baked.GetAttributeAtPath(f"{path}.points").default)
+        front, side = _pose(base, "front"), _pose(base, "side")
+        w = result.pose_weights[0]  # one frame, poses front, side
+        np.testing.assert_allclose(pts, w[0] * front + w[1] * side, atol=1e-6)
 
 
 def test_several_targets_through_inspect_render_and_validate(tmp_path):

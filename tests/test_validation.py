@@ -60,8 +60,14 @@ def test_view_space_target(shot):
     f = vd_findings(stage, "ViewSpaceTarget")
     assert len(f) == 1 and f[0].severity == "error"
     assert f[0].path == f"{VS}.vd:target" and "does not exist" in f[0].message
+    # a group drives the posable Meshes under it; one with none under it is reported
     vs.GetRelationship("vd:target").SetTargets([Sdf.Path("/Character")])
+    assert vd_findings(stage, "ViewSpaceTarget") == []
+    vs.GetRelationship("vd:target").SetTargets([Sdf.Path(VS)])
     assert "expected a Mesh" in vd_findings(stage, "ViewSpaceTarget")[0].message
+    vs.GetRelationship("vd:target").SetTargets([])
+    f = vd_findings(stage, "ViewSpaceTarget")
+    assert len(f) == 1 and f[0].severity == "error" and "drives no mesh" in f[0].message
     vs.GetRelationship("vd:target").SetTargets([Sdf.Path("/Character/Body")])
     vs.GetAttribute("vd:alpha").Set(0.5)
     f = vd_findings(stage, "ViewSpaceTarget")

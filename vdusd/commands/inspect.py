@@ -8,6 +8,7 @@ import numpy as np
 
 from vdusd.commands.console import add_common, emit
 from vdusd.eval.query import ViewSpaceQuery, find_view_spaces
+from vdusd.schema.skinning import bound_skeleton, skinning_is_inert
 from vdusd.stage_io import open_stage
 
 
@@ -19,7 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def describe(q: ViewSpaceQuery) -> dict:
-    """A JSON-able description of one view space (every driven mesh under ``targets``;
+    """A JSON-able description of one view space (every driven mesh under ``targets``, with its
+    point count, pose variant set and ``skinning``: "skinned by SKELETON", "inert" (joint
+    influences authored, binding made inert, e.g. by a bake layer) or "none";
     ``mesh``/``variantSet`` are the first one's)."""
     d, s = q.data, q.settings
     keys = []
@@ -37,8 +40,13 @@ def describe(q: ViewSpaceQuery) -> dict:
                          "samplingTime": float(d.sample_time[i]),
                          "pose": d.pose_names[d.sample_pose[i]]} for i in idx],
         })
-    targets = [{"mesh": str(t.path), "points": r.stop - r.start, "variantSet": t.variant_set}
-               for t, r in zip(q.targets, q.point_ranges, strict=True)]
+    targets = []
+    for t, r in zip(q.targets, q.point_ranges, strict=True):
+        skel = bound_skeleton(t.prim)
+        targets.append({"mesh": str(t.path), "points": r.stop - r.start,
+                        "variantSet": t.variant_set,
+                        "skinning": ("skinned by " + str(skel.GetPath())) if skel is not None
+                        else "inert" if skinning_is_inert(t.prim) else "none"})
     return {"path": str(q.prim.GetPath()), "mesh": targets[0]["mesh"],
             "points": d.num_points, "variantSet": targets[0]["variantSet"], "targets": targets,
             "settings": {"selection": s.selection, "metric": s.metric,
@@ -50,13 +58,16 @@ def describe(q: ViewSpaceQuery) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     stage = open_stage(args.stage)
-    spaces = [describe(ViewSpaceQuery(p)) for p in find_view_spaces(stage)]
+    spaces = [describe(ViewSpaceQuery(p, mesh_descendants=True))
+              for p in find_view_spaces(stage)]
     lines = [f"{args.stage}: {len(spaces)} view space(s)"]
     for vs in spaces:
         s = vs["settings"]
-        meshes = ", ".join(t["mesh"] for t in vs["targets"])
-        lines.append(f"{vs['path']} -> {meshes} ({vs['points']} points, "
-                     f"{len(vs['poses'])} poses in variant set {vs['variantSet']!r})")
+        lines.append(f"{vs['path']}: drives {len(vs['targets'])} mesh(es), {vs['points']} "
+                     f"points, {len(vs['poses'])} poses")
+        for t in vs["targets"]:
+            lines.append(f"  mesh {t['mesh']}: {t['points']} points, variant set "
+                         f"{t['variantSet']!r}, skinning {t['skinning']}")
         lines.append(f"  selection {s['selection']}, metric {s['metric']}, threshold "
                      f"{s['threshold']:.4g}, r = {s['maxKeyViews']}, alpha {s['alpha']:g}, "
                      f"epsilon {s['epsilon']:g}, sampling order "

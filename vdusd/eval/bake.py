@@ -1,10 +1,15 @@
 """Bake a view-dependent animation: a camera's time samples -> a layer of blended points.
 
-The bake layer holds an ``over`` of the driven mesh with time-sampled ``points`` and ``extent``
-(and recomputed ``normals`` or ``primvars:normals``, whichever the mesh authors),
-timeCodesPerSecond / framesPerSecond / start and end time codes, and provenance in
-``customLayerData['vdusd']``. It composes as the strongest sublayer over the authoring layers
-and changes nothing else. With ``weights=True`` the mesh also gets the applied API schema
+The bake layer holds an ``over`` of every driven mesh (every target of the view space, see
+:class:`vdusd.eval.query.ViewSpaceQuery`; one blend poses them all) with time-sampled
+``points`` and ``extent`` (and recomputed ``normals`` or ``primvars:normals``, whichever the
+mesh authors), timeCodesPerSecond / framesPerSecond / start and end time codes, and provenance
+in ``customLayerData['vdusd']``. It composes as the strongest sublayer over the authoring layers
+and changes nothing else, except that a driven mesh UsdSkel would skin gets its skinning made
+inert in the same over (:func:`vdusd.schema.skinning.author_inert_skinning`: ``skel:skeleton``
+with an explicit empty target list), so the baked points are what usd-core composes,
+what UsdSkel.BakeSkinning of the shot gives and what Blender imports: never skinned twice.
+With ``weights=True`` each mesh also gets the applied API schema
 VdBakeWeightsAPI: ``vd:keyViewNames`` / ``vd:keyWeights`` and ``vd:poseNames`` /
 ``vd:poseWeights`` (weights time-sampled), so a TD can see why a frame looks as it does. The
 layer is written to a temporary file and renamed into place.
@@ -31,6 +36,7 @@ from vdusd.eval.query import ViewSpaceQuery
 from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.progress import Progress
 from vdusd.schema import CameraPath, ViewSpace
+from vdusd.schema.skinning import author_inert_skinning, bound_skeleton
 
 
 @dataclass
@@ -44,6 +50,10 @@ class BakeResult:
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
     eval_seconds: float = 0.0
+    meshes: list[str] = field(default_factory=list)
+    """Every mesh the bake drives (one over each in the bake layer)."""
+    inert_skinning: list[str] = field(default_factory=list)
+    """The driven meshes whose UsdSkel skinning the bake layer made inert."""
 
 
 BLEND_CHUNK = 32
@@ -91,7 +101,8 @@ def _provenance(query: ViewSpaceQuery, cam: CameraSamples, stage: Usd.Stage,
         "version": vdusd.__version__,
         "viewSpace": str(query.prim.GetPath()),
         "camera": cam.camera,
-        "mesh": str(query.mesh.GetPath()),
+        "mesh": str(query.targets[0].path),
+        "meshes": Vt.StringArray([str(t.path) for t in query.targets]),
         "settings": {"selection": s.selection, "metric": s.metric, "threshold": s.threshold,
                      "maxKeyViews": s.max_key_views, "alpha": s.alpha, "epsilon": s.epsilon,
                      "useSamplingOrder": s.use_sampling_order},
@@ -151,7 +162,7 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
                           "on the shot stage)", file=stage.GetRootLayer().identifier,
                           prim=str(cam.GetPath()))
         camera = cam.GetPath()
-    query = ViewSpaceQuery(vs_prim)
+    query = ViewSpaceQuery(vs_prim, mesh_descendants=True)
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
     cam = sample_camera(cam_prim, vs_prim, times)
@@ -173,21 +184,29 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
     pose_w, key_w = many.pose_weights, many.key_weights
     eval_seconds = _time.perf_counter() - t_eval
 
-    mesh = query.mesh
-    normals = _normals_to_recompute(mesh, data.num_points)
+    normals = [_normals_to_recompute(t.mesh, r.stop - r.start)
+               for t, r in zip(query.targets, query.point_ranges, strict=True)]
+    inert = []
+    for t in query.targets:
+        skel = bound_skeleton(t.prim)
+        if skel is not None:
+            inert.append(str(t.path))
+            warnings.append(f"{t.path} is skinned by {skel.GetPath()}: the bake layer makes its "
+                            "skinning inert (skel:skeleton blocked) so "
+                            "its baked points are not skinned again")
     with atomic_output(out_path) as tmp:
         tmp.unlink()  # Sdf creates the file itself; the name stays reserved in this folder
         layer = Sdf.Layer.CreateNew(str(tmp))
         if layer is None:
             raise VdError("USD could not create the bake layer", file=str(out_path))
         _fill_layer(layer, stage, query, cam, times, evaluator, pose_w, key_w, normals, weights,
-                    quiet,
-                    out_path)
+                    quiet, out_path, set(inert))
         if not layer.Save():
             raise VdError("USD could not write the bake layer", file=str(out_path))
         del layer
     return BakeResult(out_path, cam.times, pose_w, key_w, warnings,
-                      _time.perf_counter() - t0, eval_seconds)
+                      _time.perf_counter() - t0, eval_seconds,
+                      [str(t.path) for t in query.targets], inert)
 
 
 @dataclass
@@ -216,23 +235,21 @@ def _normals_to_recompute(mesh: UsdGeom.Mesh, num_points: int) -> _NormalsTarget
     return None
 
 
-def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: CameraSamples,
-                times: list, evaluator: Evaluator, pose_w: np.ndarray, key_w: np.ndarray,
-                normals: _NormalsTarget | None, weights: bool, quiet: bool,
-                out_path: Path) -> None:
-    """Author the bake's metadata, mesh over and per-frame samples into `layer`."""
-    data = query.data
-    mesh_path = query.mesh.GetPath()
-    copy_stage_metadata(stage, layer, fields=("upAxis", "metersPerUnit", "timeCodesPerSecond",
-                                              "framesPerSecond"))
-    finite = cam.times[np.isfinite(cam.times)]
-    if finite.size:
-        layer.startTimeCode, layer.endTimeCode = float(finite.min()), float(finite.max())
-    layer.customLayerData = _provenance(query, cam, stage, cam.times, out_path)
-    default_prim = stage.GetDefaultPrim()
-    if default_prim and mesh_path.HasPrefix(default_prim.GetPath()):
-        layer.defaultPrim = default_prim.GetName()
+@dataclass
+class _MeshSpecs:
+    """The attribute specs of one driven mesh's over in the bake layer."""
 
+    points: Sdf.AttributeSpec
+    extent: Sdf.AttributeSpec
+    normals: Sdf.AttributeSpec | None
+    key_weights: Sdf.AttributeSpec | None
+    pose_weights: Sdf.AttributeSpec | None
+
+
+def _mesh_over(layer: Sdf.Layer, data, mesh_path: Sdf.Path, normals: _NormalsTarget | None,
+               weights: bool, inert: bool) -> _MeshSpecs:
+    """Author the over of one driven mesh (its attribute specs, the BakeWeightsAPI names and,
+    when `inert`, the inert skinning) and return the specs the frames are written to."""
     spec = Sdf.CreatePrimInLayer(layer, mesh_path)
     spec.specifier = Sdf.SpecifierOver
     pts_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
@@ -242,6 +259,7 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
     if normals is not None and normals.block_indices:
         idx_spec = Sdf.AttributeSpec(spec, f"{normals.name}:indices", Sdf.ValueTypeNames.IntArray)
         idx_spec.default = Sdf.ValueBlock()
+    kw_spec = pw_spec = None
     if weights:  # declared by VdBakeWeightsAPI, applied in the over's apiSchemas
         spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["VdBakeWeightsAPI"]))
         kn = Sdf.AttributeSpec(spec, "vd:keyViewNames", Sdf.ValueTypeNames.TokenArray,
@@ -252,15 +270,40 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
         pn.default = Vt.TokenArray(list(data.pose_names))
         kw_spec = Sdf.AttributeSpec(spec, "vd:keyWeights", Sdf.ValueTypeNames.FloatArray)
         pw_spec = Sdf.AttributeSpec(spec, "vd:poseWeights", Sdf.ValueTypeNames.FloatArray)
+    if inert:
+        author_inert_skinning(spec)
+    return _MeshSpecs(pts_spec, ext_spec, nrm_spec, kw_spec, pw_spec)
 
+
+def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: CameraSamples,
+                times: list, evaluator: Evaluator, pose_w: np.ndarray, key_w: np.ndarray,
+                normals: list[_NormalsTarget | None], weights: bool, quiet: bool,
+                out_path: Path, inert: set[str]) -> None:
+    """Author the bake's metadata, one over per driven mesh and the per-frame samples into
+    `layer`: every mesh's points are its slice (``query.point_ranges``) of one blend."""
+    data = query.data
+    copy_stage_metadata(stage, layer, fields=("upAxis", "metersPerUnit", "timeCodesPerSecond",
+                                              "framesPerSecond"))
+    finite = cam.times[np.isfinite(cam.times)]
+    if finite.size:
+        layer.startTimeCode, layer.endTimeCode = float(finite.min()), float(finite.max())
+    layer.customLayerData = _provenance(query, cam, stage, cam.times, out_path)
+    default_prim = stage.GetDefaultPrim()
+    if default_prim and all(t.path.HasPrefix(default_prim.GetPath()) for t in query.targets):
+        layer.defaultPrim = default_prim.GetName()
+
+    ranges = query.point_ranges
+    specs = [_mesh_over(layer, data, t.path, n, weights, str(t.path) in inert)
+             for t, n in zip(query.targets, normals, strict=True)]
     buffer = np.empty((min(BLEND_CHUNK, len(times)), data.num_points, 3), dtype=np.float32)
 
-    def compute(start: int) -> tuple[np.ndarray, np.ndarray]:
+    def compute(start: int) -> tuple[np.ndarray, list[np.ndarray]]:
         """Blend frames start..start+BLEND_CHUNK as one sgemm into the reused buffer (a fresh
-        38 MB array per chunk would pay its page faults every time) and take their extents."""
+        38 MB array per chunk would pay its page faults every time) and take every mesh's
+        extents."""
         rows = pose_w[start:start + BLEND_CHUNK]
         block = evaluator.blend_many(rows, out=buffer[:len(rows)])
-        return block, chunk_bounds(block)
+        return block, [chunk_bounds(block[:, r]) for r in ranges]
 
     with Progress(len(times), "bake", quiet=quiet) as progress:
         for i, tc in enumerate(times):
@@ -268,16 +311,19 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
             if j == 0:
                 block, bounds = compute(i)
             w = pose_w[i]
-            pts = block[j]
             value_time = tc if isinstance(tc, Usd.TimeCode) and tc.IsDefault() else float(
                 tc.GetValue() if isinstance(tc, Usd.TimeCode) else tc)
-            vals = [(pts_spec, Vt.Vec3fArray.FromNumpy(pts)),
-                    (ext_spec, Vt.Vec3fArray.FromNumpy(bounds[j]))]
-            if nrm_spec is not None:
-                vals.append((nrm_spec, Vt.Vec3fArray.FromNumpy(normals.computer.compute(pts))))
-            if weights:
-                vals.append((kw_spec, Vt.FloatArray.FromNumpy(key_w[i].astype(np.float32))))
-                vals.append((pw_spec, Vt.FloatArray.FromNumpy(w.astype(np.float32))))
+            vals = []
+            for m, (ms, r, nt) in enumerate(zip(specs, ranges, normals, strict=True)):
+                pts = block[j, r]
+                vals += [(ms.points, Vt.Vec3fArray.FromNumpy(pts)),
+                         (ms.extent, Vt.Vec3fArray.FromNumpy(bounds[m][j]))]
+                if ms.normals is not None:
+                    vals.append((ms.normals, Vt.Vec3fArray.FromNumpy(nt.computer.compute(pts))))
+                if weights:
+                    vals.append((ms.key_weights,
+                                 Vt.FloatArray.FromNumpy(key_w[i].astype(np.float32))))
+                    vals.append((ms.pose_weights, Vt.FloatArray.FromNumpy(w.astype(np.float32))))
             for attr_spec, value in vals:
                 if isinstance(value_time, Usd.TimeCode):
                     attr_spec.default = value

@@ -198,7 +198,7 @@ def build_scene(stage: Usd.Stage, view_space: Usd.Prim | str, *,
     from vdusd.eval.selection import KeySelector
 
     vs = view_space if isinstance(view_space, Usd.Prim) else stage.GetPrimAtPath(str(view_space))
-    query = ViewSpaceQuery(vs)
+    query = ViewSpaceQuery(vs, mesh_descendants=True)
     data = query.data
     k = data.num_key_views
     sk = np.asarray(data.sample_key, dtype=np.int64)

@@ -489,7 +489,7 @@ def plan_key_views(stage: Usd.Stage, *, size: tuple[int, int] | None = None) -> 
     found = []
     skipped = []
     for vs in spaces:
-        resolution = resolve_targets(vs)
+        resolution = resolve_targets(vs, mesh_descendants=True)
         if resolution.problems or not resolution.targets:
             bad = resolution.problems[0] if resolution.problems else None
             what = ("no vd:target" if bad is None else

@@ -15,6 +15,7 @@ import numpy as np
 from pxr import Pcp, Sdf, Usd, UsdGeom, Vt
 
 from vdusd.errors import VdError
+from vdusd.schema.skinning import author_inert_skinning, has_joint_influences
 from vdusd.schema.tokens import Tokens
 
 #: The pose variant set of a mesh without VdViewDependentAPI (the schema's fallback of
@@ -87,8 +88,12 @@ def write_pose_variant(
             raise VdError(f"normals of pose {name!r} must be a finite (M, 3) array",
                           file=file, prim=str(path))
     layer = stage.GetEditTarget().GetLayer()
+    inert = name != REST_VARIANT and has_joint_influences(stage.GetPrimAtPath(path))
     with Sdf.ChangeBlock():
         write_variant_spec(layer, path, variant_set, name, pts, nrm)
+        if inert:  # posed points must not be skinned again (vdusd.schema.skinning)
+            author_inert_skinning(layer.GetPrimAtPath(path.AppendVariantSelection(variant_set,
+                                                                                  name)))
 
 
 def _fresh_variant(prim_spec: Sdf.PrimSpec, variant_set: str, name: str, *,

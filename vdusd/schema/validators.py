@@ -9,8 +9,10 @@ name (``vdusd:...``) or keyword (``vdusd``) through the registry, run inside a
 
 The checks (validator name → what it reports):
 
-* ``vdusd:ViewSpaceTarget`` (VdViewSpace): vd:target names exactly one existing Mesh that has
-  the pose variant set; blending settings keep the one rule set of :mod:`vdusd.schema.rules`
+* ``vdusd:ViewSpaceTarget`` (VdViewSpace): vd:target names one or more existing Meshes (or
+  prims with Meshes with the pose variant set under them), each with the pose variant set; a
+  view space with no target is an error (it drives nothing, the bake refuses it); blending
+  settings keep the one rule set of :mod:`vdusd.schema.rules`
   (selection and metric among the schema's allowedTokens, threshold >= 0, maxKeyViews a whole
   number >= 1, alpha >= 1, epsilon > 0), each broken rule one error with the rule's message.
 * ``vdusd:PoseVariantPointCount`` (VdViewSpace): for every driven mesh
@@ -27,6 +29,9 @@ The checks (validator name → what it reports):
 * ``vdusd:PoseSamplesSorted`` (VdKeyView): the VdPoseSample children are sorted by distance
   (ties by focal length, then sampling time) and no two share (distance, focal length,
   sampling time); a key view without samples is an error.
+* ``vdusd:UndrivenPoseMesh`` (stage): a warning for every skinned Mesh (UsdSkel-bound, with
+  joint influences) that has pose variants but that no view space drives (its key poses would
+  never reach a bake).
 * ``vdusd:BakeTimeRange`` (stage): every bake layer of the stage (a layer whose customLayerData
   holds vdusd bake provenance) has time samples covering the time range over which its camera
   (and the camera's ancestors' transforms) is animated.
@@ -54,6 +59,7 @@ from vdusd.schema.query import (
     view_space_of,
 )
 from vdusd.schema.rules import BLEND_RULES, blend_settings_problems, fallback
+from vdusd.schema.skinning import has_joint_influences
 from vdusd.schema.tokens import Tokens
 
 KEYWORD = "vdusd"
@@ -82,7 +88,7 @@ def _stage_err(name: str, stage: Usd.Stage, path: Sdf.Path | str, message: str, 
 
 def _targets(view_space: Usd.Prim) -> tuple[TargetQuery, ...]:
     """Every Mesh the view space drives (its vd:target problems are vdusd:ViewSpaceTarget's)."""
-    return resolve_targets(view_space).targets
+    return resolve_targets(view_space, mesh_descendants=True).targets
 
 
 #: The name of a mesh's pose variant set (kept under its old name for callers).
@@ -118,10 +124,11 @@ def check_view_space_target(prim: Usd.Prim, time_range=None) -> list:
     """vdusd:ViewSpaceTarget on a VdViewSpace."""
     name = "ViewSpaceTarget"
     out = []
-    found = resolve_targets(prim)
-    if len(found.paths) != 1:
-        out.append(_err(name, prim, f"vd:target has {len(found.paths)} targets, expected "
-                        "exactly one Mesh", attr=Tokens.vdTarget))
+    found = resolve_targets(prim, mesh_descendants=True)
+    if not found.paths:
+        out.append(_err(name, prim, "vd:target has no targets: the view space drives no mesh "
+                        "(expected one or more Meshes, or a prim with posable Meshes under it)",
+                        attr=Tokens.vdTarget))
     else:
         for problem in found.problems:
             out.append(_err(name, prim, problem.message, attr=Tokens.vdTarget))
@@ -407,6 +414,34 @@ def check_bake_time_range(stage: Usd.Stage, time_range=None) -> list:
     return out
 
 
+def check_undriven_pose_mesh(stage: Usd.Stage, time_range=None) -> list:
+    """vdusd:UndrivenPoseMesh on the stage: a warning per skinned Mesh with pose variants that
+    no view space drives."""
+    name = "UndrivenPoseMesh"
+    driven: set[Sdf.Path] = set()
+    meshes = []
+    for prim in stage.Traverse():
+        if prim.IsA(Tokens.VdViewSpace):
+            driven.update(t.path for t in _targets(prim))
+        elif prim.IsA(UsdGeom.Mesh):
+            meshes.append(prim)
+    out = []
+    for prim in meshes:
+        if prim.GetPath() in driven or not has_joint_influences(prim):
+            continue
+        vset = pose_variant_set(prim)
+        if not prim.GetVariantSets().HasVariantSet(vset):
+            continue
+        names = [n for n in prim.GetVariantSets().GetVariantSet(vset).GetVariantNames()
+                 if n != "rest"]
+        if names:
+            out.append(_stage_err(name, stage, prim.GetPath(), f"skinned mesh {prim.GetPath()} "
+                                  f"has pose variants ({', '.join(names)} in {vset!r}) but no "
+                                  "view space drives it: add it to a view space's vd:target",
+                                  warn=True))
+    return out
+
+
 @dataclass(frozen=True)
 class _Spec:
     name: str
@@ -417,7 +452,7 @@ class _Spec:
 
 
 VALIDATORS: tuple[_Spec, ...] = (
-    _Spec("ViewSpaceTarget", "vd:target names one existing Mesh with the pose variant set; "
+    _Spec("ViewSpaceTarget", "vd:target names existing Meshes with the pose variant set; "
           "blending settings in range.", check_view_space_target, (Tokens.VdViewSpace,)),
     _Spec("PoseVariantPointCount", "Every pose variant (and bake sample) of the target mesh has "
           "the base mesh's point count.", check_pose_variant_point_count, (Tokens.VdViewSpace,)),
@@ -429,6 +464,8 @@ VALIDATORS: tuple[_Spec, ...] = (
           (Tokens.VdKeyView, Tokens.VdPoseSample)),
     _Spec("PoseSamplesSorted", "A key view's pose samples are sorted by distance and unique.",
           check_pose_samples_sorted, (Tokens.VdKeyView,)),
+    _Spec("UndrivenPoseMesh", "A skinned mesh with pose variants is driven by a view space.",
+          check_undriven_pose_mesh, (), stage=True),
     _Spec("BakeTimeRange", "A bake layer's time samples cover its camera's animated range.",
           check_bake_time_range, (), stage=True),
 )
