@@ -15,6 +15,21 @@ venv, which has no usd-core)::
 2. Blender (``bpy.ops.wm.usd_import`` with its defaults): each imported mesh object's evaluated
    vertices (modifiers on, so an Armature modifier skins them) in world space, at each frame.
 
+With ``--make-baked-shot FIXTURE DIR`` it first builds a baked shot in DIR from a character
+file (see :func:`make_baked_shot`: the character referenced, two key poses per skinned mesh
+as pose variants, a view space driving every mesh, a camera through both key cameras and
+between them, baked with ``vdusd.eval.bake``) and checks that shot: the issue-11 check that
+Blender, usd-core and UsdSkel agree on a bake (no double skinning)::
+
+    PYTHONPATH=$PWD /work/venv/bin/python tools/real_assets/blender_check.py \
+        --make-baked-shot tests/fixtures/real/bcn_epileptic_anim.usdc /tmp/bcn_baked \
+        --frames 1 2 3 --tolerance 1e-5
+
+``--tolerance REL`` judges the numbers: exit status 1 when a mesh differs from usd-core's
+composed points by more than REL times the character's size at any frame. This is an optional
+check, not in CI (Blender is heavy); tests/test_multimesh.py checks usd-core against
+UsdSkel.BakeSkinning in CI.
+
 Meshes are matched by prim name (Blender names the object after the Mesh prim, or after its
 parent Xform when ``merge_parent_xform`` folds the two, and the mesh data after the prim) and by
 vertex count. Printed per mesh: vertex counts, whether Blender gave it an Armature modifier, and
@@ -75,6 +90,117 @@ def usd_reference(stage_path: Path, frames: list[float]) -> dict:
             "metersPerUnit": mpu, "upAxis": str(UsdGeom.GetStageUpAxis(stage))}
 
 
+def _look_at(eye, centre, up):
+    from pxr import Gf
+
+    return Gf.Matrix4d().SetLookAt(Gf.Vec3d(*eye), Gf.Vec3d(*centre), Gf.Vec3d(*up)).GetInverse()
+
+
+def make_baked_shot(character: Path, folder: Path) -> Path:
+    """Build and bake a shot over `character` in `folder`; returns the shot's path.
+
+    shot.usda references the character's defaultPrim; poses.usda holds two key poses per Mesh
+    with joint influences (a shear "lean" and a 1.1 scale "stretch" about the character's
+    centre) as pose variants; viewspace.usda a view space under the defaultPrim targeting the
+    defaultPrim (every posable Mesh under it), key views from -up x right and -right with key
+    cameras at distance 2 diagonals; camera.usda /BakeCam at the two key cameras (frames 1, 2)
+    and between them (3); bake.usdc the bake, added as the strongest sublayer."""
+    import shutil
+
+    from pxr import Sdf, Usd, UsdGeom
+
+    import vdusd  # noqa: F401
+    from vdusd.authoring.viewspace import add_pose_sample, define_key_view, define_view_space
+    from vdusd.eval.bake import bake
+    from vdusd.schema.pose_variants import write_pose_variant
+    from vdusd.schema.skinning import has_joint_influences
+
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copy(character, folder / f"character{character.suffix}")
+    src = Usd.Stage.Open(str(folder / f"character{character.suffix}"))
+    root_prim = src.GetDefaultPrim()
+    if not root_prim:
+        raise SystemExit(f"{character}: no defaultPrim to reference")
+    root = root_prim.GetPath()
+    shot = Sdf.Layer.CreateNew(str(folder / "shot.usda"))
+    shot.subLayerPaths = ["./camera.usda", "./viewspace.usda", "./poses.usda"]
+    for key in ("upAxis", "metersPerUnit", "framesPerSecond", "timeCodesPerSecond"):
+        if src.GetRootLayer().pseudoRoot.HasInfo(key):
+            shot.pseudoRoot.SetInfo(key, src.GetRootLayer().pseudoRoot.GetInfo(key))
+    shot.startTimeCode, shot.endTimeCode = 1, 3
+    spec = Sdf.CreatePrimInLayer(shot, root)
+    spec.specifier, spec.typeName = Sdf.SpecifierDef, root_prim.GetTypeName()
+    spec.referenceList.prependedItems.append(
+        Sdf.Reference(f"./character{character.suffix}", root))
+    shot.defaultPrim = root.name
+    for name in ("camera.usda", "viewspace.usda", "poses.usda"):
+        Sdf.Layer.CreateNew(str(folder / name)).Save()
+    shot.Save()
+    stage = Usd.Stage.Open(str(folder / "shot.usda"))
+    meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh) and has_joint_influences(p)]
+    if not meshes:
+        raise SystemExit(f"{character}: no skinned Mesh")
+    up = np.array([0.0, 0, 1]) if UsdGeom.GetStageUpAxis(stage) == "Z" else np.array([0.0, 1, 0])
+    right = np.array([1.0, 0, 0])
+    cache = UsdGeom.XformCache()
+    world = {}
+    for m in meshes:
+        pts = np.asarray(UsdGeom.Mesh(m).GetPointsAttr().Get(), dtype=np.float64)
+        M = np.asarray(cache.GetLocalToWorldTransform(m))
+        world[m.GetPath()] = pts @ M[:3, :3] + M[3, :3]
+    allw = np.concatenate(list(world.values()))
+    centre_w = 0.5 * (allw.min(0) + allw.max(0))
+    size = float(np.linalg.norm(allw.max(0) - allw.min(0)))
+    stage.SetEditTarget(Usd.EditTarget(Sdf.Layer.Find(str(folder / "poses.usda"))))
+    for m in meshes:
+        M = np.asarray(cache.GetLocalToWorldTransform(m))
+        pw = world[m.GetPath()]
+        height = (pw - centre_w) @ up
+        lean = pw + 0.2 * height[:, None] * right
+        stretch = centre_w + 1.1 * (pw - centre_w)
+        inv = np.linalg.inv(M)
+        for name, w in (("lean", lean), ("stretch", stretch)):
+            local = (w @ inv[:3, :3] + inv[3, :3]).astype(np.float32)
+            write_pose_variant(stage, m.GetPath(), name, local)
+    vs_path = root.AppendChild("ViewSpace")
+    stage.SetEditTarget(Usd.EditTarget(Sdf.Layer.Find(str(folder / "viewspace.usda"))))
+    define_view_space(stage, vs_path, meshes[0].GetPath())
+    stage.GetPrimAtPath(vs_path).GetRelationship("vd:target").SetTargets([root])
+    vs_world = np.asarray(cache.GetLocalToWorldTransform(stage.GetPrimAtPath(vs_path)))
+    vs_inv = np.linalg.inv(vs_world)
+    centre_vs = centre_w @ vs_inv[:3, :3] + vs_inv[3, :3]
+    dist, eyes = 2.0 * size, []
+    front = np.cross(up, right)
+    for kname, d_w, pose in (("Front", -front, "lean"), ("Side", -right, "stretch")):
+        d_vs = d_w @ vs_inv[:3, :3]
+        d_vs = d_vs / np.linalg.norm(d_vs)
+        define_key_view(stage, vs_path, kname, direction=tuple(d_vs), look_at=tuple(centre_vs))
+        eye = centre_w - dist * d_w
+        eyes.append(eye)
+        # the sample distance is measured in the view space frame
+        add_pose_sample(stage, vs_path.AppendChild(kname),
+                        distance=float(np.linalg.norm((eye - centre_w) @ vs_inv[:3, :3])),
+                        focal_length=50.0, pose=pose)
+    stage.SetEditTarget(Usd.EditTarget(Sdf.Layer.Find(str(folder / "camera.usda"))))
+    cam = UsdGeom.Camera.Define(stage, "/BakeCam")
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateClippingRangeAttr((0.01 * size, 10 * size))
+    op = cam.AddTransformOp()
+    mid = centre_w + dist * (front + right) / np.sqrt(2.0)
+    for t, eye in ((1, eyes[0]), (2, eyes[1]), (3, mid)):
+        op.Set(_look_at(eye, centre_w, up), t)
+    for name in ("camera.usda", "viewspace.usda", "poses.usda"):
+        Sdf.Layer.Find(str(folder / name)).Save()
+    result = bake(stage.GetPrimAtPath(vs_path), stage.GetPrimAtPath("/BakeCam"),
+                  folder / "bake.usdc", frames=[1.0, 2.0, 3.0])
+    for w in result.warnings:
+        print(f"bake: {w}", file=sys.stderr)
+    shot = Sdf.Layer.FindOrOpen(str(folder / "shot.usda"))
+    shot.subLayerPaths.insert(0, "./bake.usdc")
+    shot.Save()
+    return folder / "shot.usda"
+
+
 def blender_side(stage_path: str, frames: list[float], out_json: str) -> None:
     """Import the stage with Blender's USD importer defaults; write evaluated vertices."""
     import bpy
@@ -123,7 +249,12 @@ def match(ref: dict, blend: dict) -> dict[str, str | None]:
 def main(argv: list[str]) -> int:
     """Compute both sides and print the per-mesh, per-frame max vertex differences."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("stage", type=Path)
+    ap.add_argument("stage", type=Path, nargs="?")
+    ap.add_argument("--make-baked-shot", nargs=2, type=Path, metavar=("CHARACTER", "DIR"),
+                    help="build and bake a shot over CHARACTER in DIR, then check it")
+    ap.add_argument("--tolerance", type=float, default=None, metavar="REL",
+                    help="exit 1 when a mesh differs from the composed points by more than "
+                    "REL x the character's size")
     ap.add_argument("--frames", type=float, nargs="+", default=[1.0])
     ap.add_argument("--bpy", default=DEFAULT_BPY, help="Python with the bpy module")
     ap.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -133,6 +264,11 @@ def main(argv: list[str]) -> int:
     if args.blender_side:
         blender_side(str(args.stage), json.loads(args.blender_side[0]), args.blender_side[1])
         return 0
+    if args.make_baked_shot:
+        args.stage = make_baked_shot(args.make_baked_shot[0].resolve(),
+                                     args.make_baked_shot[1].resolve())
+    if args.stage is None:
+        ap.error("give a STAGE or --make-baked-shot CHARACTER DIR")
     ref = usd_reference(args.stage, args.frames)
     with tempfile.TemporaryDirectory() as tmp:
         out_json = str(Path(tmp) / "blender.json")
@@ -159,6 +295,10 @@ def main(argv: list[str]) -> int:
                     for b, u in zip(o["frames"], e[key], strict=True)]
         summary["meshes"][path] = row
     summary["unmatched_blender_objects"] = sorted(set(blend["objects"]) - set(pairs.values()))
+    worst = max((d for r in summary["meshes"].values() for d in r.get("max_vs_composed", [])),
+                default=float("nan"))
+    summary["worst_vs_composed"] = worst
+    summary["worst_vs_composed_relative"] = worst / ref["size"]
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
@@ -175,7 +315,12 @@ def main(argv: list[str]) -> int:
                   f"{row['blender_vertices']} vertices, modifiers {row['modifiers']}\n"
                   f"    max |Blender - composed points|: {', '.join(vc)}\n"
                   f"    max |Blender - UsdSkel.BakeSkinning|: {', '.join(vb)}")
-    return 0 if all(r["blender_object"] for r in summary["meshes"].values()) else 1
+        print(f"worst |Blender - composed points| / size: "
+              f"{summary['worst_vs_composed_relative']:.3g}")
+    matched = all(r["blender_object"] for r in summary["meshes"].values())
+    within = (args.tolerance is None
+              or summary["worst_vs_composed_relative"] <= args.tolerance)
+    return 0 if matched and within else 1
 
 
 if __name__ == "__main__":
