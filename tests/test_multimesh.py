@@ -164,6 +164,15 @@ def test_bcn_bake_drives_all_three_meshes_and_matches_bakeskinning(tmp_path):
         for t in frames:
             err = np.abs(_points(skinned, m, t) - _points(fresh, m, t)).max()
             assert err <= 1e-5 * size, (m, t, err)
+    # a re-bake over a stage whose older bake already blocks the binding still blocks it
+    again = bake(fresh.GetPrimAtPath(BCN_VS), fresh.GetPrimAtPath("/BakeCam"),
+                 tmp_path / "bcn" / "bake2.usdc")
+    assert again.inert_skinning == list(BCN_MESHES)
+    second = Sdf.Layer.FindOrOpen(str(tmp_path / "bcn" / "bake2.usdc"))
+    for m in BCN_MESHES:
+        rel = second.GetRelationshipAtPath(f"{m}.skel:skeleton")
+        assert rel is not None and rel.targetPathList.isExplicit
+        assert list(rel.targetPathList.explicitItems) == []
     # control: without the bake layer's block the animation skins the baked points again
     layer = Sdf.Layer.FindOrOpen(str(tmp_path / "bcn" / "bake.usdc"))
     layer.GetPrimAtPath(BCN_MESHES[1]).RemoveProperty(

@@ -36,7 +36,7 @@ from vdusd.eval.query import ViewSpaceQuery
 from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.progress import Progress
 from vdusd.schema import CameraPath, ViewSpace
-from vdusd.schema.skinning import author_inert_skinning, bound_skeleton
+from vdusd.schema.skinning import author_inert_skinning, bound_skeleton, has_joint_influences
 
 
 @dataclass
@@ -188,12 +188,15 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
                for t, r in zip(query.targets, query.point_ranges, strict=True)]
     inert = []
     for t in query.targets:
+        # joint influences authored: blocked whether or not the stage binds it now (an older
+        # bake or a selected pose variant may block it already; the new layer must stand alone)
+        if not has_joint_influences(t.prim):
+            continue
+        inert.append(str(t.path))
         skel = bound_skeleton(t.prim)
-        if skel is not None:
-            inert.append(str(t.path))
-            warnings.append(f"{t.path} is skinned by {skel.GetPath()}: the bake layer makes its "
-                            "skinning inert (skel:skeleton blocked) so "
-                            "its baked points are not skinned again")
+        by = f"skinned by {skel.GetPath()}" if skel is not None else "has joint influences"
+        warnings.append(f"{t.path} is {by}: the bake layer makes its skinning inert "
+                        "(skel:skeleton blocked) so its baked points are not skinned again")
     with atomic_output(out_path) as tmp:
         tmp.unlink()  # Sdf creates the file itself; the name stays reserved in this folder
         layer = Sdf.Layer.CreateNew(str(tmp))
