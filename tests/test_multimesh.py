@@ -164,6 +164,17 @@ def test_bcn_bake_drives_all_three_meshes_and_matches_bakeskinning(tmp_path):
         for t in frames:
             err = np.abs(_points(skinned, m, t) - _points(fresh, m, t)).max()
             assert err <= 1e-5 * size, (m, t, err)
+    # posing from the baked shot sees the asset's binding again, for the block only
+    from vdusd.schema.skinning import authored_skeleton, bindings_restored
+
+    skin = Sdf.Path("/root/_dummy_root/skin")
+    assert all(authored_skeleton(fresh.GetPrimAtPath(m)) == skin for m in BCN_MESHES)
+    with bindings_restored(fresh) as rebound:
+        assert [str(p) for p in rebound] == list(BCN_MESHES)
+        assert all(bound_skeleton(fresh.GetPrimAtPath(m)).GetPath() == skin
+                   for m in BCN_MESHES)
+    assert all(bound_skeleton(fresh.GetPrimAtPath(m)) is None for m in BCN_MESHES)
+    assert not fresh.GetSessionLayer().GetPrimAtPath(BCN_MESHES[0])
     # a re-bake over a stage whose older bake already blocks the binding still blocks it
     again = bake(fresh.GetPrimAtPath(BCN_VS), fresh.GetPrimAtPath("/BakeCam"),
                  tmp_path / "bcn" / "bake2.usdc")

@@ -23,7 +23,10 @@ file is a sublayer of the shot. The bake layer is a strongest sublayer, so it al
 
 from __future__ import annotations
 
-from pxr import Sdf, Usd, UsdSkel
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from pxr import Pcp, Sdf, Usd, UsdGeom, UsdSkel
 
 SKEL_SKELETON = "skel:skeleton"
 
@@ -66,3 +69,62 @@ def skinning_is_inert(prim: Usd.Prim) -> bool:
     """True when `prim` has joint influences authored but UsdSkel would not skin it (its
     binding made inert, e.g. by :func:`author_inert_skinning`)."""
     return has_joint_influences(prim) and not is_skinned(prim)
+
+
+def _strength_order(node: Pcp.NodeRef):
+    """The nodes of a prim index, strongest first (pre-order: a node, then its children)."""
+    yield node
+    for child in node.children:
+        yield from _strength_order(child)
+
+
+def authored_skeleton(prim: Usd.Prim) -> Sdf.Path | None:
+    """The Skeleton the asset binds `prim` to, looking past inert-skinning blocks: the first
+    non-empty ``skel:skeleton`` opinion in strength order on `prim` (an explicitly empty one,
+    :func:`author_inert_skinning`'s, is skipped), else on its nearest ancestor with one, mapped
+    into the stage's namespace; None when no opinion names one."""
+    p = prim
+    while p and not p.IsPseudoRoot():
+        index = p.GetPrimIndex()
+        for node in _strength_order(index.rootNode):
+            if node.isInert or not node.hasSpecs:
+                continue
+            for layer in node.layerStack.layers:
+                spec = layer.GetRelationshipAtPath(node.path.AppendProperty(SKEL_SKELETON))
+                if spec is None:
+                    continue
+                lo = spec.targetPathList
+                items = (list(lo.explicitItems) if lo.isExplicit else
+                         [*lo.prependedItems, *lo.addedItems, *lo.appendedItems])
+                if items:
+                    return node.mapToRoot.MapSourceToTarget(items[0])
+        p = p.GetParent()
+    return None
+
+
+@contextmanager
+def bindings_restored(stage: Usd.Stage) -> Iterator[list[Sdf.Path]]:
+    """Within the block, every Mesh with joint influences whose binding a bake or a selected
+    pose variant made inert is bound again to :func:`authored_skeleton` (an opinion in the
+    stage's session layer), so code that skins the asset (posing from a shot that holds a bake)
+    sees the binding the asset authors. Yields the meshes rebound; the session layer is
+    restored on exit."""
+    session = stage.GetSessionLayer()
+    saved = session.ExportToString()
+    rebound = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh) or not has_joint_influences(prim) or is_skinned(prim):
+            continue
+        skel = authored_skeleton(prim)
+        if skel is None:
+            continue
+        spec = Sdf.CreatePrimInLayer(session, prim.GetPath())
+        rel = (spec.relationships[SKEL_SKELETON] if SKEL_SKELETON in spec.relationships
+               else Sdf.RelationshipSpec(spec, SKEL_SKELETON, custom=False))
+        rel.targetPathList.explicitItems = [skel]
+        rebound.append(prim.GetPath())
+    try:
+        yield rebound
+    finally:
+        if rebound:
+            session.ImportFromString(saved)

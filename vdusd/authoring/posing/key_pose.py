@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +44,7 @@ from vdusd.camera.matrix import camera_matrix_from_usd
 from vdusd.errors import VdError
 from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET
+from vdusd.schema.skinning import bindings_restored
 
 __all__ = [
     "KeyPoseResult",
@@ -266,8 +268,9 @@ def write_key_pose(solution: KeyPoseSolution, variant: str, *,
         layer = Sdf.Layer.CreateAnonymous(".usda")
         layer.subLayerPaths.append(stage_file)
         out_stage = Usd.Stage.Open(layer)
-        info = write_pose(out_stage, skel_path, variant, solution.pose.local,
-                          mesh_paths=solution.meshes, variant_set=solution.variant_set)
+        with bindings_restored(out_stage):
+            info = write_pose(out_stage, skel_path, variant, solution.pose.local,
+                              mesh_paths=solution.meshes, variant_set=solution.variant_set)
         del out_stage  # no recomposition while the sublayer path becomes relative
         final = Sdf.Layer.CreateAnonymous(".usda")
         final.TransferContent(layer)
@@ -297,7 +300,11 @@ def author_key_pose(
     """:func:`solve_key_pose` then :func:`write_key_pose`: pose `skeleton` so that `camera`
     sees its joints at `targets`, and write the pose as variant `variant` (into the stage's
     file, or into the new layer `output`). What ``vdusd pose`` runs."""
-    solution = solve_key_pose(skeleton, camera, targets, image_size=image_size, time=time,
-                              meshes=meshes, use_limits=use_limits, variant_set=variant_set,
-                              settings=settings)
-    return write_key_pose(solution, variant, output=output)
+    prim = skeleton if isinstance(skeleton, Usd.Prim) else skeleton.GetPrim()
+    # a bake (or a selected pose variant) in the shot blocks skel:skeleton: pose the asset's
+    # binding (vdusd.schema.skinning.bindings_restored)
+    with bindings_restored(prim.GetStage()) if prim else nullcontext():
+        solution = solve_key_pose(skeleton, camera, targets, image_size=image_size, time=time,
+                                  meshes=meshes, use_limits=use_limits,
+                                  variant_set=variant_set, settings=settings)
+        return write_key_pose(solution, variant, output=output)
