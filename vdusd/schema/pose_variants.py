@@ -15,6 +15,7 @@ import numpy as np
 from pxr import Pcp, Sdf, Usd, UsdGeom, Vt
 
 from vdusd.errors import VdError
+from vdusd.schema.skinning import author_inert_skinning, has_joint_influences
 from vdusd.schema.tokens import Tokens
 
 #: The pose variant set of a mesh without VdViewDependentAPI (the schema's fallback of
@@ -95,8 +96,12 @@ def write_pose_variant(
         layout = _normals_layout(stage.GetPrimAtPath(path), variant_set, len(nrm), file=file,
                                  what=f"normals of pose {name!r}")
     layer = stage.GetEditTarget().GetLayer()
+    inert = name != REST_VARIANT and has_joint_influences(stage.GetPrimAtPath(path))
     with Sdf.ChangeBlock():
         write_variant_spec(layer, path, variant_set, name, pts, nrm, normals_layout=layout)
+        if inert:  # posed points must not be skinned again (vdusd.schema.skinning)
+            author_inert_skinning(layer.GetPrimAtPath(path.AppendVariantSelection(variant_set,
+                                                                                  name)))
 
 
 @dataclass(frozen=True)
