@@ -12,7 +12,7 @@ from vdusd.commands.console import add_common, emit, warn
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import parse_frames
 from vdusd.eval.query import resolve_view_space
-from vdusd.stage_io import open_stage
+from vdusd.stage_io import open_layer_for_update, open_stage
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,9 +55,11 @@ def add_sublayer(into: str, layer_path: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     from vdusd.eval.bake import bake
 
+    if args.into is not None:
+        open_layer_for_update(args.into, output=args.output)  # checked and locked first
     stage = open_stage(args.stage)
     vs = str(resolve_view_space(stage, args.viewspace).GetPath())
-    frames = parse_frames(args.frames) if args.frames else None
+    frames = parse_frames(args.frames) if args.frames is not None else None
     result = bake(stage, vs, args.camera, args.output, frames=frames, weights=args.weights,
                   quiet=args.quiet or args.json)
     for w in result.warnings:

@@ -90,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
         write_key_pose_deformation,
         write_points_file,
     )
+    from vdusd.budget import check_cells
 
     size = _image_size(args.image_size)
     if args.variant == "rest":
@@ -103,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         raise VdError(f"--iterations {args.iterations} is not >= 1")
     if args.cells < 6:
         raise VdError(f"--cells {args.cells} is too small, expected >= 6")
+    check_cells(args.cells)  # the memory budget
     if args.max_pairs < 1:
         raise VdError(f"--max-pairs {args.max_pairs} is not >= 1")
     if args.points is None and args.auto_silhouette is None:

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.stage_io import open_stage
 
     stage = open_stage(args.stage)
-    frames = parse_frames(args.frames) if args.frames else None
+    frames = parse_frames(args.frames) if args.frames is not None else None
     path, summaries = write_guides(stage, args.output, camera=args.camera, frames=frames,
                                    sublayer_stage=not args.no_sublayer)
     lines = [f"wrote {path}"]

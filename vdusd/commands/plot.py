@@ -27,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vdusd.budget import check_figure
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.eval.query import resolve_view_space
     from vdusd.preview.guides import build_scene
@@ -39,9 +40,10 @@ def run(args: argparse.Namespace) -> int:
         raise VdError(f"--size {args.size!r} is not WxH inches (for example 13x6)") from None
     if not (0 < w <= 100 and 0 < h <= 100) or not (10 <= args.dpi <= 1000):
         raise VdError("--size must be 0..100 inches each way and --dpi 10..1000")
+    check_figure(w, h, args.dpi)  # the memory budget
     stage = open_stage(args.stage)
     vs = str(resolve_view_space(stage, args.viewspace).GetPath())
-    frames = parse_frames(args.frames) if args.frames else None
+    frames = parse_frames(args.frames) if args.frames is not None else None
     scene = build_scene(stage, vs, camera=args.camera, frames=frames)
     summary = plot_view_space(scene, args.output, frame=args.frame, size=(w, h), dpi=args.dpi)
     sel = ", ".join(f"{s['keyView']} {s['weight']:.2f}" for s in summary["selected"])

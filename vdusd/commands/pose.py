@@ -18,7 +18,6 @@ A key is a joint path of the Skeleton, or a unique suffix of one (``"Neck/Head"`
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from pathlib import Path
@@ -29,6 +28,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.commands.console import add_common, emit, warn
 from vdusd.errors import VdError
+from vdusd.json_input import load_json
 from vdusd.stage_io import open_stage
 
 
@@ -71,13 +71,7 @@ def parse_image_size(text: str) -> tuple[int, int]:
 
 def load_targets(path: str) -> tuple[dict[str, list[float]], tuple[int, int] | None, str | None]:
     """Read TARGETS.json: ({joint key: [x, y]}, (width, height) or None, skeleton or None)."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except FileNotFoundError:
-        raise VdError("no such file (expected a targets JSON file)", file=path) from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise VdError(f"not valid JSON: {exc}", file=path) from None
+    data = load_json(path, what="a targets JSON file")
     if not isinstance(data, dict):
         raise VdError("expected a JSON object with 'targets' (or 'points')", file=path)
     raw: dict[str, object] = {}
@@ -202,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.camera.matrix import camera_matrix_from_usd
 
     stage_file = str(Path(args.stage).absolute())
-    stage = open_stage(stage_file)
+    stage = open_stage(stage_file, for_update=args.output is None)  # locked: read-modify-write
     if not Sdf.Path.IsValidIdentifier(args.variant) or args.variant == "rest":
         raise VdError(f"--variant {args.variant!r} must be a valid identifier other than "
                       "'rest' (the base pose)", file=stage_file)

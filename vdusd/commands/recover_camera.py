@@ -141,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
 
     from vdusd.authoring.camera_recovery.correspondences import load_correspondences
     from vdusd.authoring.camera_recovery.estimate import get_model, recover_camera, write_key_view
+    from vdusd.budget import check_points
     from vdusd.camera.matrix import usd_camera_params
 
     out = check_output_path(args.output)
@@ -157,12 +158,13 @@ def run(args: argparse.Namespace) -> int:
     if ppu is not None and not (math.isfinite(ppu) and ppu > 0):
         raise VdError(f"--pixels-per-unit {ppu!r} must be a finite number > 0")
     model = get_model(args.model)
-    char = open_stage(args.stage) if args.stage else None
+    char = open_stage(args.stage, label="--stage") if args.stage else None
     if char is not None:
         _check_not_an_input(out, char, args.stage)
         _check_key_view_is_new(char, args.stage, vs_path, name)
     corr = load_correspondences(args.correspondences, stage=char,
                                 view_space_path=str(vs_path))
+    check_points(len(corr.names))  # the memory budget
     scale = ppu if ppu is not None else corr.pixels_per_unit
     est = recover_camera(corr.points3d, corr.pixels, model, image_size=corr.image_size,
                          scale=scale, ransac=args.ransac, ransac_threshold_px=thr,

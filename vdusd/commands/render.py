@@ -32,6 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vdusd.budget import check_image
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.preview.render_stage import (
         StagedOutputs,
@@ -47,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.camera and not args.key_views:
         raise VdError("give --camera (and/or --key-views)")
     size = parse_size(args.size) if args.size else None
-    frames = parse_frames(args.frames) if args.frames else None
+    check_image(*(size or (1, 1)))  # the memory budget, before anything is drawn
+    frames = parse_frames(args.frames) if args.frames is not None else None
     if args.columns is not None and args.columns <= 0:
         raise VdError(f"--columns {args.columns} must be positive")
     StagedOutputs(args.output)  # check the output folder before reading the stage

@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.stage:
         raise VdError("give the STAGE to validate (or --list to list the validators)")
-    stage = open_stage(args.stage)
+    stage = open_stage(args.stage, strict=False)  # composition errors are findings here
     findings = validate_stage(stage, stock=not args.no_stock, only=args.only, skip=args.skip)
     errors = sum(f.severity == "error" for f in findings)
     warnings = sum(f.severity == "warning" for f in findings)

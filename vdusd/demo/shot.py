@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Usd
 
+from vdusd.atomic import make_folders
 from vdusd.authoring.layers import (
     DEFAULT_VIEW_SPACE,
     KeySample,
@@ -62,7 +63,7 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
     also write guides.usdc (the shot with usdview guides) and preview/contact_sheet.png."""
     folder = Path(out).absolute()
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        make_folders(folder)  # removed again when the run fails
     except OSError as exc:
         raise VdError(f"cannot create the output folder: {exc.strerror}", file=str(folder)) \
             from None

@@ -22,6 +22,7 @@ from pxr import Sdf, Usd, UsdGeom, Vt
 
 import vdusd
 from vdusd.atomic import atomic_output, check_output_path
+from vdusd.budget import check_bake
 from vdusd.errors import VdError
 from vdusd.eval.blend import Evaluator
 from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_camera, sample_camera
@@ -108,7 +109,7 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
     """Evaluate the view space for `camera` at every frame and write the bake layer to `out`
     (.usdc/.usd crate or .usda by extension). Returns the weights and where it wrote."""
     t0 = _time.perf_counter()
-    out_path = check_output_path(out)
+    out_path = check_output_path(out, stage=stage)
     if out_path.suffix not in (".usd", ".usda", ".usdc"):
         raise VdError("output must end in .usd, .usda or .usdc", file=str(out_path))
     vs_prim = stage.GetPrimAtPath(Sdf.Path(str(view_space))) if Sdf.Path.IsValidPathString(
@@ -123,6 +124,7 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
     query = ViewSpaceQuery(vs_prim)
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
+    check_bake(len(times), query.data.num_points, mesh=query.mesh)  # before any big array
     cam = sample_camera(cam_prim, vs_prim, times)
     data = query.data
     if data.num_key_views == 1:
@@ -143,7 +145,7 @@ def bake(stage: Usd.Stage, view_space: str | Sdf.Path, camera: str | Sdf.Path,
 
     mesh = query.mesh
     normals = _normals_to_recompute(mesh, data.num_points)
-    with atomic_output(out_path) as tmp:
+    with atomic_output(out_path, stage=stage) as tmp:
         tmp.unlink()  # Sdf creates the file itself; the name stays reserved in this folder
         layer = Sdf.Layer.CreateNew(str(tmp))
         if layer is None:

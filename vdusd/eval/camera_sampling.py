@@ -40,22 +40,39 @@ class CameraSamples:
 
 
 def parse_frames(text: str) -> list[float]:
-    """Frames from ``A:B[:S]`` (inclusive of B when it falls on a step) or a single ``A``."""
+    """Frames (time codes) from ``A:B[:STEP]`` (A, A + STEP, ... up to B inclusive when it falls
+    on a step; STEP defaults to 1) or a single ``A``. VdError, before any work, for anything
+    else: an empty text, parts that are not numbers, NaN or infinite values (a NaN time-sample
+    key crashes USD's writer), B < A, STEP <= 0, more than MAX_FRAMES frames, or a STEP below
+    the floating-point resolution at A..B (frames that would repeat)."""
+    shown = repr(text) if len(str(text)) <= 80 else repr(str(text)[:80]) + "..."
+    if text is None or not str(text).strip():
+        raise VdError("--frames is empty (expected A, A:B or A:B:STEP, e.g. 1:120)")
+    parts_text = str(text).split(":")
+    if len(parts_text) > 3:
+        raise VdError(f"--frames {shown} is not A:B[:STEP]")
     try:
-        parts = [float(p) for p in text.split(":")]
+        parts = [float(p) for p in parts_text]
     except ValueError:
-        raise VdError(f"--frames {text!r} is not A:B[:STEP] with numbers") from None
+        raise VdError(f"--frames {shown} is not A:B[:STEP] with numbers") from None
+    if not all(np.isfinite(parts)):
+        raise VdError(f"--frames {shown}: frames must be finite numbers (no nan or inf)")
     if len(parts) == 1:
         return parts
-    if len(parts) not in (2, 3):
-        raise VdError(f"--frames {text!r} is not A:B[:STEP]")
     a, b = parts[0], parts[1]
     step = parts[2] if len(parts) == 3 else 1.0
-    if not all(np.isfinite(parts)) or step <= 0 or b < a:
-        raise VdError(f"--frames {text!r}: expected A <= B and STEP > 0")
-    n = int(np.floor((b - a) / step + 1e-9)) + 1
-    if n > MAX_FRAMES:
-        raise VdError(f"--frames {text!r} gives {n} frames (more than {MAX_FRAMES})")
+    if step <= 0 or b < a:
+        raise VdError(f"--frames {shown}: expected A <= B and STEP > 0")
+    with np.errstate(over="ignore"):
+        count = np.floor(np.float64(b - a) / np.float64(step) + 1e-9) + 1.0
+    if not np.isfinite(count) or count > MAX_FRAMES:
+        raise VdError(f"--frames {shown} gives "
+                      f"{'too many' if not np.isfinite(count) else int(count)} frames (more "
+                      f"than {MAX_FRAMES})")
+    n = int(count)
+    if n > 1 and step <= np.spacing(max(abs(a), abs(b))):
+        raise VdError(f"--frames {shown}: STEP {step:g} is below the floating-point resolution "
+                      f"at {max(abs(a), abs(b)):g} (the frames would repeat)")
     return [a + i * step for i in range(n)]
 
 

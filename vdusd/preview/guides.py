@@ -513,7 +513,7 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
         from vdusd.commands.console import warn
     from vdusd.eval.query import find_view_spaces
 
-    out_path = check_output_path(out)
+    out_path = check_output_path(out, stage=stage)
     if out_path.suffix not in (".usd", ".usda", ".usdc"):
         raise VdError("guides output must end in .usda, .usdc or .usd", file=str(out_path))
     src = stage.GetRootLayer()

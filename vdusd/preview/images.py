@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vdusd.atomic import atomic_output
+from vdusd.atomic import atomic_output, protect_file
 from vdusd.errors import VdError
 
 FORMATS = {".png": "png", ".exr": "exr", ".jpg": "jpeg", ".jpeg": "jpeg", ".tif": "tiff",
@@ -78,6 +78,7 @@ def read_image(path: str | os.PathLike[str], *, dtype: str = "uint8") -> np.ndar
     p = str(path)
     if not os.path.isfile(p):
         raise VdError("image file does not exist", file=p)
+    protect_file(p, "an input image")
     inp = oiio.ImageInput.open(p)
     if inp is None:
         raise VdError(f"OpenImageIO cannot read the image: {oiio.geterror()}", file=p)

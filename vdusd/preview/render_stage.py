@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
+from vdusd.atomic import check_output_path
 from vdusd.errors import VdError
 from vdusd.preview.contact_sheet import contact_sheet, paired_sheet
 from vdusd.preview.images import read_image, write_image
@@ -300,6 +301,7 @@ class StagedOutputs:
         if not self.folder.exists():
             self.folder.mkdir()
             self.created = True
+        check_output_path(self.folder / name)  # the output guard: never an input file
         tmp = self.folder / f".vdusd-partial.{os.getpid()}.{name}"
         self._pending[name] = tmp
         return tmp

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from vdusd.errors import VdError
+from vdusd.json_input import load_json
 
 KINDS = ("world", "joint", "vertex")
 
@@ -250,17 +251,8 @@ def load_correspondences(path: str | os.PathLike[str], *, stage=None,
     (a Usd.Stage, needed only when the file has such points). VdError (file, JSON pointer,
     value, expectation) on any problem."""
     file = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise VdError("correspondence file does not exist", file=file) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise VdError(f"cannot read the correspondence file ({exc})", file=file) from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise VdError(f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})",
-                      file=file) from None
+    doc = load_json(file, what="a correspondence file",
+                    missing="correspondence file does not exist")
     if not isinstance(doc, dict):
         raise _err(file, "", "expected a JSON object with \"image\" and \"points\"")
     unknown = set(doc) - {"image", "points", "skeleton", "mesh"}

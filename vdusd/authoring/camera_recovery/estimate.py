@@ -148,7 +148,7 @@ def dlt(X: np.ndarray, x: np.ndarray) -> np.ndarray:
     A[0::2, 8:12] = xn[:, 1:2] * Xh
     A[1::2, 0:4] = Xh
     A[1::2, 8:12] = -xn[:, 0:1] * Xh
-    _, sv, vt = np.linalg.svd(A)
+    _, sv, vt = np.linalg.svd(A, full_matrices=False)  # economy: A is (2n, 12)
     if n > 6 and sv[-2] <= 1e-9 * sv[0]:
         raise DegenerateError("the DLT solution is not unique (coplanar or collinear points)")
     P = np.linalg.inv(T) @ vt[-1].reshape(3, 4) @ S

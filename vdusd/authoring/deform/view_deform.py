@@ -60,6 +60,7 @@ from vdusd.authoring.deform.lattice import Lattice
 from vdusd.camera.matrix import camera_matrix_from_usd, project
 from vdusd.camera.rays import nearest_point_on_ray
 from vdusd.errors import VdError
+from vdusd.json_input import load_json
 
 __all__ = [
     "DeformResult",
@@ -149,16 +150,7 @@ def read_points_file(path: str | os.PathLike[str]) -> PointPairs:
     """Read a points file (format in the module docstring). Raises VdError with the file name
     and the offending value on malformed JSON or entries."""
     file = str(path)
-    try:
-        with open(file, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except FileNotFoundError:
-        raise VdError("points file does not exist", file=file) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise VdError(f"cannot read points file: {exc}", file=file) from None
-    except json.JSONDecodeError as exc:
-        raise VdError(f"points file is not valid JSON: {exc.msg} at line {exc.lineno}",
-                      file=file) from None
+    data = load_json(file, what="a points file", missing="points file does not exist")
     if not isinstance(data, dict):
         raise VdError("points file must hold a JSON object with a 'pairs' list", file=file)
     pairs = data.get("pairs", [])
