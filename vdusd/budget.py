@@ -1,7 +1,9 @@
 """Memory budget: estimate from a command's arguments what it will allocate, before it does.
 
 Each estimate is a simple upper-bound formula (bytes) of the arrays the command holds at once;
-the constants were measured on this code (peak RSS above the interpreter with USD loaded).
+the constants were measured on this code (peak RSS above a run that only opens the stage, small
+demo shot: a 2 397-frame bake of 1 998 points with normals +117 MiB, a 2048x2048 render
++336 MiB, a 13x6 inch plot at 400 dpi +86 MiB, a 30 000-cell deformation lattice +34 MiB).
 When an estimate exceeds the budget the command is refused with one line giving the estimate,
 the budget and what to change, before it allocates anything large.
 
@@ -12,11 +14,11 @@ The budget is ``DEFAULT_BUDGET`` (4 GiB, a workstation's share for one tool), or
 ========================  ===========================================================
 command                   estimate
 ========================  ===========================================================
-bake                      frames x points x 12 B x arrays (points, normals) held in the
-                          layer until it is saved, x 2 while USD writes it
-render                    width x height x 64 B per frame buffer (z, triangle id, colour,
-                          depth, scan conversion)
-plot                      (width x dpi) x (height x dpi) x 4 B (RGBA) x 4 (canvas copies)
+bake                      frames x points x 16 B x arrays (points, normals: 12 B each per
+                          frame, held in the layer until it is saved, plus a margin)
+render                    width x height x 96 B (z, triangle id, colour, depth buffers and
+                          the scan conversion's per-pixel temporaries)
+plot                      (width x dpi) x (height x dpi) x 10 B (RGBA canvas and its copies)
 deform                    lattice cells x 2 KiB (tetrahedra, adjacency, DFFD system)
 recover-camera            points x 2 rows x 12 columns x 8 B x 8 copies (economy SVD,
                           refinement Jacobians, RANSAC samples)
@@ -36,9 +38,9 @@ MIB = 1 << 20
 DEFAULT_BUDGET = 4 * GIB
 """Bytes one command may estimate to allocate unless told otherwise."""
 
-BAKE_BYTES_PER_POINT_FRAME = 12 * 2
-RENDER_BYTES_PER_PIXEL = 64
-PLOT_BYTES_PER_PIXEL = 4 * 4
+BAKE_BYTES_PER_POINT_FRAME = 16
+RENDER_BYTES_PER_PIXEL = 96
+PLOT_BYTES_PER_PIXEL = 10
 DEFORM_BYTES_PER_CELL = 2048
 RECOVER_BYTES_PER_POINT = 2 * 12 * 8 * 8
 
@@ -105,7 +107,7 @@ def check(estimate: float, what: str, hint: str = "") -> float:
 
 def bake_bytes(frames: int, points: int, *, arrays: int = 1) -> int:
     """Bytes a bake holds: every frame's `arrays` point-sized float3 arrays (points, normals)
-    stay in the layer until it is saved, and USD's writer needs about as much again."""
+    stay in the layer until it is saved (12 B per point, plus a margin)."""
     return int(frames) * int(points) * BAKE_BYTES_PER_POINT_FRAME * max(1, int(arrays))
 
 

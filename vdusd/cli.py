@@ -10,8 +10,9 @@ What a run promises (``main``):
 * A VdError, a USD error, an input nested too deeply and running out of memory are printed as
   one line on stderr and exit with status 2; nothing else (no traceback, no raw C++ or libpng
   line: USD's diagnostics are collected by a diagnostic delegate and other native output on
-  file descriptor 2 is captured) reaches stderr from a failed run. After a successful run the
-  collected diagnostics are printed as ``vdusd: warning:`` lines.
+  file descriptor 2 is captured, Python warnings are recorded) reaches stderr from a failed
+  run. After a successful run the collected diagnostics are printed as one
+  ``vdusd: warning:`` line each.
 * Every numeric option must be finite (``--time nan`` is refused before any work).
 * One output guard (:mod:`vdusd.output_guard`) is shared by every write of the run; a failed run
   removes the files and folders it created and releases its locks.
@@ -31,6 +32,7 @@ import pkgutil
 import signal
 import sys
 import tempfile
+import warnings
 from collections.abc import Sequence
 
 import vdusd
@@ -199,8 +201,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     status, error = 2, None
     previous = _set_handlers(_raise_interrupted)
     delegate = UsdUtils.CoalescingDiagnosticDelegate()
+    py_warnings: list[warnings.WarningMessage] = []
     try:
-        status, error = _run_command(parser, args)
+        with warnings.catch_warnings(record=True) as py_warnings:
+            warnings.simplefilter("default")
+            status, error = _run_command(parser, args)
     finally:
         _set_handlers(signal.SIG_IGN)  # no second signal while cleaning up
         try:
@@ -218,7 +223,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return status or 2
     if status == 0:
         seen: set[str] = set()
-        for line in [*run.notes, *diags, *captured]:
+        python = [f"{w.category.__name__}: {w.message}" for w in py_warnings]
+        for line in [*run.notes, *diags, *python, *captured]:
             if line and line not in seen:
                 seen.add(line)
                 print(f"vdusd: warning: {line}", file=sys.stderr)

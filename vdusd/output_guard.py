@@ -278,29 +278,9 @@ def _reload_open_layer(path: Path) -> None:
             layer.Reload(force=True)
 
 
-def clip_asset_files(stage) -> list[str]:
-    """Resolved files of every value clip asset and clip manifest authored on `stage`'s prims
-    (every clip set, template clips expanded by USD), whether or not they were opened."""
-    from pxr import Usd
-
-    out: list[str] = []
-    for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)):
-        if not prim.HasAuthoredMetadata("clips"):
-            continue
-        api = Usd.ClipsAPI(prim)
-        for clip_set in api.GetClipSets() or ["default"]:
-            for asset in api.ComputeClipAssetPaths(clip_set):
-                if asset.resolvedPath:
-                    out.append(asset.resolvedPath)
-            manifest = api.GetClipManifestAssetPath(clip_set)
-            if manifest is not None and manifest.resolvedPath:
-                out.append(manifest.resolvedPath)
-    return out
-
-
-def unresolved_clip_assets(stage) -> list[tuple[str, str]]:
-    """(prim path, asset path) of every value clip asset of `stage` that does not resolve to
-    a file (a missing clip layer)."""
+def _clip_assets(stage) -> list[tuple[str, str, str]]:
+    """(prim path, authored asset path, resolved file or "") of every value clip asset and clip
+    manifest of every clip set authored on `stage`'s prims (template clips expanded by USD)."""
     from pxr import Usd
 
     out = []
@@ -308,11 +288,25 @@ def unresolved_clip_assets(stage) -> list[tuple[str, str]]:
         if not prim.HasAuthoredMetadata("clips"):
             continue
         api = Usd.ClipsAPI(prim)
-        for clip_set in api.GetClipSets() or ["default"]:
-            for asset in api.ComputeClipAssetPaths(clip_set):
-                if not asset.resolvedPath:
-                    out.append((str(prim.GetPath()), asset.path))
+        for clip_set in list(api.GetClips() or {}):
+            assets = list(api.ComputeClipAssetPaths(clip_set))
+            manifest = api.GetClipManifestAssetPath(clip_set)
+            if manifest is not None and manifest.path:
+                assets.append(manifest)
+            out += [(str(prim.GetPath()), a.path, a.resolvedPath or "") for a in assets]
     return out
+
+
+def clip_asset_files(stage) -> list[str]:
+    """Resolved files of every value clip asset and clip manifest authored on `stage`'s prims
+    (every clip set, template clips expanded by USD), whether or not they were opened."""
+    return [resolved for _, _, resolved in _clip_assets(stage) if resolved]
+
+
+def unresolved_clip_assets(stage) -> list[tuple[str, str]]:
+    """(prim path, asset path) of every value clip asset of `stage` that does not resolve to
+    a file (a missing clip layer)."""
+    return [(prim, path) for prim, path, resolved in _clip_assets(stage) if not resolved]
 
 
 # ------------------------------------------------------------------------------------------

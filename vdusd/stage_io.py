@@ -100,6 +100,10 @@ def open_stage(path: str | os.PathLike[str], *, for_update: bool = False,
     path = str(path)
     _check_file(path, "a USD stage")
     if for_update:
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise VdError("the stage's folder is not writable (the stage file is rewritten in "
+                          "place; write to a new layer with -o instead)", file=path)
         output_guard.hold_update_lock(path)
     with usd_diagnostics() as diags:
         try:
@@ -144,7 +148,12 @@ def open_layer_for_update(path: str | os.PathLike[str], *,
             raise VdError("--into names the output itself; it would sublayer itself (give "
                           "the shot layer to add the output to)", file=str(target))
     output_guard.hold_update_lock(target)
+    run = output_guard.current_run()
+    named = run.stand_in if run is not None else None
     stage = open_stage(target, load_payloads=False)
+    if run is not None and named is None:  # the input stage, opened next, names anon layers
+        run.stand_in = None
+        set_anonymous_stand_in(None)
     if output is not None and output_guard.current_run() is None:
         output_guard.OutputGuard.for_stage(stage).check(output)
     if not os.access(target.parent, os.W_OK | os.X_OK):
