@@ -638,7 +638,7 @@ def test_stale_temporary_of_a_killed_run_is_removed_by_the_next_run(ws: Path) ->
     proc.kill()
     proc.communicate(timeout=60)
     stale = [p.name for p in out_dir.iterdir()]
-    assert stale and all(f".vdusd-tmp.{proc.pid}." in n for n in stale), stale
+    assert stale and all(f"-{proc.pid}." in n and ".vdusd-tmp." in n for n in stale), stale
     ok = run_cli([*(_fmt(a, ws) for a in BAKE), "--frames", "1:3", "-o",
                   str(out_dir / "o2.usdc")], cwd=ws)
     assert ok.returncode == 0, ok.stderr

@@ -144,15 +144,20 @@ def test_stale_temporaries_of_dead_processes_are_swept(tmp_path: Path) -> None:
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True, check=True)
     pid = int(dead.stdout)
-    stale = tmp_path / f".bake.usdc.vdusd-tmp.{pid}.0a1b2c3d.usdc"
-    partial = tmp_path / f".vdusd-partial.{pid}.frame.0001.png"
-    mine = tmp_path / f".x.usdc.vdusd-tmp.{os.getpid()}.0a1b2c3d.usdc"
-    other = tmp_path / ".hidden-user-file"
-    for p in (stale, partial, mine, other):
-        p.write_text("")
+    host = output_guard._HOST
+    stale = output_guard.temp_path(tmp_path / "bake.usdc").name.replace(
+        f"-{os.getpid()}.", f"-{pid}.")
+    frame = output_guard.temp_path(tmp_path / "frame.0001.png").name.replace(
+        f"-{os.getpid()}.", f"-{pid}.")
+    assert stale.startswith(f".bake.usdc.vdusd-tmp.{host}-{pid}.") and stale.endswith(".usdc")
+    mine = output_guard.temp_path(tmp_path / "x.usdc").name
+    other_host = f".y.usdc.vdusd-tmp.{'0' if host[0] != '0' else '1'}{host[1:]}-{pid}.0a1b.usdc"
+    other = ".hidden-user-file"
+    for name in (stale, frame, mine, other_host, other):
+        (tmp_path / name).write_text("")
     removed = output_guard.sweep_stale(tmp_path, force=True)
-    assert sorted(removed) == sorted([stale, partial])
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([mine.name, other.name])
+    assert sorted(p.name for p in removed) == sorted([stale, frame])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([mine, other_host, other])
 
 
 def test_update_lock_serialises_read_modify_write(tmp_path: Path) -> None:
@@ -425,7 +430,11 @@ def test_budget_sizes_and_refusals(monkeypatch) -> None:
         budget.reset()
 
 
-def test_dlt_of_100k_points_is_fast_and_exact() -> None:
+def test_dlt_of_100k_points_needs_little_memory_and_is_exact() -> None:
+    """The economy SVD of the (2n, 12) DLT matrix: a full-matrices SVD would need U of
+    (2n)² doubles, 320 GB at n = 100 000."""
+    import tracemalloc
+
     from vdusd.authoring.camera_recovery.estimate import dlt
     from vdusd.camera.matrix import compose, look_at_matrix, project, relative_difference
 
@@ -436,8 +445,14 @@ def test_dlt_of_100k_points_is_fast_and_exact() -> None:
     P = compose(np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]]), R, -R @ C)
     x = project(P, X)
     t0 = time.perf_counter()
-    est = dlt(X, x)
-    assert time.perf_counter() - t0 < 1.0
+    tracemalloc.start()
+    try:
+        est = dlt(X, x)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert time.perf_counter() - t0 < 10.0  # about 0.1 s on an idle machine
+    assert peak < 96 * (1 << 20), peak  # A itself is 19 MB
     assert relative_difference(est, P) < 1e-8
 
 

@@ -13,7 +13,8 @@ from vdusd.output_guard import (
     export_layer,
     make_folders,
     protect_file,
+    temp_path,
 )
 
 __all__ = ["OutputGuard", "atomic_output", "check_output_path", "export_layer", "make_folders",
-           "protect_file"]
+           "protect_file", "temp_path"]

@@ -18,9 +18,9 @@ ends, and remembers the files and folders the run created, so :func:`end_run` of
 removes them: a failed command leaves every file and folder as it was (files it replaced were
 replaced atomically and stay replaced only when the run succeeded up to that write).
 
-Temporary files are named ``.NAME.vdusd-tmp.PID.TOKEN.EXT`` (EXT keeps the format for USD and
-image writers). A run that was killed (SIGKILL) leaves one behind; the next write into the same
-folder removes every such file whose process is gone (:func:`sweep_stale`).
+Temporary files are named ``.NAME.vdusd-tmp.HOST-PID.TOKEN.EXT`` (EXT keeps the format for USD
+and image writers). A run that was killed (SIGKILL) leaves one behind; the next write into the
+same folder removes every such file of this machine whose process is gone (:func:`sweep_stale`).
 """
 
 from __future__ import annotations
@@ -28,9 +28,11 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import hashlib
 import os
 import re
 import secrets
+import socket
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -39,8 +41,11 @@ from pathlib import Path
 from vdusd.errors import VdError
 
 TMP_TAG = "vdusd-tmp"
-_TMP_RE = re.compile(r"^\..*\.vdusd-tmp\.(?P<pid>\d+)\.[0-9a-f]+(\.[^.]*)?$")
-_PARTIAL_RE = re.compile(r"^\.vdusd-partial\.(?P<pid>\d+)\.")  # render's staged outputs
+_TMP_RE = re.compile(r"^\..*\.vdusd-tmp\.(?P<host>[0-9a-f]{6})-(?P<pid>\d+)\.[0-9a-f]+"
+                     r"(\.[^.]*)?$")
+_HOST = hashlib.sha1(socket.gethostname().encode("utf-8", "replace")).hexdigest()[:6]
+"""This machine in temporary names: only its own dead processes' files are swept (a shared
+folder on a network file system sees other machines' live runs)."""
 LOCK_TIMEOUT_S = float(os.environ.get("VDUSD_LOCK_TIMEOUT", "600"))
 """How long a read-modify-write waits for another vdusd run to finish with the same file."""
 
@@ -260,10 +265,17 @@ def _output_mode(out: Path) -> int:
         return 0o666 & ~mask
 
 
-def _temp_path(out: Path) -> Path:
-    """``.NAME.vdusd-tmp.PID.TOKEN.EXT`` beside `out` (NAME shortened to fit a file name)."""
+def temp_path(out: str | os.PathLike[str]) -> Path:
+    """A new temporary name for writing `out`: ``.NAME.vdusd-tmp.HOST-PID.TOKEN.EXT`` in its
+    folder (NAME shortened to fit a file name, HOST a hash of this machine's name, EXT kept so
+    USD and image writers pick the format), which :func:`sweep_stale` recognises."""
+    out = Path(out)
     name = out.name[:120]
-    return out.parent / f".{name}.{TMP_TAG}.{os.getpid()}.{secrets.token_hex(4)}{out.suffix}"
+    return out.parent / (f".{name}.{TMP_TAG}.{_HOST}-{os.getpid()}.{secrets.token_hex(4)}"
+                         f"{out.suffix}")
+
+
+_temp_path = temp_path
 
 
 def _reload_open_layer(path: Path) -> None:
@@ -333,7 +345,7 @@ def _pid_alive_since(pid: int, mtime: float) -> bool:
 
 def sweep_stale(folder: str | os.PathLike[str], *, force: bool = False) -> list[Path]:
     """Remove the temporary files of vdusd runs that died (SIGKILL, power loss) from `folder`:
-    names ``.NAME.vdusd-tmp.PID.*`` (and render's ``.vdusd-partial.PID.*``) whose process is
+    names ``.NAME.vdusd-tmp.HOST-PID.*`` (:func:`temp_path`) of this machine whose process is
     gone. Done once per folder and process unless `force`. Returns what was removed (also noted
     in the current run, which reports it as a warning)."""
     d = Path(folder).absolute()
@@ -346,8 +358,8 @@ def sweep_stale(folder: str | os.PathLike[str], *, force: bool = False) -> list[
     except OSError:
         return removed
     for e in entries:
-        m = _TMP_RE.match(e.name) or _PARTIAL_RE.match(e.name)
-        if not m:
+        m = _TMP_RE.match(e.name)
+        if not m or m.group("host") != _HOST:
             continue
         try:
             st = e.stat(follow_symlinks=False)

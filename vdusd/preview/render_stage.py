@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from vdusd.atomic import check_output_path
+from vdusd.atomic import check_output_path, temp_path
 from vdusd.errors import VdError
 from vdusd.preview.contact_sheet import contact_sheet, paired_sheet
 from vdusd.preview.images import read_image, write_image
@@ -276,7 +276,7 @@ def resolve_render_camera(stage: Usd.Stage, path: str) -> Usd.Prim:
 class StagedOutputs:
     """The files one run writes into a folder, all or nothing.
 
-    Each file is written under a hidden temporary name (``.vdusd-partial.<pid>.<name>``, see
+    Each file is written under a hidden temporary name (``.NAME.vdusd-tmp.HOST-PID.*``, see
     :meth:`path`) and renamed into place by :meth:`commit`; :meth:`abort` deletes the
     temporaries and, when this run created the folder, the folder. So a failure leaves no new
     file (and no new folder) behind and pre-existing files untouched. The folder is checked
@@ -302,7 +302,7 @@ class StagedOutputs:
             self.folder.mkdir()
             self.created = True
         check_output_path(self.folder / name)  # the output guard: never an input file
-        tmp = self.folder / f".vdusd-partial.{os.getpid()}.{name}"
+        tmp = temp_path(self.folder / name)  # swept by the next run if this one is killed
         self._pending[name] = tmp
         return tmp
 

@@ -405,7 +405,7 @@ def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | st
     Xh = np.hstack([X, np.ones((len(X), 1))])
 
     def residuals_many(th: np.ndarray) -> np.ndarray:
-        h = np.einsum("mij,nj->mni", build_many(th), Xh)  # (m, n, 3)
+        h = np.tensordot(build_many(th), Xh, axes=([2], [1])).transpose(0, 2, 1)  # (m, n, 3)
         w = h[..., 2:3]
         w = np.where(np.abs(w) < 1e-300, 1e-300, w)
         return (h[..., :2] / w - x).reshape(len(th), -1)
