@@ -95,7 +95,8 @@ def test_atomic_write_keeps_the_old_file_on_failure_and_leaves_no_temporary(tmp_
     out.write_text("old")
     guard = OutputGuard()
     with pytest.raises(RuntimeError), guard.atomic(out) as tmp:
-        assert tmp.parent == tmp_path and f".vdusd-tmp.{os.getpid()}." in tmp.name
+        assert tmp.parent == tmp_path and tmp.name.startswith(".out.txt.vdusd-tmp.")
+        assert f"-{os.getpid()}." in tmp.name and tmp.suffix == ".txt"
         tmp.write_text("partial")
         raise RuntimeError("writer failed")
     assert out.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
