@@ -11,6 +11,7 @@ the time code itself.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -70,7 +71,7 @@ def parse_frames(text: str) -> list[float]:
                       f"{'too many' if not np.isfinite(count) else int(count)} frames (more "
                       f"than {MAX_FRAMES})")
     n = int(count)
-    if n > 1 and step <= np.spacing(max(abs(a), abs(b))):
+    if n > 1 and step <= math.ulp(max(abs(a), abs(b))):
         raise VdError(f"--frames {shown}: STEP {step:g} is below the floating-point resolution "
                       f"at {max(abs(a), abs(b)):g} (the frames would repeat)")
     return [a + i * step for i in range(n)]
