@@ -46,6 +46,7 @@ from vdusd.schema.pose_variants import (
     mesh_point_count,
     write_pose_variant,
 )
+from vdusd.stage_io import open_layer_for_update
 
 CHARACTER = "character.usdc"
 VIEWSPACE = "viewspace.usda"
@@ -540,12 +541,14 @@ def add_to_shot(shot_file: str | os.PathLike[str], layer_file: str | os.PathLike
 
 def check_into(shot_file: str | os.PathLike[str] | None) -> Path | None:
     """`shot_file` (an ``--into`` argument) as an absolute path, checked before a command
-    writes anything: VdError unless it is an existing USD layer file. None stays None."""
+    writes anything: VdError unless it is an existing USD layer file that composes and can be
+    rewritten (vdusd.stage_io.open_layer_for_update, which also locks it). None stays None."""
     if shot_file is None:
         return None
     target = Path(shot_file).absolute()
     if not target.is_file() or Sdf.Layer.FindOrOpen(str(target)) is None:
         raise VdError("--into must name an existing USD layer file (e.g. the shot.usda of "
                       "`vdusd init`)", file=str(target))
-    return target
+    # locked for the read-modify-write until the run ends; the output guard may rewrite it
+    return open_layer_for_update(target)
 

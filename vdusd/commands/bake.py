@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 from vdusd.commands.console import add_common, emit, warn_all
-from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import parse_frames, resolve_camera
 from vdusd.eval.query import resolve_view_space
-from vdusd.stage_io import open_stage
+from vdusd.stage_io import open_layer_for_update, open_stage
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,13 +35,12 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.authoring.layers import add_to_shot
     from vdusd.eval.bake import bake
 
-    if args.into and not Path(args.into).is_file():  # checked before anything is written
-        raise VdError("--into must name an existing USD layer file",
-                      file=str(Path(args.into).absolute()))
+    if args.into is not None:
+        open_layer_for_update(args.into, output=args.output)  # checked and locked first
     stage = open_stage(args.stage)
     view_space = resolve_view_space(stage, args.viewspace)
     vs = str(view_space.GetPath())
-    frames = parse_frames(args.frames) if args.frames else None
+    frames = parse_frames(args.frames) if args.frames is not None else None
     camera = resolve_camera(stage, args.camera)
     result = bake(view_space, camera, args.output, frames=frames, weights=args.weights,
                   quiet=args.quiet or args.json)

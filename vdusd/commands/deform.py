@@ -88,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.authoring.deform.pairs import read_points_file, write_points_file
     from vdusd.authoring.deform.view_deform import deform_key_pose, write_key_pose_deformation
     from vdusd.authoring.layers import add_to_shot, check_into
+    from vdusd.budget import check_cells
 
     check_into(args.into)
     if args.into and args.propose_only:
@@ -104,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         raise VdError(f"--iterations {args.iterations} is not >= 1")
     if args.cells < 6:
         raise VdError(f"--cells {args.cells} is too small, expected >= 6")
+    check_cells(args.cells)  # the memory budget
     if args.max_pairs < 1:
         raise VdError(f"--max-pairs {args.max_pairs} is not >= 1")
     if args.points is None and args.auto_silhouette is None:

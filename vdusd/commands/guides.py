@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_into(args.into)
     stage = open_stage(args.stage)
-    frames = parse_frames(args.frames) if args.frames else None
+    frames = parse_frames(args.frames) if args.frames is not None else None
     path, summaries = write_guides(stage, args.output, camera=args.camera, frames=frames,
                                    sublayer_stage=not (args.no_sublayer or args.into))
     if args.into:

@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # the library is imported here, not at the top: building the parser imports every command
+    from vdusd.budget import check_figure
     from vdusd.eval.camera_sampling import parse_frames
     from vdusd.eval.query import resolve_view_space
     from vdusd.preview.guides import build_scene
@@ -40,9 +41,10 @@ def run(args: argparse.Namespace) -> int:
         raise VdError(f"--size {args.size!r} is not WxH inches (for example 13x6)") from None
     if not (0 < w <= 100 and 0 < h <= 100) or not (10 <= args.dpi <= 1000):
         raise VdError("--size must be 0..100 inches each way and --dpi 10..1000")
+    check_figure(w, h, args.dpi)  # the memory budget
     stage = open_stage(args.stage)
     vs = str(resolve_view_space(stage, args.viewspace).GetPath())
-    frames = parse_frames(args.frames) if args.frames else None
+    frames = parse_frames(args.frames) if args.frames is not None else None
     scene = build_scene(stage, vs, camera=args.camera, frames=frames)
     from vdusd.layer_metadata import stage_up_axis
 

@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if into is not None and args.output is None:
         args.output = str(into.parent / f"pose_{args.variant}.usda")
     stage_file = str(Path(args.stage or into).absolute())
-    stage = open_stage(stage_file)
+    stage = open_stage(stage_file, for_update=args.output is None)  # locked: read-modify-write
     if not Sdf.Path.IsValidIdentifier(args.variant) or args.variant == "rest":
         raise VdError(f"--variant {args.variant!r} must be a valid identifier other than "
                       "'rest' (the base pose)", file=stage_file)

@@ -190,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.authoring.camera_recovery.estimate import get_model
     from vdusd.authoring.camera_recovery.key_view import recover_key_view
     from vdusd.authoring.layers import add_to_shot, check_into
+    from vdusd.budget import check_points
 
     into = check_into(args.into)
     if args.stage is None and into is not None:
@@ -197,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
     out = check_output_path(args.output)
     if out.suffix not in (".usda", ".usdc", ".usd"):
         raise VdError("output must end in .usda, .usdc or .usd", file=str(out))
-    char = open_stage(args.stage) if args.stage else None
+    char = open_stage(args.stage, label="--stage") if args.stage else None
     vs_path = view_space_path(args.viewspace or _default_view_space(char))
     name = args.name or _default_name(args.correspondences)
     if not Sdf.Path.IsValidIdentifier(name) or name == "KeyCameras":
@@ -223,6 +224,7 @@ def run(args: argparse.Namespace) -> int:
         _check_key_view_is_new(char, args.stage, vs_path, name)
     corr = load_correspondences(args.correspondences, stage=char,
                                 view_space_path=str(vs_path))
+    check_points(len(corr.names))  # the memory budget
     if corr.mesh_path is not None and args.target is None and not _has_target(char, vs_path):
         targets = None  # the clicked vertices' mesh, as before
     kvl = recover_key_view(

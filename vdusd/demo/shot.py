@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from vdusd.atomic import export_layer
+from vdusd.atomic import export_layer, make_folders
 from vdusd.authoring.layers import (
     DEFAULT_VIEW_SPACE,
     KeySample,
@@ -131,7 +131,7 @@ def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default"
     frame = FigureFrame(str(up_axis).upper(), float(meters_per_unit))
     folder = Path(out).absolute()
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        make_folders(folder)  # removed again when the run fails
     except OSError as exc:
         raise VdError(f"cannot create the output folder: {exc.strerror}", file=str(folder)) \
             from None

@@ -29,6 +29,7 @@ from pxr import Sdf, Usd, UsdGeom, Vt
 
 import vdusd
 from vdusd.atomic import atomic_output, check_output_path
+from vdusd.budget import check_bake
 from vdusd.errors import VdError
 from vdusd.eval.blend import Evaluator
 from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_camera, sample_camera
@@ -38,6 +39,7 @@ from vdusd.eval.query import ViewSpaceQuery
 from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.progress import Progress
 from vdusd.schema import CameraPath, ViewSpace
+from vdusd.schema.pose_variants import read_base_normals
 from vdusd.schema.skinning import author_inert_skinning, bound_skeleton, has_joint_influences
 
 
@@ -144,7 +146,7 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
         if not vs_prim or not vs_prim.IsValid():
             raise VdError("the view space prim is not valid (expected a VdViewSpace)")
         stage = vs_prim.GetStage()
-    out_path = check_output_path(out)
+    out_path = check_output_path(out, stage=stage)
     if out_path.suffix not in (".usd", ".usda", ".usdc"):
         raise VdError("output must end in .usd, .usda or .usdc", file=str(out_path))
     if not vs_prim:
@@ -167,6 +169,10 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
     query = ViewSpaceQuery(vs_prim, mesh_descendants=True)
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
+    # before any big array; normals count as a second array when any driven mesh has them
+    check_bake(len(times), query.data.num_points,
+               arrays=2 if any(read_base_normals(t.prim, t.variant_set) is not None
+                               for t in query.targets) else 1)
     cam = sample_camera(cam_prim, vs_prim, times)
     data = query.data
     if data.num_key_views == 1:
@@ -199,7 +205,7 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
         by = f"skinned by {skel.GetPath()}" if skel is not None else "has joint influences"
         warnings.append(f"{t.path} is {by}: the bake layer makes its skinning inert "
                         "(skel:skeleton blocked) so its baked points are not skinned again")
-    with atomic_output(out_path) as tmp:
+    with atomic_output(out_path, stage=stage) as tmp:
         tmp.unlink()  # Sdf creates the file itself; the name stays reserved in this folder
         layer = Sdf.Layer.CreateNew(str(tmp))
         if layer is None:

@@ -21,6 +21,7 @@ matrix's f_x / W), else USD's default. Orthographic and affine cameras have no a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -62,22 +63,39 @@ class CameraSamples:
 
 
 def parse_frames(text: str) -> list[float]:
-    """Frames from ``A:B[:S]`` (inclusive of B when it falls on a step) or a single ``A``."""
+    """Frames (time codes) from ``A:B[:STEP]`` (A, A + STEP, ... up to B inclusive when it falls
+    on a step; STEP defaults to 1) or a single ``A``. VdError, before any work, for anything
+    else: an empty text, parts that are not numbers, NaN or infinite values (a NaN time-sample
+    key crashes USD's writer), B < A, STEP <= 0, more than MAX_FRAMES frames, or a STEP below
+    the floating-point resolution at A..B (frames that would repeat)."""
+    shown = repr(text) if len(str(text)) <= 80 else repr(str(text)[:80]) + "..."
+    if text is None or not str(text).strip():
+        raise VdError("--frames is empty (expected A, A:B or A:B:STEP, e.g. 1:120)")
+    parts_text = str(text).split(":")
+    if len(parts_text) > 3:
+        raise VdError(f"--frames {shown} is not A:B[:STEP]")
     try:
-        parts = [float(p) for p in text.split(":")]
+        parts = [float(p) for p in parts_text]
     except ValueError:
-        raise VdError(f"--frames {text!r} is not A:B[:STEP] with numbers") from None
+        raise VdError(f"--frames {shown} is not A:B[:STEP] with numbers") from None
+    if not all(np.isfinite(parts)):
+        raise VdError(f"--frames {shown}: frames must be finite numbers (no nan or inf)")
     if len(parts) == 1:
         return parts
-    if len(parts) not in (2, 3):
-        raise VdError(f"--frames {text!r} is not A:B[:STEP]")
     a, b = parts[0], parts[1]
     step = parts[2] if len(parts) == 3 else 1.0
-    if not all(np.isfinite(parts)) or step <= 0 or b < a:
-        raise VdError(f"--frames {text!r}: expected A <= B and STEP > 0")
-    n = int(np.floor((b - a) / step + 1e-9)) + 1
-    if n > MAX_FRAMES:
-        raise VdError(f"--frames {text!r} gives {n} frames (more than {MAX_FRAMES})")
+    if step <= 0 or b < a:
+        raise VdError(f"--frames {shown}: expected A <= B and STEP > 0")
+    with np.errstate(over="ignore"):
+        count = np.floor(np.float64(b - a) / np.float64(step) + 1e-9) + 1.0
+    if not np.isfinite(count) or count > MAX_FRAMES:
+        raise VdError(f"--frames {shown} gives "
+                      f"{'too many' if not np.isfinite(count) else int(count)} frames (more "
+                      f"than {MAX_FRAMES})")
+    n = int(count)
+    if n > 1 and step <= math.ulp(max(abs(a), abs(b))):
+        raise VdError(f"--frames {shown}: STEP {step:g} is below the floating-point resolution "
+                      f"at {max(abs(a), abs(b)):g} (the frames would repeat)")
     return [a + i * step for i in range(n)]
 
 
@@ -140,6 +158,14 @@ def default_frames(stage: Usd.Stage, camera: Usd.Prim, frame_prim: Usd.Prim, *,
     return out
 
 
+def _real_file(layer: Sdf.Layer | None, stage: Usd.Stage) -> str:
+    """The file of `layer` for a message: its real path, else the stage's root layer's."""
+    for candidate in (layer, stage.GetRootLayer()):
+        if candidate is not None and not candidate.anonymous:
+            return candidate.realPath or candidate.identifier
+    return stage.GetRootLayer().identifier
+
+
 def sample_camera(camera: Usd.Prim, frame_prim: Usd.Prim, times: Iterable[float | Usd.TimeCode],
                   ) -> CameraSamples:
     """Camera states of `camera` (a UsdGeom.Camera or VdCameraPath) at `times`, relative to the
@@ -191,6 +217,15 @@ def sample_camera(camera: Usd.Prim, frame_prim: Usd.Prim, times: Iterable[float 
     if bad.any():
         i = int(np.argmax(bad))
         raise VdError(f"camera transform is not finite at time {tcs[i].GetValue()}",
+                      prim=str(camera.GetPath()))
+    bad = ~(np.isfinite(focals) & (focals > 0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        attr = camera.GetAttribute("vd:focalLength" if is_path else "focalLength")
+        layer = next((s.layer for s in attr.GetPropertyStack(tcs[i])), None)
+        when = "the default time" if tcs[i].IsDefault() else f"time {tcs[i].GetValue():g}"
+        raise VdError(f"{attr.GetName()} is {focals[i]!r} at {when}, expected a finite focal "
+                      "length > 0", file=_real_file(layer, camera.GetStage()),
                       prim=str(camera.GetPath()))
     return CameraSamples(str(camera.GetPath()), np.asarray([t.GetValue() if not t.IsDefault()
                                                             else np.nan for t in tcs]),

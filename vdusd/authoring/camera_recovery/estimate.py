@@ -192,7 +192,7 @@ def dlt(X: np.ndarray, x: np.ndarray) -> np.ndarray:
     A[0::2, 8:12] = xn[:, 1:2] * Xh
     A[1::2, 0:4] = Xh
     A[1::2, 8:12] = -xn[:, 0:1] * Xh
-    _, sv, vt = np.linalg.svd(A)
+    _, sv, vt = np.linalg.svd(A, full_matrices=False)  # economy: A is (2n, 12)
     if n > 6 and sv[-2] <= 1e-9 * sv[0]:
         raise DegenerateError("the DLT solution is not unique (coplanar or collinear points)")
     P = np.linalg.inv(T) @ vt[-1].reshape(3, 4) @ S
@@ -545,7 +545,7 @@ def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | st
     Xh = np.hstack([X, np.ones((len(X), 1))])
 
     def residuals_many(th: np.ndarray) -> np.ndarray:
-        h = np.einsum("mij,nj->mni", build_many(th), Xh)  # (m, n, 3)
+        h = np.tensordot(build_many(th), Xh, axes=([2], [1])).transpose(0, 2, 1)  # (m, n, 3)
         w = h[..., 2:3]
         w = np.where(np.abs(w) < 1e-300, 1e-300, w)
         return (h[..., :2] / w - x).reshape(len(th), -1)

@@ -34,6 +34,7 @@ import numpy as np
 
 from vdusd.atomic import atomic_output
 from vdusd.errors import VdError
+from vdusd.json_input import load_json
 
 __all__ = ["PointPairs", "merge_pairs", "read_points_file", "write_points_file"]
 
@@ -90,6 +91,29 @@ class PointPairs:
         both = np.intersect1d(self.indices, self.clamp)
         if both.size:
             raise VdError(f"mesh point {int(both[0])} is both paired and clamped", file=file)
+        if self.image_size is not None:
+            check_in_image(self.pixels, self.image_size, file=file)
+
+
+IMAGE_MARGIN = 1.0
+"""How far outside the sketch a target pixel may lie, in image sizes: a pixel beyond one
+image width (height) left or right of (above or below) the frame is a typo, not a sketch."""
+
+
+def check_in_image(pixels: np.ndarray, image_size: tuple[int, int], *,
+                   file: str | None = None) -> None:
+    """VdError naming `file`, the pair and the pixel when a pixel (origin top-left, y down) lies
+    more than IMAGE_MARGIN image sizes outside the W x H image."""
+    w, h = float(image_size[0]), float(image_size[1])
+    px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    lo = np.array([-IMAGE_MARGIN * w, -IMAGE_MARGIN * h])
+    hi = np.array([(1 + IMAGE_MARGIN) * w, (1 + IMAGE_MARGIN) * h])
+    bad = np.flatnonzero(np.any((px < lo) | (px > hi), axis=1))
+    if bad.size:
+        i = int(bad[0])
+        raise VdError(f"pair {i} pixel {px[i].tolist()} is far outside the {int(w)}x{int(h)} "
+                      f"image (expected x in [{lo[0]:g}, {hi[0]:g}], y in [{lo[1]:g}, "
+                      f"{hi[1]:g}])", file=file)
 
 
 def _as_int(value, what: str, file: str) -> int:
@@ -103,16 +127,7 @@ def read_points_file(path: str | os.PathLike[str]) -> PointPairs:
     """Read a points file (format in the module docstring). Raises VdError with the file name
     and the offending value on malformed JSON or entries."""
     file = str(path)
-    try:
-        with open(file, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except FileNotFoundError:
-        raise VdError("points file does not exist", file=file) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise VdError(f"cannot read points file: {exc}", file=file) from None
-    except json.JSONDecodeError as exc:
-        raise VdError(f"points file is not valid JSON: {exc.msg} at line {exc.lineno}",
-                      file=file) from None
+    data = load_json(file, what="a points file", missing="points file does not exist")
     if not isinstance(data, dict):
         raise VdError("points file must hold a JSON object with a 'pairs' list", file=file)
     pairs = data.get("pairs", [])
@@ -152,6 +167,8 @@ def read_points_file(path: str | os.PathLike[str]) -> PointPairs:
                 or not math.isfinite(radius) or radius <= 0):
             raise VdError(f"'radius' is {radius!r}, expected a positive number", file=file)
         radius = float(radius)
+    if image_size is not None:
+        check_in_image(np.array(pix, np.float64), image_size, file=file)
     return PointPairs(np.array(idx, np.int64), np.array(pix, np.float64).reshape(-1, 2),
                       np.array(clamp, np.int64), image_size, radius, tuple(src))
 

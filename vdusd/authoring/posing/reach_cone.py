@@ -55,6 +55,7 @@ from pxr import Sdf, Usd, Vt
 from vdusd.authoring.posing import expmap
 from vdusd.authoring.posing.targets import resolve_joint
 from vdusd.errors import VdError
+from vdusd.json_input import load_json
 from vdusd.schema.classes import ReachConeAPI
 
 __all__ = [
@@ -1120,17 +1121,7 @@ def read_limits_file(path: str | os.PathLike[str]) -> LimitsFile:
     (NaN and Infinity included), unknown keys, non-finite numbers or angles out of range."""
     file = str(path)
 
-    def no_constant(name: str) -> object:
-        raise ValueError(f"{name} is not a number JSON allows")
-
-    try:
-        with open(file, encoding="utf-8") as fh:
-            data = json.load(fh, parse_constant=no_constant)
-    except FileNotFoundError:
-        raise VdError("no such file (expected a joint limits JSON file or 'humanoid')",
-                      file=file) from None
-    except (OSError, ValueError, UnicodeDecodeError) as exc:
-        raise VdError(f"not valid JSON: {exc}", file=file) from None
+    data = load_json(file, what="a joint limits JSON file or 'humanoid'")
     return parse_limits(data, file)
 
 

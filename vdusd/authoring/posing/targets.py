@@ -15,7 +15,6 @@ Optional top-level ``"skeleton"``: the Skeleton prim path when the stage has sev
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -25,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vdusd.errors import VdError
+from vdusd.json_input import load_json
 
 __all__ = ["JointTargets", "read_targets_file", "resolve_joint", "resolve_targets"]
 
@@ -49,13 +49,7 @@ def read_targets_file(path: str | os.PathLike[str]) -> JointTargets:
     the offending value on unreadable JSON, no targets, non-finite pixels or a bad image
     size."""
     file = str(path)
-    try:
-        with open(file, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except FileNotFoundError:
-        raise VdError("no such file (expected a targets JSON file)", file=file) from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise VdError(f"not valid JSON: {exc}", file=file) from None
+    data = load_json(file, what="a targets JSON file")
     if not isinstance(data, dict):
         raise VdError("expected a JSON object with 'targets' (or 'points')", file=file)
     raw: dict[str, object] = {}
@@ -118,8 +112,10 @@ def resolve_targets(joints: Sequence[str], targets: Mapping[str | int, ArrayLike
                     file: str | None = None) -> dict[int, np.ndarray]:
     """Joint index → pixel (2,) float64 for targets keyed by joint path, unique path suffix or
     joint index. VdError naming `file` for an unknown or ambiguous joint, an index out of
-    range or a pixel that is not two finite numbers."""
+    range, a pixel that is not two finite numbers, or one joint targeted twice (by path and
+    by suffix, say)."""
     out: dict[int, np.ndarray] = {}
+    keys: dict[str | int, int] = {}
     for key, px in targets.items():
         try:
             if isinstance(key, int | np.integer) and not isinstance(key, bool):
@@ -137,5 +133,10 @@ def resolve_targets(joints: Sequence[str], targets: Mapping[str | int, ArrayLike
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise VdError(f"target of {key!r} is {px!r}, expected a finite pixel [x, y]",
                           file=file)
+        if j in out:
+            first = next(k for k in keys if keys[k] == j)
+            raise VdError(f"joint {joints[j]!r} is targeted twice ({first!r} and {key!r}); "
+                          "expected one target per joint", file=file)
         out[j] = p
+        keys[key] = j
     return out
