@@ -107,7 +107,8 @@ def test_authoring_refuses_and_writes_nothing(shot_dir, attr, usd_value, field, 
     object.__setattr__(smuggled, field, value)
     with pytest.raises(VdError) as exc:
         define_view_space(stage, "/Character/Other", "/Character/Body", settings=smuggled)
-    assert str(exc.value) == f"{layer.identifier}: /Character/Other: {message}"
+    # an anonymous layer is named as such, never by its anon:0x... identifier
+    assert str(exc.value) == f"an in-memory layer: /Character/Other: {message}"
     assert not layer.GetPrimAtPath("/Character/Other")
 
 

@@ -330,12 +330,12 @@ POSE_DOCS, POINT_DOCS, CORR_DOCS = _mutations()
 @PROPS
 @given(st.one_of(POSE_DOCS, st.text(max_size=40)))
 def test_pose_targets_reader_raises_only_vderror(tmp_path, doc) -> None:
-    from vdusd.commands.pose import load_targets
+    from vdusd.authoring.posing.targets import read_targets_file
 
     f = tmp_path / "t.json"
     f.write_text(doc)
     try:
-        targets, _, _ = load_targets(str(f))
+        targets = read_targets_file(str(f)).targets
     except VdError:
         return
     assert all(len(v) == 2 and all(math.isfinite(c) for c in v) for v in targets.values())

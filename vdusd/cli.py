@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 OWN_FINITE_CHECKS = {("deform", "radius"), ("deform", "damping"), ("plot", "frame"),
-                     ("recover-camera", "ransac_threshold"), ("recover-camera", "pixels_per_unit")}
+                     ("recover-camera", "ransac_threshold"), ("recover-camera", "pixels_per_unit"),
+                    ("recover-camera", "focal_px")}
 """(command, option) pairs whose command refuses NaN / inf itself, with its own message."""
 
 

@@ -38,7 +38,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vdusd.errors import VdError
+from vdusd.errors import VdError, tf_error_message
 
 TMP_TAG = "vdusd-tmp"
 _TMP_RE = re.compile(r"^\..*\.vdusd-tmp\.(?P<host>[0-9a-f]{6})-(?P<pid>\d+)\.[0-9a-f]+"
@@ -235,8 +235,6 @@ class OutputGuard:
             try:
                 ok = layer.Export(str(tmp), comment=comment)
             except Tf.ErrorException as exc:
-                from vdusd.stage_io import tf_error_message
-
                 raise VdError(f"USD could not write the layer: {tf_error_message(exc)}",
                               file=str(path)) from None
             if not ok:

@@ -14,35 +14,15 @@ from __future__ import annotations
 
 import contextlib
 import os
-import re
 from collections.abc import Iterator
 from pathlib import Path
 
 from pxr import Sdf, Tf, Usd, UsdUtils
 
 from vdusd import output_guard
-from vdusd.errors import VdError, set_anonymous_stand_in
+from vdusd.errors import VdError, clean_usd_message, set_anonymous_stand_in, tf_error_message
 
 USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
-
-
-def tf_error_message(exc: Exception) -> str:
-    """The human part of a pxr Tf.ErrorException: the quoted messages of its errors, without
-    the C++ function names and source locations ("'</a.usda> is not a valid usda layer'")."""
-    messages = re.findall(r" : '(.*?)'\s*(?:\n|$)", str(exc), flags=re.S)
-    text = "; ".join(clean_usd_message(m) for m in messages if m.strip())
-    return text or clean_usd_message((str(exc).strip().splitlines() or ["unreadable"])[-1])
-
-
-def clean_usd_message(text: str) -> str:
-    """One line of a USD diagnostic for a user: asset brackets ``@a.usda@`` and ``</a.usda>``
-    removed, the "(instantiating stage on stage ...)" tail and anonymous layer names dropped."""
-    text = re.sub(r"\s*\(instantiating stage on stage @[^)]*\)\s*$", "", text.strip())
-    text = re.sub(r",?@anon:0x[0-9a-f]+:[^@]*@", "", text)
-    text = re.sub(r"anon:0x[0-9a-f]+:?", "", text)
-    text = re.sub(r"@([^@\s]*)@", r"\1", text)
-    text = re.sub(r"</(/[^>]*)>", r"\1", text)
-    return " ".join(text.split())
 
 
 @contextlib.contextmanager
