@@ -193,6 +193,7 @@ def test_real_character_cli_pipeline(tmp_path, capsys, case, model):
     posed = _run(capsys, "pose", "--into", shot, "--camera", cam, "--targets",
                  str(tmp_path / "targets.json"), "--variant", "diag", *spec["limits"])
     assert sorted(posed["meshes"]) == sorted(all_meshes)
+    assert posed["pose_switch"] == [init["poseSwitch"]] == ["/root"]
     _run(capsys, "add-sample", shot, "--key-view", kv, "--pose", "diag", "--into", shot,
          "-o", str(folder / "diag_sample.usda"))
     _run(capsys, "bake", shot, "--camera", cam, "--frames", "1:2", "--into", shot,
@@ -259,6 +260,21 @@ def test_real_character_cli_pipeline(tmp_path, capsys, case, model):
         np.testing.assert_allclose(_local_points(composed, m, 1.0), key_pose[m], atol=tol)
     assert {p.name: _sha(p) for p in folder.iterdir() if p.is_file()} == shot_files
 
+    # -- one click: the pose switch on the root selects the key pose on every mesh (the bake
+    #    muted), and its rest variant, selected by init, the rest pose
+    switch = Usd.Stage.Open(shot)
+    switch.MuteLayer(str(folder / "bake.usdc"))
+    vset = switch.GetPrimAtPath("/root").GetVariantSet("vdPose")
+    assert vset.GetVariantSelection() == "rest"
+    assert sorted(vset.GetVariantNames()) == ["diag", "rest"]
+    for m in all_meshes:
+        np.testing.assert_array_equal(_local_points(switch, m), _local_points(original, m))
+    with Usd.EditContext(switch, switch.GetSessionLayer()):
+        vset.SetVariantSelection("diag")
+    for m in all_meshes:
+        assert switch.GetPrimAtPath(m).GetVariantSet("vdPose").GetVariantSelection() == "diag"
+        np.testing.assert_array_equal(_local_points(switch, m), key_pose[m])
+
     # -- the key-view image shows every mesh: more covered pixels than the torso alone, and
     #    pixels covered inside every mesh's projected box
     pngs = [Path(k["file"]) for k in keys["keyViews"]["keyViews"]]
@@ -284,3 +300,41 @@ def _render_one(capsys, shot: str, cam: str, mesh: str, out: Path, size: str) ->
     res = _run(capsys, "render", shot, "--camera", cam, "--frames", "1", "--size", size,
                "--mesh", mesh, "-o", str(out))
     return _covered(Path(res["files"][0]))
+
+
+def test_init_rest_switch_on_the_root_and_its_fallback(tmp_path):
+    """init selects ``rest`` through the pose switch on the root, none on the meshes (a local
+    selection there would beat the switch); a character whose root prim is itself the mesh has
+    no prim above it to switch, so the mesh keeps its own selection."""
+    from pxr import Vt
+
+    from vdusd.authoring.shot_init import init_shot
+
+    char = tmp_path / "asset" / "bcn_epileptic.usdc"
+    char.parent.mkdir()
+    shutil.copy(REAL / "bcn_epileptic.usdc", char)
+    res = init_shot(char, tmp_path / "shot")
+    assert res.pose_switch == "/root"
+    rest = Sdf.Layer.FindOrOpen(str(res.rest))
+    assert dict(rest.GetPrimAtPath("/root").variantSelections) == {"vdPose": "rest"}
+    for m in BCN_MESHES:
+        assert "vdPose" not in rest.GetPrimAtPath(m).variantSelections
+    stage = Usd.Stage.Open(str(res.shot))
+    for m in BCN_MESHES:
+        assert stage.GetPrimAtPath(m).GetVariantSet("vdPose").GetVariantSelection() == "rest"
+
+    lone = tmp_path / "box.usda"
+    s = Usd.Stage.CreateNew(str(lone))
+    mesh = UsdGeom.Mesh.Define(s, "/Box")
+    s.SetDefaultPrim(mesh.GetPrim())
+    mesh.CreatePointsAttr(Vt.Vec3fArray([(0, 0, 0), (1, 0, 0), (1, 1, 0)]))
+    mesh.CreateFaceVertexCountsAttr([3])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2])
+    s.Save()
+    res = init_shot(lone, tmp_path / "lone")
+    assert res.pose_switch is None
+    stage = Usd.Stage.Open(str(res.shot))
+    assert stage.GetPrimAtPath("/Box").GetVariantSet("vdPose").GetVariantSelection() == "rest"
+    np.testing.assert_array_equal(
+        np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/Box")).GetPointsAttr().Get()),
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0]])

@@ -17,6 +17,11 @@ Selecting ``vdPose = lean`` on the root in usdview (one click) selects ``lean`` 
 a selection authored on a mesh itself (stronger) still picks that mesh alone, and the per-mesh
 variants stay readable exactly as before. The switch holds no points, so it can never disagree
 with them, and a mesh added later only needs its own variants and a re-run of the switch.
+
+Who writes it: ``vdusd init`` puts the ``rest`` variant of the switch in rest.usdc and selects
+``rest`` on the root instead of on each mesh (a selection authored on the mesh itself would be a
+local opinion, stronger than the switch, so the switch could never change it); ``vdusd pose``
+adds its variant to the switch in the pose layer when every mesh the view space drives has it.
 """
 
 from __future__ import annotations
@@ -41,11 +46,13 @@ def switch_root(view_space: Usd.Prim, meshes: list[Sdf.Path]) -> Sdf.Path:
 
 
 def author_pose_switch(view_space: Usd.Prim, layer: Sdf.Layer, *,
-                       root: Sdf.Path | str | None = None) -> tuple[Sdf.Path, list[str]]:
+                       root: Sdf.Path | str | None = None,
+                       only: list[str] | None = None) -> tuple[Sdf.Path, list[str]]:
     """Author into `layer` the pose switch of `view_space`'s driven meshes (every target, with
     Meshes under targeted groups) on `root` (default :func:`switch_root`): one variant per pose
-    name that every driven mesh has, selecting it on each. Existing switch variants of those
-    names are replaced; nothing else is touched. Returns (root path, variant names).
+    name that every driven mesh has (and, given `only`, that is in `only`), selecting it on
+    each. Existing switch variants of those names are replaced; nothing else is touched.
+    Returns (root path, variant names).
 
     VdError when the view space drives no mesh, the meshes name different pose variant sets,
     or they have no pose name in common."""
@@ -60,13 +67,14 @@ def author_pose_switch(view_space: Usd.Prim, layer: Sdf.Layer, *,
                       "expected one, for one switch", file=file, prim=str(view_space.GetPath()))
     vset = sets.pop()
     names = [n for n in pose_variant_names(targets[0].prim, vset)
-             if all(n in pose_variant_names(t.prim, vset) for t in targets[1:])]
+             if all(n in pose_variant_names(t.prim, vset) for t in targets[1:])
+             and (only is None or n in only)]
     if not names:
         raise VdError("the driven meshes have no pose variant name in common (expected one to "
                       "switch)", file=file, prim=str(view_space.GetPath()))
     root = Sdf.Path(str(root)) if root is not None else switch_root(
         view_space, [t.path for t in targets])
-    if any(t.path == root for t in targets):
+    if root.IsAbsoluteRootPath() or any(t.path == root for t in targets):
         raise VdError(f"the switch root {root} is a driven mesh (expected an ancestor)",
                       file=file, prim=str(root))
     with Sdf.ChangeBlock():

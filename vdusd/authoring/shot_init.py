@@ -8,7 +8,8 @@ The character's own file is never written. The shot folder gets four layers::
                      targeting every posable Mesh (or the --target ones), VdViewDependentAPI on each
     rest.usdc        each targeted mesh's authored base values (points, normals,
                      primvars:normals(+indices), extent, velocities, ...) in variant ``rest`` of
-                     the pose variant set, selected
+                     the pose variant set, selected through the pose switch on the character
+                     root (:mod:`vdusd.authoring.pose_switch`: one click poses every mesh)
     character.usda   one ``def`` per root prim of the character referencing that prim of the
                      character file (same path, so every prim keeps its path)
 
@@ -34,11 +35,12 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from vdusd.atomic import check_output_path, export_layer
+from vdusd.authoring.pose_switch import author_pose_switch
 from vdusd.authoring.viewspace import KEY_CAMERAS
 from vdusd.errors import VdError
 from vdusd.layer_metadata import copy_stage_metadata, layer_stack_metadata
 from vdusd.schema import ViewDependentAPI, ViewSpace
-from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, make_rest_variant
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, REST_VARIANT, make_rest_variant
 
 __all__ = ["INIT_LAYERS", "InitResult", "MeshInfo", "SkeletonInfo", "init_shot"]
 
@@ -108,6 +110,7 @@ class InitResult:
     meshes: list[MeshInfo]
     moved: dict[str, list[str]]
     variant_set: str
+    pose_switch: str | None = None
     warnings: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict:
@@ -123,7 +126,8 @@ class InitResult:
             "timeRange": list(self.time_range) if self.time_range else None,
             "skeletons": [vars(s) for s in self.skeletons],
             "meshes": [vars(m) for m in self.meshes],
-            "moved": self.moved, "variantSet": self.variant_set, "warnings": self.warnings,
+            "moved": self.moved, "variantSet": self.variant_set,
+            "poseSwitch": self.pose_switch, "warnings": self.warnings,
         }
 
 
@@ -333,6 +337,8 @@ def init_shot(character: str | os.PathLike[str], folder: str | os.PathLike[str],
         spec.referenceList.ClearEdits()
         spec.referenceList.Prepend(Sdf.Reference(file, p.GetPath()))
     work_root.subLayerPaths = [vs_layer.identifier, rest.identifier, scratch_char.identifier]
+    if root is not None:  # the pose switch goes on the character's root (pose_switch)
+        work_root.defaultPrim = root.GetName()
     work = Usd.Stage.Open(work_root)
     with Usd.EditContext(work, Usd.EditTarget(vs_layer)):
         vs = ViewSpace.Define(work, vs_path)
@@ -341,6 +347,7 @@ def init_shot(character: str | os.PathLike[str], folder: str | os.PathLike[str],
         for prim in chosen:
             api = ViewDependentAPI.Apply(work.GetPrimAtPath(prim.GetPath()))
             api.CreatePoseVariantSetAttr(variant_set)
+        switch = _rest_switch(work.GetPrimAtPath(vs_path), rest, chosen, variant_set)
     # the view space's ancestors must not retype the character's prims: make them overs
     for anc in vs_path.GetParentPath().GetPrefixes():
         spec = vs_layer.GetPrimAtPath(anc)
@@ -376,4 +383,24 @@ def init_shot(character: str | os.PathLike[str], folder: str | os.PathLike[str],
         targets=[str(p.GetPath()) for p in chosen],
         default_prim=root.GetName() if root is not None else None, up_axis=up,
         meters_per_unit=mpu, time_codes_per_second=tcps, time_range=rng, skeletons=skeletons,
-        meshes=meshes, moved=moved, variant_set=variant_set, warnings=warnings)
+        meshes=meshes, moved=moved, variant_set=variant_set, pose_switch=switch,
+        warnings=warnings)
+
+
+def _rest_switch(view_space: Usd.Prim, rest: Sdf.Layer, chosen: list[Usd.Prim],
+                 variant_set: str) -> str | None:
+    """Make the ``rest`` selection a pose switch on the character root
+    (:mod:`vdusd.authoring.pose_switch`): the switch's ``rest`` variant in `rest`, selected on
+    the root, and no selection left on the meshes themselves (a local selection on a mesh would
+    beat the switch). Returns the switch's prim path, or None where no prim above every mesh
+    can hold it (the meshes then keep their own ``rest`` selection)."""
+    try:
+        root, _ = author_pose_switch(view_space, rest, only=[REST_VARIANT])
+    except VdError:
+        return None
+    rest.GetPrimAtPath(root).variantSelections[variant_set] = REST_VARIANT
+    for prim in chosen:
+        spec = rest.GetPrimAtPath(prim.GetPath())
+        if spec is not None and variant_set in spec.variantSelections:
+            del spec.variantSelections[variant_set]
+    return str(root)

@@ -112,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         "animation": result.animation, "meshes": result.meshes,
         "targets": len(pose.errors_px), "errors_px": pose.errors_px,
         "limits": len(result.solution.limits), "into": args.into,
+        "pose_switch": result.pose_switch,
     }
     lines = [f"{name}: {err:.3f} px" for name, err in pose.errors_px.items()]
     if given is not None:
@@ -125,6 +126,9 @@ def run(args: argparse.Namespace) -> int:
                  f"max {pose.max_px:.3f} px, {pose.iterations} IK iterations")
     lines.append(f"wrote variant {result.variant!r} ({result.variant_set}) on "
                  f"{', '.join(result.meshes)} and {result.animation} to {result.output}")
+    if result.pose_switch:
+        lines.append(f"pose switch: select {args.variant_set} = {result.variant!r} on "
+                     f"{', '.join(result.pose_switch)} to pose every mesh")
     emit(args, summary, lines)
     return 0
 

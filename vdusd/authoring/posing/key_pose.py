@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from vdusd.atomic import check_output_path, export_layer
+from vdusd.authoring.pose_switch import author_pose_switch
 from vdusd.authoring.posing.reach_cone import (
     JointLimit,
     read_joint_limits,
@@ -48,6 +49,7 @@ from vdusd.camera.matrix import camera_matrix_from_usd
 from vdusd.errors import VdError
 from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET
+from vdusd.schema.query import resolve_targets as schema_targets
 from vdusd.schema.skinning import bindings_restored
 
 __all__ = [
@@ -119,7 +121,9 @@ class KeyPoseResult:
     solution: the solved pose (pixel errors in ``solution.pose``). variant / variant_set: the
     pose variant written. skeleton: the Skeleton prim path. animation: the SkelAnimation prim
     path holding the pose. meshes: the mesh prim paths given the variant. output: the file
-    written (the stage's root layer file, or the new layer). warnings: the solution's."""
+    written (the stage's root layer file, or the new layer). warnings: the solution's, and
+    why no pose switch was written. pose_switch: the prims whose pose switch
+    (:mod:`vdusd.authoring.pose_switch`) got the variant in the same layer."""
 
     solution: KeyPoseSolution
     variant: str
@@ -129,6 +133,30 @@ class KeyPoseResult:
     meshes: list[str]
     output: Path
     warnings: list[str] = field(default_factory=list)
+    pose_switch: list[str] = field(default_factory=list)
+
+
+def _add_to_pose_switch(stage: Usd.Stage, layer: Sdf.Layer, variant: str,
+                        meshes: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Author `variant` into the pose switch of every view space in `stage` that drives one of
+    `meshes`, in `layer` (which `stage` composes, holding the new variant), when every mesh the
+    view space drives has that variant. Returns (switch prim paths, warnings)."""
+    posed = {Sdf.Path(m) for m in meshes}
+    roots: list[str] = []
+    warnings: list[str] = []
+    for prim in stage.Traverse():
+        if prim.GetTypeName() != "VdViewSpace":
+            continue
+        driven = {t.path for t in schema_targets(prim, mesh_descendants=True).targets}
+        if not driven & posed:
+            continue
+        try:
+            root, _ = author_pose_switch(prim, layer, only=[variant])
+        except VdError as exc:
+            warnings.append(f"no pose switch for {prim.GetPath()}: {exc}")
+            continue
+        roots.append(str(root))
+    return roots, warnings
 
 
 def _pose_warnings(stage: Usd.Stage, skeleton: Skeleton, skel_prim: Usd.Prim,
@@ -280,6 +308,7 @@ def write_key_pose(solution: KeyPoseSolution, variant: str, *,
                               mesh_paths=solution.meshes, variant_set=solution.variant_set)
             if solution.write_limits:
                 write_joint_limits(stage.GetPrimAtPath(skel_path), solution.limits)
+        switch, notes = _add_to_pose_switch(stage, root, variant, list(info.meshes))
         written = export_layer(root, stage_file)
     else:
         out_path = check_output_path(output)
@@ -290,12 +319,15 @@ def write_key_pose(solution: KeyPoseSolution, variant: str, *,
                           "the stage with no output instead)", file=str(out_path))
         layer = Sdf.Layer.CreateAnonymous(".usda")
         layer.subLayerPaths.append(stage_file)
+        if stage.GetDefaultPrim():  # the pose switch goes on the defaultPrim, as init's
+            layer.defaultPrim = stage.GetDefaultPrim().GetName()
         out_stage = Usd.Stage.Open(layer)
         with bindings_restored(out_stage):
             info = write_pose(out_stage, skel_path, variant, solution.pose.local,
                               mesh_paths=solution.meshes, variant_set=solution.variant_set)
             if solution.write_limits:
                 write_joint_limits(out_stage.GetPrimAtPath(skel_path), solution.limits)
+        switch, notes = _add_to_pose_switch(out_stage, layer, variant, list(info.meshes))
         del out_stage  # no recomposition while the sublayer path becomes relative
         final = Sdf.Layer.CreateAnonymous(".usda")
         final.TransferContent(layer)
@@ -305,7 +337,7 @@ def write_key_pose(solution: KeyPoseSolution, variant: str, *,
         _copy_stage_metadata(stage, final)
         written = export_layer(final, out_path, comment="vdusd pose")
     return KeyPoseResult(solution, variant, solution.variant_set, skel_path, info.animation,
-                         list(info.meshes), written, list(solution.warnings))
+                         list(info.meshes), written, [*solution.warnings, *notes], switch)
 
 
 def author_key_pose(
