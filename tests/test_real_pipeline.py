@@ -338,3 +338,24 @@ def test_init_rest_switch_on_the_root_and_its_fallback(tmp_path):
     np.testing.assert_array_equal(
         np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/Box")).GetPointsAttr().Get()),
         [[0, 0, 0], [1, 0, 0], [1, 1, 0]])
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_pinhole_direction_with_realistic_clicks(tmp_path, capsys, case):
+    """Clicks good to a pixel (sigma = 1 px, seeded): the pinhole model's recovered view
+    direction stays within 1.5 degrees of the camera they were projected through."""
+    spec = CASES[case]
+    char = tmp_path / spec["fixture"]
+    shutil.copy(REAL / spec["fixture"], char)
+    stage = Usd.Stage.Open(str(char))
+    first = next(str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    _, true_dir, *_ = _truth(char, tmp_path, vertices=first if spec["vertices"] else None,
+                             hand=spec["hand"])
+    clicks = json.loads((tmp_path / "clicks.json").read_text())
+    rng = np.random.default_rng(11)
+    for p in clicks["points"]:
+        p["pixel"] = (np.asarray(p["pixel"]) + rng.normal(0.0, 1.0, 2)).tolist()
+    (tmp_path / "noisy.json").write_text(json.dumps(clicks))
+    rec = _run(capsys, "recover-camera", str(tmp_path / "noisy.json"), "--model", "pinhole",
+               "--stage", str(char), "--name", "Noisy", "-o", str(tmp_path / "noisy.usda"))
+    assert _angle_deg(rec["view_direction"], true_dir) < 1.5
