@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pxr import Gf, UsdGeom
 
 import vdusd  # registers the plugin before any USD schema work
 from vdusd.authoring.layers import KeySample, MeshData, orbit_camera, write_view_space
@@ -96,5 +97,41 @@ def assert_validator_clean(out: str) -> None:
     assert not bad, bad
 
 
-__all__ = ["AXES", "REPO", "assert_validator_clean", "axis_samples", "box_mesh", "run_fresh",
+def look_at_usd_camera(stage, path: str, center, target, *, focal: float = 30.0,
+                       aperture: float = 36.0, size: tuple[int, int] = (1920, 1080)):
+    """Ground truth built from first principles (independent of vdusd.camera): a UsdGeomCamera
+    at `center` looking at `target` with +Y up, `focal` mm on an `aperture` mm film back whose
+    vertical aperture matches the W x H `size`."""
+    c = np.asarray(center, float)
+    fwd = np.asarray(target, float) - c
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3], m[3, :3] = right, up, -fwd, c
+    cam = UsdGeom.Camera.Define(stage, path)
+    cam.AddTransformOp().Set(Gf.Matrix4d(m.tolist()))
+    cam.CreateFocalLengthAttr(focal)
+    cam.CreateHorizontalApertureAttr(aperture)
+    cam.CreateVerticalApertureAttr(aperture * size[1] / size[0])
+    return cam
+
+
+def look_at_pinhole(centre, target, up, f: float = 1500.0, w: int = 1280, h: int = 960
+                    ) -> np.ndarray:
+    """Ground truth: the 3x4 pinhole P (pixels, origin top-left, y down; focal f px, principal
+    point at the image centre) at `centre` looking at `target` with world `up`."""
+    centre, target = np.asarray(centre, float), np.asarray(target, float)
+    z = (target - centre) / np.linalg.norm(target - centre)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+    return K @ np.c_[R, -R @ centre]
+
+
+__all__ = ["AXES", "REPO", "assert_validator_clean", "axis_samples", "box_mesh", "look_at_pinhole",
+           "look_at_usd_camera", "run_fresh",
            "vdusd"]

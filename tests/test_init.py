@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import look_at_pinhole
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from vdusd.authoring.shot_init import init_shot
@@ -217,13 +218,7 @@ def test_init_cli_json_and_errors(tmp_path, capsys):
 
 def _look_camera(centre, target, up, f=1500.0, w=1280, h=960):
     """3x4 pinhole P (pixels, y down) at `centre` looking at `target` (as cli_probe.py)."""
-    z = (target - centre) / np.linalg.norm(target - centre)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
-    return K @ np.c_[R, -R @ centre]
+    return look_at_pinhole(centre, target, up, f, w, h)
 
 
 def _clicks(char: Path, folder: Path) -> tuple[Path, Path, np.ndarray]:

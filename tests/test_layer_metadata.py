@@ -6,7 +6,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom
+from conftest import look_at_usd_camera
+from pxr import Sdf, Usd, UsdGeom
 
 import vdusd  # noqa: F401  (registers the plugin)
 from vdusd.cli import main
@@ -105,18 +106,7 @@ def test_fallbacks_and_muted_layers(tmp_path) -> None:
 
 
 def _camera(stage: Usd.Stage, path: str, center, target) -> None:
-    c, t = np.asarray(center, float), np.asarray(target, float)
-    fwd = (t - c) / np.linalg.norm(t - c)
-    right = np.cross(fwd, [0.0, 1.0, 0.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3], m[3, :3] = right, up, -fwd, c
-    cam = UsdGeom.Camera.Define(stage, path)
-    cam.AddTransformOp().Set(Gf.Matrix4d(m.tolist()))
-    cam.CreateFocalLengthAttr(30.0)
-    cam.CreateHorizontalApertureAttr(36.0)
-    cam.CreateVerticalApertureAttr(20.25)
+    look_at_usd_camera(stage, path, center, target, size=(1920, 1080))
 
 
 def test_pose_layer_carries_the_characters_metadata(tmp_path, capsys) -> None:

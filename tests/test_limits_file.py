@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, look_at_usd_camera
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 import vdusd  # noqa: F401  (registers the plugin)
@@ -175,19 +175,7 @@ def test_nan_given_as_a_python_float_names_the_path(tmp_path):
 
 def camera(stage, path, center, target):
     """A UsdGeomCamera at `center` looking at `target` (built from first principles)."""
-    c = np.asarray(center, float)
-    fwd = np.asarray(target, float) - c
-    fwd /= np.linalg.norm(fwd)
-    right = np.cross(fwd, [0.0, 1.0, 0.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3], m[3, :3] = right, up, -fwd, c
-    cam = UsdGeom.Camera.Define(stage, path)
-    cam.AddTransformOp().Set(Gf.Matrix4d(m.tolist()))
-    cam.CreateFocalLengthAttr(30.0)
-    cam.CreateHorizontalApertureAttr(36.0)
-    cam.CreateVerticalApertureAttr(36.0 * SIZE[1] / SIZE[0])
+    look_at_usd_camera(stage, path, center, target, size=SIZE)
 
 
 def pixels(path, world):

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import look_at_pinhole
 from PIL import Image
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 
@@ -42,13 +43,7 @@ def _sha(path: Path) -> str:
 def _look_camera(centre: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
     """3x4 pinhole P (pixels, y down, W x H, f = F px, principal point at the centre) at
     `centre` looking at `target` with world `up`."""
-    z = (target - centre) / np.linalg.norm(target - centre)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    K = np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1.0]])
-    return K @ np.c_[R, -R @ centre]
+    return look_at_pinhole(centre, target, up, F, W, H)
 
 
 def _project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
