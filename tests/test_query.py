@@ -562,3 +562,36 @@ def test_local_time_sampled_variant_is_composed_at_its_earliest_sample(monkeypat
     np.testing.assert_array_equal(pts[1], _quad(4.0))  # the sample at time 1
     np.testing.assert_array_equal(pts[1], _selected_points(m.GetPrim(), "vdPose", "walk"))
     assert vs.GetVariantSelection() == "rest"
+
+
+def test_pose_variant_held_in_a_payload_reads_as_composed(tmp_path) -> None:
+    """A pose variant whose points come through a payload authored inside the variant reads as
+    USD composes it (issue 11 c), reopened in a fresh stage."""
+    from vdusd.schema.pose_variants import read_pose_variants
+
+    pay = Usd.Stage.CreateNew(str(tmp_path / "pose.usda"))
+    UsdGeom.Mesh.Define(pay, "/P").CreatePointsAttr([(1, 2, 3), (4, 5, 6), (7, 8, 9)])
+    pay.SetDefaultPrim(pay.GetPrimAtPath("/P"))
+    pay.Save()
+    st = Usd.Stage.CreateNew(str(tmp_path / "char.usda"))
+    mesh = UsdGeom.Mesh.Define(st, "/C/Body")
+    mesh.CreateFaceVertexCountsAttr([3])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2])
+    vset = mesh.GetPrim().GetVariantSets().AddVariantSet("vdPose")
+    for name in ("rest", "kick"):
+        vset.AddVariant(name)
+        vset.SetVariantSelection(name)
+        with vset.GetVariantEditContext():
+            if name == "rest":
+                mesh.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (0, 1, 0)])
+            else:
+                mesh.GetPrim().GetPayloads().AddPayload("./pose.usda")
+    vset.SetVariantSelection("rest")
+    st.Save()
+    fresh = Usd.Stage.Open(str(tmp_path / "char.usda"))
+    names, pts = read_pose_variants(fresh.GetPrimAtPath("/C/Body"), ["kick", "rest"])
+    assert names == ["kick", "rest"]
+    np.testing.assert_array_equal(pts[0], [[1, 2, 3], [4, 5, 6], [7, 8, 9]])
+    np.testing.assert_array_equal(pts[1], [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    # the caller's selection is untouched
+    assert fresh.GetPrimAtPath("/C/Body").GetVariantSet("vdPose").GetVariantSelection() == "rest"

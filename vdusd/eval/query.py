@@ -245,9 +245,11 @@ class ViewSpaceQuery:
 
 def _check_finite(poses: np.ndarray, names: list[str], target: TargetQuery) -> None:
     """VdError naming the first pose variant point of `target` that is not finite. One sum per
-    pose screens the block (a non-finite sum, from a NaN, an inf or an overflow, triggers the
-    exact test), so the common all-finite case costs one read of the array."""
-    if np.isfinite(poses.reshape(len(poses), -1).sum(axis=1)).all():
+    pose (a BLAS matrix-vector product) screens the block (a non-finite sum, from a NaN, an
+    inf or an overflow, triggers the exact test), so the common all-finite case costs one
+    read of the array."""
+    flat = poses.reshape(len(poses), -1)
+    if np.isfinite(flat @ np.ones(flat.shape[1], dtype=flat.dtype)).all():  # one BLAS pass
         return
     bad = ~np.isfinite(poses).all(axis=(1, 2))
     if bad.any():

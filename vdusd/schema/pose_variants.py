@@ -406,15 +406,15 @@ def read_pose_variants(prim: Usd.Prim, names: list[str] | None = None,
                 if v is not None and v.value is not None)) or "none"
             raise VdError(f"pose variant {vname!r} not found in variant set {variant_set!r} "
                           f"(variants with points: {have})", file=file, prim=str(prim.GetPath()))
-        arr = np.asarray(vv.value, dtype=np.float32)
+        n = len(vv.value)
         if count is None:
-            count = arr.shape[0]
-        if arr.shape != (count, 3):
-            raise VdError(f"pose variant {vname!r} has {arr.shape[0]} points, the base mesh has "
+            count = n
+        if n != count:
+            raise VdError(f"pose variant {vname!r} has {n} points, the base mesh has "
                           f"{count}", file=vv.layer, prim=str(prim.GetPath()))
         if out is None:
             out = np.empty((len(wanted), count, 3), dtype=np.float32)
-        out[i] = arr
+        out[i] = vv.value  # one copy, straight from the Vt array's buffer
     if out is None:
         out = np.empty((0, count or 0, 3), dtype=np.float32)
     return wanted, out
