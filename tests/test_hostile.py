@@ -267,6 +267,8 @@ CASES = [
          _symlink("out.usdc", "shot/character.usdc")),
     Case("bake-o-into-same", [*BAKE, "-o", "{ws}/b.usdc", "--into", "{ws}/b.usdc"],
          r"--into names the output|sublayer itself", _sublayering("b.usdc", "./shot/shot.usda")),
+    Case("add-sample-o-into-same", [*ADD, "-o", "{ws}/a.usda", "--into", "{ws}/a.usda"],
+         r"--into names the output|sublayer itself", _sublayering("a.usda", "./shot/shot.usda")),
     Case("bake-o-character-into-shot", [*BAKE, "-o", "{shot}/character.usdc", "--into", S],
          OVERWRITE),
     Case("bake-into-missing", [*BAKE, "-o", "{ws}/new.usdc", "--into", "{ws}/none.usda"],

@@ -539,10 +539,12 @@ def add_to_shot(shot_file: str | os.PathLike[str], layer_file: str | os.PathLike
     return export_layer(copy, target, comment="")
 
 
-def check_into(shot_file: str | os.PathLike[str] | None) -> Path | None:
+def check_into(shot_file: str | os.PathLike[str] | None, *,
+               output: str | os.PathLike[str] | None = None) -> Path | None:
     """`shot_file` (an ``--into`` argument) as an absolute path, checked before a command
-    writes anything: VdError unless it is an existing USD layer file that composes and can be
-    rewritten (vdusd.stage_io.open_layer_for_update, which also locks it). None stays None."""
+    writes anything: VdError unless it is an existing USD layer file that composes, can be
+    rewritten and is not the command's `output` (vdusd.stage_io.open_layer_for_update, which
+    also locks it). None stays None."""
     if shot_file is None:
         return None
     target = Path(shot_file).absolute()
@@ -550,5 +552,5 @@ def check_into(shot_file: str | os.PathLike[str] | None) -> Path | None:
         raise VdError("--into must name an existing USD layer file (e.g. the shot.usda of "
                       "`vdusd init`)", file=str(target))
     # locked for the read-modify-write until the run ends; the output guard may rewrite it
-    return open_layer_for_update(target)
+    return open_layer_for_update(target, output=output)
 

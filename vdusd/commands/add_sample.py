@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.schema import KeyView
 
     check_output_path(args.output)
-    check_into(args.into)
+    check_into(args.into, output=args.output)
     stage = open_stage(args.stage)
     file = stage.GetRootLayer().identifier
     kv = KeyView(prim_at(stage, args.key_view))

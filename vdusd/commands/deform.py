@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.budget import check_cells
 
-    check_into(args.into)
+    check_into(args.into, output=args.output)
     if args.into and args.propose_only:
         raise VdError("--into adds the deformed pose layer; --propose-only writes none")
     size = parse_image_size(args.image_size) if args.image_size is not None else None

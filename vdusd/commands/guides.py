@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.preview.guides import write_guides
     from vdusd.stage_io import open_stage
 
-    check_into(args.into)
+    check_into(args.into, output=args.output)
     stage = open_stage(args.stage)
     frames = parse_frames(args.frames) if args.frames is not None else None
     path, summaries = write_guides(stage, args.output, camera=args.camera, frames=frames,

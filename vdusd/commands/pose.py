@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.authoring.posing.key_pose import author_key_pose, find_skeleton
     from vdusd.authoring.posing.targets import read_targets_file
 
-    into = check_into(args.into)
+    into = check_into(args.into, output=args.output)
     if args.stage is None and into is None:
         raise VdError("give --stage CHARACTER.usda (or --into SHOT.usda)")
     if into is not None and args.output is None:

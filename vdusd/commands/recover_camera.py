@@ -192,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.budget import check_points
 
-    into = check_into(args.into)
+    into = check_into(args.into, output=args.output)
     if args.stage is None and into is not None:
         args.stage = str(into)
     out = check_output_path(args.output)
