@@ -10,7 +10,7 @@ from vdusd.errors import PluginNotRegisteredError
 PLUGIN_NAME = "vdusd"
 SCHEMA_TYPES = ("VdViewSpace", "VdKeyView", "VdPoseSample", "VdCameraPath", "VdViewDependentAPI",
                 "VdReachConeAPI", "VdLatticeBindingAPI", "VdLatticeAPI", "VdSamplingTimeAPI",
-                "VdBakeWeightsAPI", "VdKeyViewWeightAPI")
+                "VdBakeWeightsAPI", "VdKeyViewWeightAPI", "VdProvenanceAPI")
 
 
 def plugin_dir() -> Path:

@@ -9,6 +9,7 @@ from vdusd.schema.classes import (
     LatticeAPI,
     LatticeBindingAPI,
     PoseSample,
+    ProvenanceAPI,
     ReachConeAPI,
     SamplingTimeAPI,
     ViewDependentAPI,
@@ -19,5 +20,5 @@ from vdusd.schema.tokens import METRICS, PROJECTIONS, SELECTIONS, Tokens
 
 __all__ = ["METRICS", "PROJECTIONS", "SCHEMA_CLASSES", "SELECTIONS", "BakeWeightsAPI",
            "BlendSettings", "CameraPath", "KeyView", "KeyViewWeightAPI", "LatticeAPI",
-           "LatticeBindingAPI", "PoseSample", "ReachConeAPI", "SamplingTimeAPI", "Tokens",
-           "ViewDependentAPI", "ViewSpace", "check_blend_settings"]
+           "LatticeBindingAPI", "PoseSample", "ProvenanceAPI", "ReachConeAPI",
+           "SamplingTimeAPI", "Tokens", "ViewDependentAPI", "ViewSpace", "check_blend_settings"]

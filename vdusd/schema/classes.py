@@ -277,7 +277,15 @@ class KeyViewWeightAPI(_APIBase):
     schemaType = "VdKeyViewWeightAPI"
 
 
+@_install_accessors
+class ProvenanceAPI(_APIBase):
+    """VdProvenanceAPI: the source file and method a key view, pose sample or path came from."""
+
+    schemaType = "VdProvenanceAPI"
+
+
 #: Every schema class, typed and API.
 SCHEMA_CLASSES: tuple[type[_SchemaBase], ...] = (
     ViewSpace, KeyView, PoseSample, CameraPath, ViewDependentAPI, ReachConeAPI,
-    LatticeBindingAPI, LatticeAPI, SamplingTimeAPI, BakeWeightsAPI, KeyViewWeightAPI)
+    LatticeBindingAPI, LatticeAPI, SamplingTimeAPI, BakeWeightsAPI, KeyViewWeightAPI,
+    ProvenanceAPI)

@@ -24,6 +24,7 @@ class Tokens:
     VdSamplingTimeAPI = "VdSamplingTimeAPI"
     VdBakeWeightsAPI = "VdBakeWeightsAPI"
     VdKeyViewWeightAPI = "VdKeyViewWeightAPI"
+    VdProvenanceAPI = "VdProvenanceAPI"
 
     # vd:selection
     radial = "radial"
