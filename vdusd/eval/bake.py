@@ -119,17 +119,51 @@ def _provenance(query: ViewSpaceQuery, cam: CameraSamples, stage: Usd.Stage,
     }}
 
 
-def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeom.Camera |
-         CameraPath | str | Sdf.Path, out: str | os.PathLike[str] | None = None,
-         *legacy: str | os.PathLike[str], frames: list[float] | None = None,
-         weights: bool = False, quiet: bool = True) -> BakeResult:
-    """Evaluate `view_space` (a VdViewSpace prim or its schema object) for `camera` (a
-    UsdGeomCamera or VdCameraPath prim, or its schema object) at every frame and write the bake
-    layer to `out` (.usdc/.usd crate or .usda by extension), like
-    ``UsdSkel.BakeSkinning(root, interval)``. Returns the weights and where it wrote.
+@dataclass
+class BakePlan:
+    """Everything a bake computes before it writes a frame: the view space read once, the
+    camera sampled at every frame, the pose and key view weights of every frame (a few floats
+    each), the normals maps and the meshes whose skinning is made inert. Any run of frames
+    ``[lo, hi)`` can then be written into a layer (:func:`write_frames`): a whole bake, one
+    value clip of a chunked bake, or one farm task's part."""
 
-    The older form ``bake(stage, view_space_path, camera_path, out, ...)`` (paths as strings)
-    is accepted too."""
+    stage: Usd.Stage
+    out_path: Path
+    query: ViewSpaceQuery
+    cam: CameraSamples
+    times: list
+    """The time codes, as :func:`choose_frames` gives them (floats, or one default)."""
+    evaluator: Evaluator
+    pose_weights: np.ndarray
+    """(frames, poses) blend weights of every frame (equation 2.4), each row summing to 1."""
+    key_weights: np.ndarray
+    """(frames, key views) key view weights w_k (equation 3.14)."""
+    normals: list[BakeNormals | None]
+    """Per driven mesh (``query.targets`` order), its normals map, or None (no normals)."""
+    inert: list[str]
+    """Paths of the driven meshes whose UsdSkel skinning the bake makes inert."""
+    weights: bool
+    """Whether the per-frame weights are written too (VdBakeWeightsAPI)."""
+    warnings: list[str] = field(default_factory=list)
+    eval_seconds: float = 0.0
+    started: float = 0.0
+
+    @property
+    def frame_count(self) -> int:
+        return len(self.times)
+
+    @property
+    def num_points(self) -> int:
+        return self.query.data.num_points
+
+
+def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeom.Camera |
+              CameraPath | str | Sdf.Path, out: str | os.PathLike[str] | None = None,
+              *legacy: str | os.PathLike[str], frames: list[float] | None = None,
+              weights: bool = False, budget: bool = True) -> BakePlan:
+    """Check the bake's arguments and inputs and compute everything but the frames' points:
+    the :class:`BakePlan` that :func:`write_frames` writes from. Nothing is written. With
+    `budget` the whole bake's memory estimate is checked (a chunked bake checks its chunk)."""
     t0 = _time.perf_counter()
     if isinstance(view_space, Usd.Stage):
         if len(legacy) != 1:
@@ -169,10 +203,8 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
     query = ViewSpaceQuery(vs_prim, mesh_descendants=True)
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
-    # before any big array; normals count as a second array when any driven mesh has them
-    check_bake(len(times), query.data.num_points,
-               arrays=2 if any(read_base_normals(t.prim, t.variant_set) is not None
-                               for t in query.targets) else 1)
+    if budget:  # before any big array; normals count as a second array when any mesh has them
+        check_bake(len(times), query.data.num_points, arrays=bake_arrays(query))
     cam = sample_camera(cam_prim, vs_prim, times)
     data = query.data
     if data.num_key_views == 1:
@@ -189,7 +221,6 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
     t_eval = _time.perf_counter()
     many = evaluator.weights_many(cam.centers, cam.directions, cam.equivalent_focals,
                                   cam.sampling_times)
-    pose_w, key_w = many.pose_weights, many.key_weights
     eval_seconds = _time.perf_counter() - t_eval
 
     normals = [bake_normals(t, data.pose_names, data.poses[:, r], BLEND_CHUNK)
@@ -205,19 +236,58 @@ def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeo
         by = f"skinned by {skel.GetPath()}" if skel is not None else "has joint influences"
         warnings.append(f"{t.path} is {by}: the bake layer makes its skinning inert "
                         "(skel:skeleton blocked) so its baked points are not skinned again")
-    with atomic_output(out_path, stage=stage) as tmp:
+    return BakePlan(stage, out_path, query, cam, times, evaluator, many.pose_weights,
+                    many.key_weights, normals, inert, weights, warnings, eval_seconds, t0)
+
+
+def bake_arrays(query: ViewSpaceQuery) -> int:
+    """Per-frame arrays of points' size a points bake writes: 2 when any driven mesh authors
+    normals (points and normals), else 1."""
+    return 2 if any(read_base_normals(t.prim, t.variant_set) is not None
+                    for t in query.targets) else 1
+
+
+def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeom.Camera |
+         CameraPath | str | Sdf.Path, out: str | os.PathLike[str] | None = None,
+         *legacy: str | os.PathLike[str], frames: list[float] | None = None,
+         weights: bool = False, quiet: bool = True) -> BakeResult:
+    """Evaluate `view_space` (a VdViewSpace prim or its schema object) for `camera` (a
+    UsdGeomCamera or VdCameraPath prim, or its schema object) at every frame and write the bake
+    layer to `out` (.usdc/.usd crate or .usda by extension), like
+    ``UsdSkel.BakeSkinning(root, interval)``. Returns the weights and where it wrote.
+
+    The older form ``bake(stage, view_space_path, camera_path, out, ...)`` (paths as strings)
+    is accepted too."""
+    plan = plan_bake(view_space, camera, out, *legacy, frames=frames, weights=weights)
+    write_bake_layer(plan, 0, plan.frame_count, quiet=quiet)
+    return result_of(plan)
+
+
+def result_of(plan: BakePlan, path: Path | None = None) -> BakeResult:
+    """The :class:`BakeResult` of a written plan (timed from :func:`plan_bake`)."""
+    return BakeResult(path or plan.out_path, plan.cam.times, plan.pose_weights,
+                      plan.key_weights, plan.warnings, _time.perf_counter() - plan.started,
+                      plan.eval_seconds, [str(t.path) for t in plan.query.targets],
+                      list(plan.inert))
+
+
+def write_bake_layer(plan: BakePlan, lo: int, hi: int, *, out_path: Path | None = None,
+                     quiet: bool = True) -> Path:
+    """Write frames ``[lo, hi)`` of `plan` as one complete bake layer at `out_path` (default
+    the plan's output) through the output guard: a temporary file renamed into place."""
+    out_path = plan.out_path if out_path is None else out_path
+    with atomic_output(out_path, stage=plan.stage) as tmp:
         tmp.unlink()  # Sdf creates the file itself; the name stays reserved in this folder
         layer = Sdf.Layer.CreateNew(str(tmp))
         if layer is None:
             raise VdError("USD could not create the bake layer", file=str(out_path))
-        _fill_layer(layer, stage, query, cam, times, evaluator, pose_w, key_w, normals, weights,
-                    quiet, out_path, set(inert))
+        write_header(layer, plan, lo, hi, out_path)
+        specs = author_overs(layer, plan)
+        write_frames(layer, plan, specs, lo, hi, quiet=quiet)
         if not layer.Save():
             raise VdError("USD could not write the bake layer", file=str(out_path))
         del layer
-    return BakeResult(out_path, cam.times, pose_w, key_w, warnings,
-                      _time.perf_counter() - t0, eval_seconds,
-                      [str(t.path) for t in query.targets], inert)
+    return out_path
 
 
 @dataclass
@@ -256,40 +326,57 @@ def _mesh_over(layer: Sdf.Layer, data, mesh_path: Sdf.Path, normals: BakeNormals
     return _MeshSpecs(pts_spec, ext_spec, nrm_spec, kw_spec, pw_spec)
 
 
-def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: CameraSamples,
-                times: list, evaluator: Evaluator, pose_w: np.ndarray, key_w: np.ndarray,
-                normals: list[BakeNormals | None], weights: bool, quiet: bool,
-                out_path: Path, inert: set[str]) -> None:
-    """Author the bake's metadata, one over per driven mesh and the per-frame samples into
-    `layer`: every mesh's points are its slice (``query.point_ranges``) of one blend."""
-    data = query.data
+def write_header(layer: Sdf.Layer, plan: BakePlan, lo: int, hi: int,
+                 out_path: Path | None = None) -> None:
+    """Author the bake layer's metadata for frames ``[lo, hi)``: up axis, units and rates of
+    the stage, the time range of those frames, the provenance and the default prim."""
+    stage, query, cam = plan.stage, plan.query, plan.cam
     copy_stage_metadata(stage, layer, fields=("upAxis", "metersPerUnit", "timeCodesPerSecond",
                                               "framesPerSecond"))
-    finite = cam.times[np.isfinite(cam.times)]
+    times = cam.times[lo:hi]
+    finite = times[np.isfinite(times)]
     if finite.size:
         layer.startTimeCode, layer.endTimeCode = float(finite.min()), float(finite.max())
-    layer.customLayerData = _provenance(query, cam, stage, cam.times, out_path)
+    layer.customLayerData = _provenance(query, cam, stage, cam.times,
+                                        plan.out_path if out_path is None else out_path)
     default_prim = stage.GetDefaultPrim()
     if default_prim and all(t.path.HasPrefix(default_prim.GetPath()) for t in query.targets):
         layer.defaultPrim = default_prim.GetName()
 
+
+def author_overs(layer: Sdf.Layer, plan: BakePlan) -> list[_MeshSpecs]:
+    """Author one over per driven mesh (attribute specs, weights API, inert skinning) and
+    return the specs :func:`write_frames` writes the samples to."""
+    inert = set(plan.inert)
+    return [_mesh_over(layer, plan.query.data, t.path, n, plan.weights, str(t.path) in inert)
+            for t, n in zip(plan.query.targets, plan.normals, strict=True)]
+
+
+def write_frames(layer: Sdf.Layer, plan: BakePlan, specs: list[_MeshSpecs], lo: int, hi: int,
+                 *, quiet: bool = True) -> None:
+    """Write the time samples of frames ``[lo, hi)`` of `plan` into `layer`: every mesh's
+    points are its slice (``query.point_ranges``) of one blend, with its extent, normals and
+    (when the plan says so) weights."""
+    query, evaluator, times = plan.query, plan.evaluator, plan.times
+    pose_w, key_w, normals, weights = plan.pose_weights, plan.key_weights, plan.normals, \
+        plan.weights
+    data = query.data
     ranges = query.point_ranges
-    specs = [_mesh_over(layer, data, t.path, n, weights, str(t.path) in inert)
-             for t, n in zip(query.targets, normals, strict=True)]
-    buffer = np.empty((min(BLEND_CHUNK, len(times)), data.num_points, 3), dtype=np.float32)
+    buffer = np.empty((max(1, min(BLEND_CHUNK, hi - lo)), data.num_points, 3), dtype=np.float32)
 
     def compute(start: int) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray | None]]:
         """Blend frames start..start+BLEND_CHUNK as one sgemm into the reused buffer (a fresh
         38 MB array per chunk would pay its page faults every time) and take every mesh's
         extents and normals."""
-        rows = pose_w[start:start + BLEND_CHUNK]
+        rows = pose_w[start:min(start + BLEND_CHUNK, hi)]
         block = evaluator.blend_many(rows, out=buffer[:len(rows)])
         nblocks = [nb.blend_many(rows) if nb is not None else None for nb in normals]
         return block, [chunk_bounds(block[:, r]) for r in ranges], nblocks
 
-    with Progress(len(times), "bake", quiet=quiet) as progress:
-        for i, tc in enumerate(times):
-            j = i % BLEND_CHUNK
+    with Progress(hi - lo, "bake", quiet=quiet) as progress:
+        for i in range(lo, hi):
+            tc = times[i]
+            j = (i - lo) % BLEND_CHUNK
             if j == 0:
                 block, bounds, nblocks = compute(i)
             w = pose_w[i]
@@ -311,4 +398,4 @@ def _fill_layer(layer: Sdf.Layer, stage: Usd.Stage, query: ViewSpaceQuery, cam: 
                     attr_spec.default = value
                 else:
                     layer.SetTimeSample(attr_spec.path, value_time, value)
-            progress.update(i + 1)
+            progress.update(i - lo + 1)
