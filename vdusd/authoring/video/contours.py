@@ -116,6 +116,20 @@ class ShapeSpace:
         X = np.asarray(points, dtype=np.float64).T.ravel() - self.template
         return np.linalg.lstsq(self.W, X, rcond=None)[0]
 
+    def translation_projector(self) -> np.ndarray:
+        """(d, d) the projector taking a shape vector to its pure-translation part (the mean
+        displacement of the control points, as a shape vector): the first two coordinates of
+        the similarity and affine spaces, the mean of each block of the free space."""
+        d, n = self.dim, self.n_ctrl
+        if self.kind == "free":
+            T = np.zeros((d, d))
+            T[:n, :n] = 1.0 / n
+            T[n:, n:] = 1.0 / n
+            return T
+        T = np.zeros((d, d))
+        T[0, 0] = T[1, 1] = 1.0
+        return T
+
     def mode_reach(self) -> np.ndarray:
         """(d,) for each mode, the largest displacement (px) of any control point per unit Q:
         a unit of process noise on mode j moves the point it moves most by reach[j] pixels."""

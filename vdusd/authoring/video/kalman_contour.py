@@ -4,10 +4,11 @@ State (eq. 4.1): ``x_n = (Q_{n-1} - Q̄, Q_n - Q̄)`` in a contour's shape space
 (:mod:`vdusd.authoring.video.contours`), Q̄ = 0 being the template drawn on the first frame.
 
 Dynamics (eq. 4.2), second-order auto-regressive: ``x_{n+1} = A x_n + (0, w_n)`` with
-``A = [[0, I], [A0, A1]]``, ``A1 = (1 - α)(1 + β) I`` and ``A0 = -(1 - α) β I``: each frame keeps
-the fraction β of the last frame's velocity and pulls the deviation from the template back by
-the fraction α (``template_bias``; α > 0 biases a rigid part toward its template, α = 0 leaves
-an agile one free). ``w_n`` ~ N(0, Σw), Σw diagonal with each shape mode moving the control
+``A = [[0, I], [A0, A1]]``, ``A1 = (1 + β) G`` and ``A0 = -β G`` with ``G = I - α (I - T)``, T the
+projector on the translation modes: each frame keeps the fraction β of the last frame's velocity
+and pulls the deviation of the *shape* (everything but its position) from the template back by
+the fraction α (``template_bias``; α > 0 biases a rigid part toward its template shape, α = 0
+leaves an agile one free). ``w_n`` ~ N(0, Σw), Σw diagonal with each shape mode moving the control
 point it moves most by ``process_noise_px`` px RMS per frame.
 
 Measurements: on the predicted curve, at M samples r̂_i with unit normals n_i, the strongest
@@ -152,6 +153,23 @@ def search_edges(image: np.ndarray, points: np.ndarray, normals: np.ndarray,
     return EdgeSearch(offset, np.where(found, sign[rows, best], 0.0), inside)
 
 
+def information_update(x: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray,
+                       sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """The Kalman update (eq. 4.3) of the state x (2d,) = (Q_{n-1}, Q_n), covariance P, by the
+    scalar normal measurements ``nu = H (Q_n - Q̂_n) + e`` (H (M, d) on the current block,
+    e ~ N(0, sigma² I), pixels), in information form: ``S = Hᵀ H / σ²``, ``z = Hᵀ ν / σ²``,
+    ``P⁺ = (I + P J)⁻¹ P`` with ``J = [[0, 0], [0, S]]`` and ``x⁺ = x + P⁺ (0, z)``, equal to
+    ``K = P Cᵀ (C P Cᵀ + σ² I)⁻¹`` with ``C = (0, H)`` but costing d x d work, not M x M."""
+    d = H.shape[1]
+    inv_var = 1.0 / float(sigma) ** 2
+    J = np.zeros_like(P)
+    J[d:, d:] = inv_var * (H.T @ H)
+    z = inv_var * (H.T @ nu)
+    P_post = np.linalg.solve(np.eye(P.shape[0]) + P @ J, P)
+    P_post = 0.5 * (P_post + P_post.T)
+    return x + P_post[:, d:] @ z, P_post
+
+
 @dataclass
 class ContourState:
     """The filter's state: mean x (2d,) = (Q_{n-1}, Q_n) and covariance P (2d, 2d)."""
@@ -187,8 +205,8 @@ class ContourFilter:
         dyn = self.dynamics
         a, b = float(dyn.template_bias), float(dyn.velocity)
         eye = np.eye(d)
-        self.A = np.block([[np.zeros((d, d)), eye],
-                           [-(1.0 - a) * b * eye, (1.0 - a) * (1.0 + b) * eye]])
+        keep = eye - a * (eye - self.space.translation_projector())
+        self.A = np.block([[np.zeros((d, d)), eye], [-b * keep, (1.0 + b) * keep]])
         reach = self.space.mode_reach()
         self.Sw = np.diag((dyn.process_noise_px / reach) ** 2)
         self.S0 = np.diag((dyn.init_noise_px / reach) ** 2)
@@ -265,7 +283,6 @@ class ContourFilter:
         d = self.space.dim
         x_prior, P_prior = st.x.copy(), st.P
         Qp = x_prior[d:]
-        inv_var = 1.0 / meas.noise_px ** 2
         pts, nrm, H = self._geometry(Qp)
         var = np.einsum("md,de,me->m", H, P_prior[d:, d:], H)
         half = np.clip(meas.gate_sigmas * np.sqrt(var + meas.noise_px ** 2), meas.min_search_px,
@@ -292,13 +309,7 @@ class ContourFilter:
             # innovation w.r.t. the prior: the edge offset from the linearisation point plus
             # the linearisation point's own normal displacement from the prior
             nu = edges.offset[found] + Hf @ (Q_lin - Qp)
-            S = inv_var * (Hf.T @ Hf)
-            z = inv_var * (Hf.T @ nu)
-            J = np.zeros_like(P_prior)
-            J[d:, d:] = S
-            P_post = np.linalg.solve(np.eye(2 * d) + P_prior @ J, P_prior)
-            P_post = 0.5 * (P_post + P_post.T)
-            x_post = x_prior + P_post[:, d:] @ z
+            x_post, P_post = information_update(x_prior, P_prior, Hf, nu, meas.noise_px)
             Q_lin = x_post[d:]
         st.x, st.P = x_post, P_post
         residual = float("nan")
