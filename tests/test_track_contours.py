@@ -609,3 +609,26 @@ def test_bad_video_and_files(name, bad_base, tmp_path, capsys, monkeypatch):
         rest += ["-o", "track.json"]
     monkeypatch.chdir(ws)
     _run_bad(ws, argv + rest, capsys, expect)
+
+
+def test_unreadable_movie_in_a_fresh_process(bad_base, tmp_path):
+    """The real console script: OpenCV's and FFmpeg's own diagnostics on file descriptor 2 do
+    not reach the user; one line, exit 2, nothing written."""
+    import shutil
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    ws = tmp_path / "ws"
+    shutil.copytree(bad_base, ws)
+    before = _snapshot(ws)
+    env = {k: v for k, v in os.environ.items() if k != "PXR_PLUGINPATH_NAME"}
+    env["PYTHONPATH"] = str(REPO)
+    proc = subprocess.run([sys.executable, "-m", "vdusd.cli", "track-contours", "text.avi",
+                           "--init", "contours.json", "-o", "track.json"], cwd=ws, env=env,
+                          capture_output=True, text=True, timeout=120, check=False)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("vdusd track-contours: error: text.avi: cannot open the video")
+    assert _snapshot(ws) == before

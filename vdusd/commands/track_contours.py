@@ -35,6 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vdusd import budget
     from vdusd.authoring.video.contour_io import open_frames
     from vdusd.authoring.video.track_contours import (
         read_contours,
@@ -58,6 +59,12 @@ def run(args: argparse.Namespace) -> int:
     if (video.width, video.height) != (spec.width, spec.height):
         raise VdError(f"the video is {video.width}x{video.height} but the contours were drawn "
                       f"on a {spec.width}x{spec.height} image", file=args.init)
+    # held at once: a decoded BGR frame, its gray, smoothed and sampling copies (~32 B a
+    # pixel), and the track: every frame's control points and joints as floats and JSON text
+    points = sum(len(c.control_points) for c in spec.contours) + len(spec.joints)
+    budget.check(32.0 * video.width * video.height + 200.0 * video.count * points,
+                 f"tracking {video.count} frame(s) of {video.width}x{video.height} pixels",
+                 "track a shorter or smaller video")
     with Progress(video.count, "track-contours", quiet=args.quiet or args.json) as bar:
         result = track(video, spec, corrections=corrections, smooth_px=args.smooth,
                        fps=video.fps, on_frame=bar.update)
