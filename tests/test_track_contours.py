@@ -30,7 +30,7 @@ from vdusd.authoring.video.contours import (
     dense_curve,
     shape_space,
 )
-from vdusd.authoring.video.kalman_contour import Dynamics, information_update
+from vdusd.authoring.video.kalman_contour import ContourFilter, Dynamics, information_update
 from vdusd.authoring.video.skeleton2d import joint_positions, tie_joint
 from vdusd.authoring.video.track_contours import ContourSpec, JointSpec, TrackSpec, track
 from vdusd.cli import main as cli_main
@@ -223,6 +223,39 @@ def test_information_update_equals_the_kalman_gain_form():
     K = P @ C.T @ np.linalg.inv(C @ P @ C.T + sigma ** 2 * np.eye(m))
     np.testing.assert_allclose(x1, x + K @ nu, atol=1e-9)
     np.testing.assert_allclose(P1, (np.eye(2 * d) - K @ C) @ P, atol=1e-9)
+
+
+def _filter(kind: str, **dyn) -> ContourFilter:
+    space = shape_space(kind, BLOB)
+    return ContourFilter(space, SplineContour.build(len(BLOB), 3, True, 8), Dynamics(**dyn))
+
+
+def test_dynamics_extrapolate_velocity_and_pull_shape_toward_the_template():
+    """eq. 4.2: with β = 1, α = 0 a constant-velocity motion continues exactly; with α > 0 and
+    no velocity the shape (scale, rotation) decays toward the template by (1 - α) a frame and
+    the position is left where it is."""
+    f = _filter("similarity", velocity=1.0, template_bias=0.0)
+    f.reset(np.zeros(4))
+    f.state.x = np.r_[[1.0, -2.0, 0.01, 0.0], [2.0, -1.0, 0.02, 0.005]]
+    for _ in range(5):
+        f.predict()
+    np.testing.assert_allclose(f.Q, [7.0, 4.0, 0.07, 0.03], atol=1e-12)
+    g = _filter("affine", velocity=0.0, template_bias=0.25)
+    Q = np.array([5.0, -3.0, 0.1, -0.05, 0.02, 0.04])
+    g.reset(Q)
+    for _ in range(4):
+        g.predict()
+    np.testing.assert_allclose(g.Q, np.r_[Q[:2], Q[2:] * 0.75 ** 4], atol=1e-12)
+    # the free space: the mean displacement is the position, the rest is shape
+    h = _filter("free", velocity=0.0, template_bias=0.5)
+    n = len(BLOB)
+    dx = np.r_[np.full(n, 3.0) + np.linspace(-1, 1, n), np.full(n, -2.0)]
+    h.reset(dx)
+    h.predict()
+    X = h.control_points()
+    np.testing.assert_allclose((X - BLOB).mean(axis=0), [3.0, -2.0], atol=1e-12)
+    np.testing.assert_allclose(X[:, 0] - BLOB[:, 0] - 3.0, 0.5 * np.linspace(-1, 1, n),
+                               atol=1e-12)
 
 
 # ------------------------------------------------------------------------------------------
@@ -547,8 +580,19 @@ def _case_collinear(d):
     return "collinear"
 
 
-JSON_CASES = [_case_off_image, _case_few_points, _case_quadratic_few, _case_unknown_contour,
-              _case_shape_space, _case_size, _case_collinear]
+def _case_bad_setting(d):
+    d["contours"][1]["dynamics"] = {"template_bias": 2}
+    return "$.contours[1].dynamics.template_bias: got 2, expected a number in [0, 0.99]"
+
+
+def _case_duplicate_name(d):
+    d["contours"][1]["name"] = d["contours"][0]["name"]
+    return "contour 'body' is given twice"
+
+
+JSON_CASES = [_case_bad_setting, _case_duplicate_name, _case_off_image, _case_few_points,
+              _case_quadratic_few, _case_unknown_contour, _case_shape_space, _case_size,
+              _case_collinear]
 
 
 def _run_bad(ws: Path, argv: list[str], capsys, expect: str) -> None:
@@ -587,6 +631,9 @@ BAD_ARGS = {
     "nan_json": (["seq/frame.%04d.png", "--init", "nan.json"], "JSON has no NaN"),
     "correction_unknown": (["seq/frame.%04d.png", "--correct", "fix.json"],
                            "unknown contour 'leg'"),
+    "correction_count": (["seq/frame.%04d.png", "--correct", "fix_count.json"],
+                         "$.corrections[0].contours.body: has 1 control points; contour 'body' "
+                         "has 8"),
     "output_is_input": (["seq/frame.%04d.png", "-o", "contours.json"], "contours.json"),
 }
 
@@ -600,6 +647,8 @@ def test_bad_video_and_files(name, bad_base, tmp_path, capsys, monkeypatch):
     (ws / "broken.json").write_text('{"image": {"width": 200, "height": 160}, "contours": [')
     (ws / "nan.json").write_text('{"image": {"width": 200, "height": NaN}, "contours": []}')
     (ws / "fix.json").write_text(json.dumps({"frame": 2, "contours": {"leg": [[1, 2]]}}))
+    (ws / "fix_count.json").write_text(json.dumps(
+        {"corrections": [{"frame": 2, "contours": {"body": [[1, 2]]}}]}))
     args, expect = BAD_ARGS[name]
     argv = ["track-contours", args[0]]
     rest = list(args[1:])

@@ -87,8 +87,9 @@ def _points(value, file: str, where: tuple, width: int, height: int, *,
 
 
 def _settings(doc: dict, key: str, file: str, where: tuple, cls, limits: dict) -> object:
-    """A Dynamics / Measurement from the optional object doc[key] (names of `limits`)."""
-    block = at(doc, (key,), file, dict, expected="an object", default=None)
+    """A Dynamics / Measurement from the optional object at JSON path where + key of `doc`
+    (the whole file), with the names of `limits`."""
+    block = at(doc, (*where, key), file, dict, expected="an object", default=None)
     if block is None:
         return cls()
     kwargs = {}
@@ -146,7 +147,7 @@ def read_contours(path: str) -> TrackSpec:
         raise fail(file, ("contours",), "is empty; expected at least one contour")
     contours: list[ContourSpec] = []
     names: set[str] = set()
-    for i, c in enumerate(items):
+    for i in range(len(items)):
         where = ("contours", i)
         at(doc, where, file, dict, expected="a contour object")
         name = at(doc, (*where, "name"), file, str, expected="a contour name")
@@ -179,8 +180,8 @@ def read_contours(path: str) -> TrackSpec:
         if float(np.ptp(pts, axis=0).max()) < 1.0:
             raise fail(file, (*where, "control_points"),
                        f"contour {name!r}: the control points span less than a pixel")
-        dyn = _settings(c, "dynamics", file, where, Dynamics, DYNAMICS_LIMITS)
-        meas = _settings(c, "measurement", file, where, Measurement, MEASUREMENT_LIMITS)
+        dyn = _settings(doc, "dynamics", file, where, Dynamics, DYNAMICS_LIMITS)
+        meas = _settings(doc, "measurement", file, where, Measurement, MEASUREMENT_LIMITS)
         contours.append(ContourSpec(name, bool(closed), pts, kind, degree, dyn, meas))
     joints: list[JointSpec] = []
     jitems = at(doc, ("joints",), file, list, expected="a list of joints", default=[])
@@ -219,11 +220,11 @@ def read_corrections(paths: Iterable[str], spec: TrackSpec) -> dict[int, dict[st
                 at(doc, ("corrections",), file, list, expected="a list of corrections"))]
         else:
             entries = [((), doc)]
-        for where, entry in entries:
+        for where, _entry in entries:
             at(doc, where, file, dict, expected="a correction object")
-            frame = integer(at(entry, ("frame",), file, (int, float), expected="a frame"),
+            frame = integer(at(doc, (*where, "frame"), file, (int, float), expected="a frame"),
                             file, (*where, "frame"), low=1, what="a frame number >= 1")
-            cmap = at(entry, ("contours",), file, dict, expected="an object of contours")
+            cmap = at(doc, (*where, "contours"), file, dict, expected="an object of contours")
             if not cmap:
                 raise fail(file, (*where, "contours"), "is empty; expected control points of "
                            "at least one contour")
