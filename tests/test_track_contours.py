@@ -474,6 +474,7 @@ def test_cli_image_sequence_with_a_correction(tmp_path, capsys):
                      "-o", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["frames"] == 20 and summary["corrections"] == [11]
+    assert 0 < summary["residual_px_mean"]["body"] < 0.5
     doc = json.loads(out.read_text())
     assert doc["image"] == {"width": W, "height": H}
     assert [f["frame"] for f in doc["frames"]] == list(range(1, 21))
@@ -511,6 +512,30 @@ def test_cli_movie_file(tmp_path, capsys):
             assert contour_error(np.array(f["contours"][name]), ctrl[k][name]) <= 1.0
         for j in ("Chest", "Hand"):
             assert np.linalg.norm(np.array(f["joints"][j]) - joints[k][j]) <= 2.0
+
+
+def test_cli_exr_sequence_matches_png(tmp_path, capsys):
+    """An EXR image sequence (float, 0..1, read with OpenImageIO) tracks like the same frames
+    as 8-bit PNG."""
+    from vdusd.preview.images import write_image
+
+    frames, ctrl, _, spec = rigid_sequence(1, n=6)
+    (tmp_path / "exr").mkdir()
+    for i, f in enumerate(frames, start=1):
+        write_image(tmp_path / "exr" / f"f_{i:03d}.exr", np.round(f)[:, :, None] / 255.0)
+    png = write_sequence(tmp_path / "png", frames)
+    init = tmp_path / "contours.json"
+    init.write_text(json.dumps(contours_doc(spec)))
+    docs = []
+    for video, out in ((str(tmp_path / "exr" / "f_%03d.exr"), "a.json"), (png, "b.json")):
+        assert cli_main(["track-contours", video, "--init", str(init), "-o",
+                         str(tmp_path / out), "--quiet"]) == 0
+        docs.append(json.loads((tmp_path / out).read_text()))
+    for fa, fb, truth in zip(docs[0]["frames"], docs[1]["frames"], ctrl, strict=True):
+        for name in ("body", "arm"):
+            a, b = np.array(fa["contours"][name]), np.array(fb["contours"][name])
+            assert np.abs(a - b).max() <= 0.05
+            assert contour_error(a, truth[name]) <= 1.0
 
 
 # ------------------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from vdusd.commands.console import add_common, emit, warn_all
 
@@ -74,7 +75,12 @@ def run(args: argparse.Namespace) -> int:
     warn_all(result.warnings)
     frames = len(result.frames)
     fps = frames / result.seconds if result.seconds > 0 else None
-    summary = {"output": args.output, "frames": frames,
+    mean_res = {}
+    for c in spec.contours:
+        vals = [ft.residual_px[c.name] for ft in result.frames
+                if math.isfinite(ft.residual_px[c.name])]
+        mean_res[c.name] = round(sum(vals) / len(vals), 4) if vals else None
+    summary = {"output": args.output, "frames": frames, "residual_px_mean": mean_res,
                "contours": [c.name for c in spec.contours],
                "joints": [j.name for j in spec.joints],
                "corrections": sorted(corrections), "frames_per_s": fps,
