@@ -230,32 +230,49 @@ def _filter(kind: str, **dyn) -> ContourFilter:
     return ContourFilter(space, SplineContour.build(len(BLOB), 3, True, 8), Dynamics(**dyn))
 
 
+def _similarity_fit(X: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """The least-squares similarity image (translation, rotation, scale) of `template` nearest
+    to the control points `X` (first principles: x' = a x - b y + tx, y' = b x + a y + ty)."""
+    x, y = template[:, 0], template[:, 1]
+    one, zero = np.ones(len(x)), np.zeros(len(x))
+    M = np.vstack([np.c_[x, -y, one, zero], np.c_[y, x, zero, one]])
+    p = np.linalg.lstsq(M, np.r_[X[:, 0], X[:, 1]], rcond=None)[0]
+    return (M @ p).reshape(2, -1).T
+
+
 def test_dynamics_extrapolate_velocity_and_pull_shape_toward_the_template():
     """eq. 4.2: with β = 1, α = 0 a constant-velocity motion continues exactly; with α > 0 and
-    no velocity the shape (scale, rotation) decays toward the template by (1 - α) a frame and
-    the position is left where it is."""
+    no velocity the deformation decays and the shape converges to the similarity image of the
+    template nearest to it (position, orientation and size kept), in every shape space."""
     f = _filter("similarity", velocity=1.0, template_bias=0.0)
     f.reset(np.zeros(4))
     f.state.x = np.r_[[1.0, -2.0, 0.01, 0.0], [2.0, -1.0, 0.02, 0.005]]
     for _ in range(5):
         f.predict()
     np.testing.assert_allclose(f.Q, [7.0, 4.0, 0.07, 0.03], atol=1e-12)
-    g = _filter("affine", velocity=0.0, template_bias=0.25)
-    Q = np.array([5.0, -3.0, 0.1, -0.05, 0.02, 0.04])
+    # the similarity space is rigid already: the bias leaves it alone
+    g = _filter("similarity", velocity=0.0, template_bias=0.5)
+    Q = np.array([5.0, -3.0, 0.1, -0.05])
     g.reset(Q)
-    for _ in range(4):
+    for _ in range(5):
         g.predict()
-    np.testing.assert_allclose(g.Q, np.r_[Q[:2], Q[2:] * 0.75 ** 4], atol=1e-12)
-    # the free space: the mean displacement is the position, the rest is shape
-    h = _filter("free", velocity=0.0, template_bias=0.5)
-    n = len(BLOB)
-    dx = np.r_[np.full(n, 3.0) + np.linspace(-1, 1, n), np.full(n, -2.0)]
-    h.reset(dx)
-    h.predict()
-    X = h.control_points()
-    np.testing.assert_allclose((X - BLOB).mean(axis=0), [3.0, -2.0], atol=1e-12)
-    np.testing.assert_allclose(X[:, 0] - BLOB[:, 0] - 3.0, 0.5 * np.linspace(-1, 1, n),
-                               atol=1e-12)
+    np.testing.assert_allclose(g.Q, Q, atol=1e-12)
+    rng = np.random.default_rng(2)
+    sheared = apply(affine([[1.1, 0.25], [0.05, 0.9]], [6.0, -4.0], BLOB.mean(axis=0)), BLOB)
+    bent = sheared + rng.normal(0, 2.0, BLOB.shape)
+    for kind, X in (("affine", sheared), ("free", bent)):
+        h = _filter(kind, velocity=0.0, template_bias=0.25)
+        h.reset(h.space.project(X))
+        np.testing.assert_allclose(h.control_points(), X, atol=1e-9)
+        h.predict()
+        first = h.control_points()
+        for _ in range(100):
+            h.predict()
+        target = _similarity_fit(X, BLOB)
+        assert np.abs(X - target).max() > 1.0
+        np.testing.assert_allclose(h.control_points(), target, atol=1e-6)
+        # one frame removes a quarter of the deformation
+        np.testing.assert_allclose(first - target, 0.75 * (X - target), atol=1e-9)
 
 
 # ------------------------------------------------------------------------------------------
@@ -344,18 +361,18 @@ def _fit_closed_spline(mask: np.ndarray, n: int) -> np.ndarray:
 
 
 def test_demo_character_rendered_along_a_moving_camera():
-    """The demo figure rasterised through 20 known pinhole cameras (orbiting 10 degrees while
-    the look-at point moves); contours fitted to the head, the left arm with its hand and the
-    torso on frame 1; joints = the projected skeleton joints. The contour error is the mean
-    distance of the curve's samples to the part's outline where it borders the background
-    (internal junctions have no image edge); rigid parts biased toward their template."""
+    """The demo figure, its left arm rising 23 degrees (skinned), rasterised through 20 known
+    pinhole cameras (orbiting 10 degrees while the look-at point moves); contours fitted to the
+    head and the left arm with its hand (rigid: similarity) and the torso (affine, biased
+    toward its template) on frame 1; joints = the projected skeleton joints. The contour error
+    is the mean distance of the curve's samples to the part's outline where it borders the
+    background (internal junctions have no image edge)."""
     from vdusd.demo.figure import build_figure
     from vdusd.preview.raster import rasterize
 
     fig = build_figure("small")
     names = list(fig.part_names)
     tri_part = fig.parts[fig.triangles[:, 0]]
-    J = np.asarray(fig.skeleton.joint_positions())
     rng = np.random.default_rng(0)
 
     def camera(k):
@@ -369,13 +386,22 @@ def test_demo_character_rendered_along_a_moving_camera():
         return x[:, :2] / x[:, 2:]
 
     parts = {"head": (["Head", "Nose"], 8, "similarity"),
-             "left_arm": (["LeftArm", "LeftHand", "LeftThumb"], 12, "affine"),
+             "left_arm": (["LeftArm", "LeftHand", "LeftThumb"], 12, "similarity"),
              "torso": (["Torso"], 10, "affine")}
     tied = {"Head": "head", "LeftLowerArm": "left_arm", "Chest": "torso"}
-    frames, labels, cams = [], [], []
+    upper_arm = fig.skeleton.names.index("LeftUpperArm")
+    frames, labels, cams, joints3d = [], [], [], []
     for k in range(20):
+        # the left arm rises 1.2 degrees a frame about its shoulder (linear blend skinning)
+        local = fig.skeleton.rest_local.copy()
+        a = np.radians(1.2 * k)
+        R = np.eye(4)
+        R[:2, :2] = [[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]]
+        local[upper_arm] = R @ local[upper_arm]
+        points, _ = fig.posed(local)
+        joints3d.append(fig.skeleton.joint_positions(local))
         P = camera(k)
-        r = rasterize(fig.points, fig.triangles, P, W, H)
+        r = rasterize(points, fig.triangles, P, W, H)
         gray = cv2.cvtColor(r.rgb.astype(np.float32), cv2.COLOR_RGB2GRAY) * 255.0
         frames.append(np.clip(gray + rng.normal(0, 3, gray.shape), 0, 255).astype(np.float32))
         labels.append(np.where(r.triangle >= 0, tri_part[np.maximum(r.triangle, 0)], -1))
@@ -384,13 +410,13 @@ def test_demo_character_rendered_along_a_moving_camera():
     contours = [ContourSpec(c, True, _fit_closed_spline(np.isin(labels[0], ids[c]), n), space,
                             dynamics=Dynamics(template_bias=0.5))
                 for c, (_, n, space) in parts.items()]
-    j1 = project(cams[0], J)
+    j1 = project(cams[0], joints3d[0])
     joints = [JointSpec(j, c, j1[fig.skeleton.names.index(j)]) for j, c in tied.items()]
     result = track(frames, TrackSpec(W, H, contours, joints))
     ce, je = [], []
     kernel = np.ones((3, 3), np.uint8)
     for k, ft in enumerate(result.frames):
-        jt = project(cams[k], J)
+        jt = project(cams[k], joints3d[k])
         row = []
         for c in parts:
             part = np.isin(labels[k], ids[c]).astype(np.uint8)

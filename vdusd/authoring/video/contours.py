@@ -116,19 +116,15 @@ class ShapeSpace:
         X = np.asarray(points, dtype=np.float64).T.ravel() - self.template
         return np.linalg.lstsq(self.W, X, rcond=None)[0]
 
-    def translation_projector(self) -> np.ndarray:
-        """(d, d) the projector taking a shape vector to its pure-translation part (the mean
-        displacement of the control points, as a shape vector): the first two coordinates of
-        the similarity and affine spaces, the mean of each block of the free space."""
-        d, n = self.dim, self.n_ctrl
-        if self.kind == "free":
-            T = np.zeros((d, d))
-            T[:n, :n] = 1.0 / n
-            T[n:, n:] = 1.0 / n
-            return T
-        T = np.zeros((d, d))
-        T[0, 0] = T[1, 1] = 1.0
-        return T
+    def similarity_projector(self) -> np.ndarray:
+        """(d, d) the projector taking a shape vector to its Euclidean-similarity part
+        (translation, rotation and scale of the template about its centroid), orthogonal in
+        control-point space: ``T = W⁺ Π W`` with Π the orthogonal projector on the similarity
+        modes of X. ``(I - T) Q`` is the shape's deformation beyond a similarity (zero for the
+        similarity space)."""
+        Ws = shape_space("similarity", self.template.reshape(2, -1).T).W
+        proj = Ws @ np.linalg.pinv(Ws)
+        return np.linalg.pinv(self.W) @ proj @ self.W
 
     def mode_reach(self) -> np.ndarray:
         """(d,) for each mode, the largest displacement (px) of any control point per unit Q:

@@ -5,10 +5,11 @@ State (eq. 4.1): ``x_n = (Q_{n-1} - Q̄, Q_n - Q̄)`` in a contour's shape space
 
 Dynamics (eq. 4.2), second-order auto-regressive: ``x_{n+1} = A x_n + (0, w_n)`` with
 ``A = [[0, I], [A0, A1]]``, ``A1 = (1 + β) G`` and ``A0 = -β G`` with ``G = I - α (I - T)``, T the
-projector on the translation modes: each frame keeps the fraction β of the last frame's velocity
-and pulls the deviation of the *shape* (everything but its position) from the template back by
-the fraction α (``template_bias``; α > 0 biases a rigid part toward its template shape, α = 0
-leaves an agile one free). ``w_n`` ~ N(0, Σw), Σw diagonal with each shape mode moving the control
+projector on the Euclidean-similarity modes: each frame keeps the fraction β of the last frame's
+velocity and pulls the shape's *deformation* beyond a similarity of the template (not its
+position, orientation or size) back by the fraction α (``template_bias``; α > 0 biases a rigid
+part toward its template shape, α = 0 leaves an agile one free; no effect in the similarity
+space, already rigid). ``w_n`` ~ N(0, Σw), Σw diagonal with each shape mode moving the control
 point it moves most by ``process_noise_px`` px RMS per frame.
 
 Measurements: on the predicted curve, at M samples r̂_i with unit normals n_i, the strongest
@@ -205,7 +206,7 @@ class ContourFilter:
         dyn = self.dynamics
         a, b = float(dyn.template_bias), float(dyn.velocity)
         eye = np.eye(d)
-        keep = eye - a * (eye - self.space.translation_projector())
+        keep = eye - a * (eye - self.space.similarity_projector())
         self.A = np.block([[np.zeros((d, d)), eye], [-b * keep, (1.0 + b) * keep]])
         reach = self.space.mode_reach()
         self.Sw = np.diag((dyn.process_noise_px / reach) ** 2)
