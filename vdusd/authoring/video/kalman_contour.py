@@ -303,9 +303,9 @@ class ContourFilter:
                                meas.min_search_px, meas.search_px)
             edges = search_edges(image, pts, nrm, half, meas, self.polarity,
                                  inward=self.inward, appearance=self.appearance)
+            if not edges.found.any():
+                break  # keep the last update (and its edges) when a re-search finds none
             found = edges.found
-            if not found.any():
-                break
             Hf = H[found]
             # innovation w.r.t. the prior: the edge offset from the linearisation point plus
             # the linearisation point's own normal displacement from the prior
