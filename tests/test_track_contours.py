@@ -11,6 +11,7 @@ Errors per frame are printed (run with -s to see them).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -289,6 +290,36 @@ def test_rigid_and_affine_parts_over_clutter(seed):
     assert je.max() <= 2.0, je.max(axis=0)
     assert ce.mean() <= 0.4
     assert not result.warnings
+
+
+@functools.lru_cache(maxsize=1)
+def _short_sequence_and_track():
+    frames, _, _, spec = rigid_sequence(0, n=8)
+    return frames, spec, track(frames, spec)
+
+
+@settings(max_examples=5, deadline=None)
+@given(st.integers(-6, 6), st.integers(-6, 6))
+def test_tracking_is_translation_equivariant(dx, dy):
+    """The same sequence shifted by whole pixels (the drawing and the contours alike) gives the
+    same track shifted by those pixels."""
+    frames, spec, a = _short_sequence_and_track()
+    pad = 8
+
+    def shifted(img):
+        big = np.pad(img, pad, mode="edge")
+        return np.ascontiguousarray(big[pad - dy:pad - dy + H, pad - dx:pad - dx + W])
+
+    moved = TrackSpec(W, H, [ContourSpec(c.name, c.closed, c.control_points + [dx, dy],
+                                         c.shape_space) for c in spec.contours],
+                      [JointSpec(j.name, j.contour, j.pixel + [dx, dy]) for j in spec.joints])
+    b = track([shifted(f) for f in frames], moved)
+    for fa, fb in zip(a.frames, b.frames, strict=True):
+        for name in fa.contours:
+            np.testing.assert_allclose(fb.contours[name], fa.contours[name] + [dx, dy],
+                                       atol=2e-3)
+        for name in fa.joints:
+            np.testing.assert_allclose(fb.joints[name], fa.joints[name] + [dx, dy], atol=2e-3)
 
 
 def test_free_form_deformation():
