@@ -200,3 +200,25 @@ def test_bad_input(cubic_shot, tmp_path, capsys):
                       str(ws / "early.json"), "-o", out], ws, capsys,
                      r"early\.json.*keys\[0\]\.time 10 must be after the path end 16")
     assert not (tmp_path / "out.usda").exists()
+
+
+def test_inspect_and_guides_show_the_extension(cubic_shot, tmp_path, capsys):
+    from vdusd.cli import main
+    from vdusd.preview.guides import write_guides
+
+    assert main(["extend-path", str(cubic_shot), "--camera", "/Cubic", "--with", "/Other",
+                 "--gap", "6", "-o", str(tmp_path / "ext.usda"), "--quiet"]) == 0
+    composed = tmp_path / "composed.usda"
+    composed.write_text(f"#usda 1.0\n(\n    subLayers = [@./ext.usda@, @{cubic_shot}@]\n)\n")
+    capsys.readouterr()
+    assert main(["inspect", str(composed), "--json"]) == 0
+    paths = {p["prim"]: p for p in json.loads(capsys.readouterr().out)["cameraPaths"]}
+    p = paths["/Cubic_extended_path"]
+    assert p["method"] == "extend" and p["frameRange"] == [16.0, 31.0]
+    assert p["frames"] == [1.0, 31.0] and p["detail"]["with"] == "/Other"
+    assert (tmp_path / p["source"]).resolve() == cubic_shot.resolve()
+    out, _ = write_guides(Usd.Stage.Open(str(composed)), tmp_path / "guides.usda")
+    gs = Usd.Stage.Open(str(out))
+    seg = gs.GetPrimAtPath(
+        "/Character/ViewSpace/vdGuides/ProvenancePaths/Cubic_extended_path/NewSegment")
+    assert len(UsdGeom.BasisCurves(seg).GetPointsAttr().Get()) == 16  # frames 16..31

@@ -205,3 +205,22 @@ def test_bad_input(demo, points_shot, skel_shot, tmp_path, capsys):
     assert_bad_input(["seam", str(bad_skel), *base[2:], "--at", "20", "--length", "4", "-o",
                       out], ws, capsys, r"RunUp.*entries|joint 'Tail' is not one of")
     assert not (tmp_path / "out.usda").exists()
+
+
+def test_cli_and_inspect(demo, points_shot, tmp_path, capsys):
+    from vdusd.cli import main
+
+    assert main(["seam", str(points_shot), "--vd-camera", "/ShotCamera", "--keyframed-camera",
+                 "/RunUpCamera", "--at", "12", "--length", "6", "-o", str(tmp_path / "s.usda"),
+                 "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["seam"] == [12.0, 18.0] and doc["bake"] == [12.0, 48.0]
+    assert doc["animations"] == [{"mesh": "/Character/Body", "kind": "points",
+                                  "source": "/Character/Body"}]
+    composed = tmp_path / "composed.usda"
+    composed.write_text(f"#usda 1.0\n(\n    subLayers = [@./s.usda@, @{points_shot}@]\n)\n")
+    assert main(["inspect", str(composed)]) == 0
+    text = capsys.readouterr().out
+    assert ("camera path /SeamCamera_path (VdCameraPath): seam from " in text
+            and "hugo_points.usda keyframed /RunUpCamera -> view-dependent /ShotCamera, seam "
+            "12..18, frames 1..48" in text), text

@@ -228,3 +228,41 @@ def test_bad_input(shot, tmp_path, capsys):
     bad = [*base[:4], "--onto", str(ws / "noviewspace.usda"), *base[6:]]
     assert_bad_input(bad, ws, capsys, r"noviewspace\.usda.*no VdViewSpace")
     assert not Sdf.Layer.Find(str(ws / "out.usda"))
+
+
+def test_inspect_and_guides_show_the_transplant(shot, tmp_path, capsys):
+    """inspect lists the transplanted camera and path with their source and frames; the guides
+    draw the transplanted path and the source path as Algorithm 4.2 alone places it (here the
+    construction without its turn), with A'."""
+    from vdusd.cli import main
+    from vdusd.preview.guides import write_guides
+
+    a_true = ground_truth_a_prime(shot)
+    C, R, f = known_path(a_true)
+    write_source(tmp_path / "tracked.usda", *foreign(C, R, a_true), f)
+    offset = np.array([0.0, 30.0, 0.0])
+    transplant(Usd.Stage.Open(str(tmp_path / "tracked.usda")), "/Rig/Tracked",
+               Usd.Stage.Open(str(shot)), tmp_path / "tp.usda", ground_point=A_SRC,
+               known_dimension=(S_F, 1.0), rotate_about_up=15.0, offset=offset)
+    composed = tmp_path / "composed.usda"
+    composed.write_text(f"#usda 1.0\n(\n    subLayers = [@./tp.usda@, @{shot}@]\n)\n")
+    capsys.readouterr()
+    assert main(["inspect", str(composed), "--json"]) == 0
+    paths = {p["prim"]: p for p in json.loads(capsys.readouterr().out)["cameraPaths"]}
+    assert set(paths) == {"/TransplantedCamera", "/TransplantedCamera_path"}
+    for p in paths.values():
+        assert p["method"] == "transplant" and p["source"] == "./tracked.usda"
+        assert p["frameRange"] == [1.0, 10.0] and p["frames"] == [1.0, 10.0]
+        assert p["detail"]["camera"] == "/Rig/Tracked"
+    out, _ = write_guides(Usd.Stage.Open(str(composed)), tmp_path / "guides.usda")
+    g = Usd.Stage.Open(str(out))
+    root = "/Character/ViewSpace/vdGuides/ProvenancePaths/TransplantedCamera_path"
+    src = np.asarray(UsdGeom.BasisCurves(g.GetPrimAtPath(root + "/SourcePath"))
+                     .GetPointsAttr().Get(), dtype=np.float64)
+    auto = a_true + (C - a_true) @ rotation([0, 0, 1], THETA).T
+    assert np.abs(src - auto).max() <= 1e-4 * 600  # float32 points
+    new = np.asarray(UsdGeom.BasisCurves(g.GetPrimAtPath(root + "/Path")).GetPointsAttr().Get())
+    turned = a_true + (C - a_true) @ rotation([0, 0, 1], THETA + np.deg2rad(15)).T + offset
+    assert np.abs(new - turned).max() <= 1e-4 * 600
+    a_sphere = UsdGeom.Xformable(g.GetPrimAtPath(root + "/A_prime"))
+    assert np.allclose(a_sphere.GetOrderedXformOps()[0].Get(), a_true, atol=1e-6)

@@ -80,5 +80,10 @@ def run(args: argparse.Namespace) -> int:
             for smp in k["samples"]:
                 lines.append(f"    d = {smp['distance']:.4g}  f = {smp['focalLength']:.4g}  "
                              f"t = {smp['samplingTime']:.4g}  pose {smp['pose']}")
-    emit(args, {"stage": args.stage, "viewSpaces": spaces}, lines)
+    # camera paths made by transplant / extend-path / seam (issue 15): their source and frames
+    from vdusd.authoring.paths.describe import describe_paths, path_lines
+
+    paths = describe_paths(stage)
+    lines += [f"camera path {line}" for line in path_lines(paths)]
+    emit(args, {"stage": args.stage, "viewSpaces": spaces, "cameraPaths": paths}, lines)
     return 0

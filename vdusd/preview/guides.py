@@ -483,6 +483,72 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
             "frames": n_frames, "sketchCards": cards, "root": str(root), "warnings": warnings}
 
 
+SOURCE_PATH_COLOR = (0.95, 0.45, 0.1)
+"""Guides of transplanted / extended / seamed paths: the source path (orange) and the new one
+(the trail's green); an extension's new segment and a seam's frames in magenta."""
+NEW_SEGMENT_COLOR = (0.9, 0.2, 0.8)
+
+
+def author_path_guides(stage: Usd.Stage, view_space: Usd.Prim, root: Sdf.Path,
+                       width: float) -> list[str]:
+    """Draw under ``root/ProvenancePaths`` every VdCameraPath on `view_space` that a transplant,
+    extension or seam made (VdProvenanceAPI), in the view space frame: its trail of camera
+    centres (green); for a transplant also the source path as Algorithm 4.2 alone places it
+    (the animator's rotation about up and offset undone; orange), with A' and B' as spheres;
+    for an extension or a seam the new segment's or the seam's frames (magenta). Returns the
+    paths drawn."""
+    import json
+
+    from vdusd.eval.camera_sampling import sample_camera
+    from vdusd.schema.provenance import read_provenance
+
+    drawn = []
+    group = root.AppendChild("ProvenancePaths")
+    for prim in [p for p in stage.Traverse() if p.IsA("VdCameraPath")]:
+        prov = read_provenance(prim)
+        targets = prim.GetRelationship("vd:viewSpace").GetForwardedTargets() \
+            if prim.GetRelationship("vd:viewSpace") else []
+        if prov is None or prov.method not in ("transplant", "extend", "seam") or \
+                not targets or targets[0] != view_space.GetPath():
+            continue
+        times = sorted(prim.GetAttribute("vd:direction").GetTimeSamples())
+        if len(times) < 2:
+            continue
+        if not drawn:
+            _guide(UsdGeom.Scope.Define(stage, group))
+        c = sample_camera(prim, view_space, times).centers
+        g = group.AppendChild(prim.GetName())
+        _guide(UsdGeom.Scope.Define(stage, g))
+        stage.GetPrimAtPath(g).SetCustomDataByKey("vdusd:provenance", prov.method)
+        _curves(stage, g.AppendChild("Path"), [c], 1.5 * width, np.asarray([TRAIL_COLOR]))
+        t = np.asarray(times)
+        try:
+            detail = json.loads(prov.detail or "{}")
+        except ValueError:
+            detail = {}
+        if prov.method == "transplant" and {"A'", "B'", "up"} <= set(detail):
+            up = np.asarray(detail["up"], float)
+            ap = np.asarray(detail["A'"], float)
+            off = np.asarray(detail.get("offset", (0, 0, 0)), float)
+            th = -np.deg2rad(float(detail.get("rotateAboutUp", 0.0)))
+            K = np.array([[0, -up[2], up[1]], [up[2], 0, -up[0]], [-up[1], up[0], 0]])
+            R = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+            src = (c - off - ap) @ R.T + ap
+            _curves(stage, g.AppendChild("SourcePath"), [src], width,
+                    np.asarray([SOURCE_PATH_COLOR]))
+            _sphere(stage, g.AppendChild("A_prime"), ap, 2 * width, SOURCE_PATH_COLOR)
+            _sphere(stage, g.AppendChild("B_prime"), np.asarray(detail["B'"], float), 2 * width,
+                    TRAIL_COLOR)
+        elif prov.frame_range is not None:
+            sel = (t >= prov.frame_range[0] - 1e-9) & (t <= prov.frame_range[1] + 1e-9)
+            if sel.sum() >= 2:
+                name = "NewSegment" if prov.method == "extend" else "Seam"
+                _curves(stage, g.AppendChild(name), [c[sel]], 2.5 * width,
+                        np.asarray([NEW_SEGMENT_COLOR]))
+        drawn.append(str(prim.GetPath()))
+    return drawn
+
+
 def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
                  camera: str | None = None, frames: list[float] | None = None,
                  sublayer_stage: bool = True,
@@ -515,6 +581,9 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
     for vs in spaces:
         scene = build_scene(stage, vs, camera=camera, frames=frames)
         summaries.append(author_scene(work, scene, out_path.parent))
+        summaries[-1]["provenancePaths"] = author_path_guides(  # issue 15
+            work, work.GetPrimAtPath(vs.GetPath()), Sdf.Path(summaries[-1]["root"]),
+            0.006 * scene.scale)
         for w in summaries[-1]["warnings"] if warn is not None else ():
             warn(w)
     copy_stage_metadata(stage, layer)
