@@ -266,3 +266,31 @@ def test_inspect_and_guides_show_the_transplant(shot, tmp_path, capsys):
     assert np.abs(new - turned).max() <= 1e-4 * 600
     a_sphere = UsdGeom.Xformable(g.GetPrimAtPath(root + "/A_prime"))
     assert np.allclose(a_sphere.GetOrderedXformOps()[0].Get(), a_true, atol=1e-6)
+
+
+def test_ground_points_file_and_known_points(shot, tmp_path, capsys):
+    """A from the mean of tracked ground points (a JSON file, as a camera track's background
+    points); the scale from two points and their true distance."""
+    from vdusd.cli import main
+
+    a_true = ground_truth_a_prime(shot)
+    C, R, f = known_path(a_true)
+    write_source(tmp_path / "tracked.usda", *foreign(C, R, a_true), f)
+    rng = np.random.default_rng(5)
+    offsets = rng.normal(size=(12, 3)) * [1.0, 0.0, 1.0]
+    pts = A_SRC + offsets - offsets.mean(axis=0)  # mean exactly A_SRC
+    (tmp_path / "ground.json").write_text(json.dumps(
+        {"points": [{"world": p.tolist()} for p in pts]}))
+    p1, p2 = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.4, 0.0])  # 0.5 source units apart
+    capsys.readouterr()
+    assert main(["transplant", str(tmp_path / "tracked.usda"), "--camera", "/Rig/Tracked",
+                 "--onto", str(shot), "--ground-points", str(tmp_path / "ground.json"),
+                 "--known-points", ",".join(map(str, p1)), ",".join(map(str, p2)),
+                 "--known-length", str(0.5 / S_F), "--rotate-about-up",
+                 str(-np.rad2deg(THETA)), "-o", str(tmp_path / "tp.usda"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert np.allclose(doc["A"], A_SRC, atol=1e-12)
+    assert doc["scale"] == pytest.approx(1 / S_F, rel=1e-9)
+    assert doc["scaleFrom"] == "known points"
+    _, Co, _, _ = read_out(tmp_path / "tp.usda")
+    assert np.abs(Co - C).max() <= 1e-9 * 600
