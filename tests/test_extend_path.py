@@ -8,6 +8,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from paths_helpers import assert_bad_input, rotation, world_matrices, write_camera
 from pxr import Sdf, Usd, UsdGeom
 
@@ -222,3 +224,45 @@ def test_inspect_and_guides_show_the_extension(cubic_shot, tmp_path, capsys):
     seg = gs.GetPrimAtPath(
         "/Character/ViewSpace/vdGuides/ProvenancePaths/Cubic_extended_path/NewSegment")
     assert len(UsdGeom.BasisCurves(seg).GetPointsAttr().Get()) == 16  # frames 16..31
+
+
+def _omega(piece, t, h=1e-5):
+    """Spatial angular velocity of the piece's rotation at t, ω = vee(Ṙ Rᵀ), by central
+    differences of the rotation matrices themselves."""
+    Rm, R0, Rp = piece.rotations(np.array([t - h, t, t + h]))
+    W = (Rp - Rm) / (2 * h) @ R0.T
+    return np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]) / 2
+
+
+@settings(max_examples=30, deadline=None)
+@given(data=st.data(), continuity=st.sampled_from([1, 2]))
+def test_piece_meets_both_nodes(data, continuity):
+    """Invariant: a join reproduces both nodes' position, velocity, rotation and angular
+    velocity (and accelerations for C2), whatever the turn between them (below pi)."""
+    from vdusd.authoring.paths.splines import Node, Piece
+
+    vec = st.lists(st.floats(-1, 1), min_size=3, max_size=3).map(np.asarray)
+    axis = data.draw(vec)
+    if np.linalg.norm(axis) < 1e-3:
+        axis = np.array([0.0, 1.0, 0.0])
+    angle = data.draw(st.floats(0.0, 2.5))
+    R0 = rotation(data.draw(vec) + [0, 0, 1e-3], 0.7)
+    R1 = rotation(axis, angle) @ R0
+    h = data.draw(st.floats(4.0, 20.0))
+    n0 = Node(0.0, data.draw(vec), data.draw(vec), data.draw(vec) * 0.1, R0,
+              data.draw(vec) * 0.1, data.draw(vec) * 0.01, 35.0, 0.5, 0.01)
+    n1 = Node(h, data.draw(vec) * 5, data.draw(vec), data.draw(vec) * 0.1, R1,
+              data.draw(vec) * 0.1, data.draw(vec) * 0.01, 50.0, -0.3, 0.02)
+    piece = Piece(n0, n1, continuity)
+    for n in (n0, n1):
+        t = np.array([n.t])
+        assert np.abs(piece.positions(t)[0] - n.p).max() <= 1e-9
+        assert np.abs(piece.positions(t, 1)[0] - n.v).max() <= 1e-9
+        assert np.abs(piece.rotations(t)[0] - n.R).max() <= 1e-9
+        assert np.abs(_omega(piece, n.t) - n.w).max() <= 1e-6
+        assert abs(piece.focals(t, 1)[0] - n.df) <= 1e-9
+        if continuity == 2:
+            assert np.abs(piece.positions(t, 2)[0] - n.a).max() <= 1e-9
+            e = 1e-3
+            alpha = (_omega(piece, n.t + e) - _omega(piece, n.t - e)) / (2 * e)
+            assert np.abs(alpha - n.alpha).max() <= 1e-4
