@@ -306,8 +306,13 @@ def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf
                  f"other; compose over {Path(file).name}")
     export_layer(layer, out_path, comment="written by vdusd seam", stage=shot)
     bake_rng = (s0, float(vd_frames[-1])) if first == "keyframed" else (float(vd_frames[0]), s1)
+    warnings = [f"{t.path} authors normals: the seam layer writes its points and extent only, "
+                "so its normals stay as authored (not the bake's)"
+                for t in query.targets
+                if any(t.prim.GetAttribute(n) and t.prim.GetAttribute(n).HasAuthoredValue()
+                       for n in ("normals", "primvars:normals"))]
     return SeamResult(out_path, name, name + "_path", s0, s1, first, (kf_lo, kf_hi),
-                      (vd_lo, vd_hi), bake_rng, full.times, anims)
+                      (vd_lo, vd_hi), bake_rng, full.times, anims, warnings)
 
 
 def _write_points(layer: Sdf.Layer, target, parts) -> None:

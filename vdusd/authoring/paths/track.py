@@ -68,8 +68,12 @@ class CameraTrack:
 
 
 def stage_up(stage: Usd.Stage) -> np.ndarray:
-    """The unit up vector of `stage` (UsdGeom.GetStageUpAxis) in world coordinates."""
-    return np.asarray(UP_VECTORS[str(UsdGeom.GetStageUpAxis(stage))], dtype=np.float64)
+    """The unit up vector of `stage` in world coordinates: the up axis of its layer stack
+    (vdusd.layer_metadata.stage_up_axis: the first opinion in the root layer stack, so a shot
+    layer that only sublayers a Z-up character is Z up), else UsdGeom.GetStageUpAxis."""
+    from vdusd.layer_metadata import stage_up_axis
+
+    return np.asarray(UP_VECTORS[stage_up_axis(stage)], dtype=np.float64)
 
 
 def frame_up(stage: Usd.Stage, frame_prim: Usd.Prim, time: float | None = None) -> np.ndarray:

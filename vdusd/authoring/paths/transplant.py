@@ -268,12 +268,13 @@ def transplant(source: Usd.Stage, camera: str | Sdf.Path, shot: Usd.Stage,
     elif known_points is not None:
         s, how = scale_from_points(*known_points), "known points"
     else:
-        s = UsdGeom.GetStageMetersPerUnit(source) / UsdGeom.GetStageMetersPerUnit(shot) \
-            / frame_scale
+        from vdusd.layer_metadata import stage_meters_per_unit
+
+        m_src, m_shot = stage_meters_per_unit(source), stage_meters_per_unit(shot)
+        s = m_src / m_shot / frame_scale
         how = "metersPerUnit"
         warnings.append(f"no known dimension: scale {s:g} from the stages' metersPerUnit "
-                        f"({UsdGeom.GetStageMetersPerUnit(source):g} m -> "
-                        f"{UsdGeom.GetStageMetersPerUnit(shot):g} m)")
+                        f"({m_src:g} m -> {m_shot:g} m per unit)")
     track = read_track(cam_prim, source.GetPseudoRoot(), times)
     query = ViewSpaceQuery(vs_prim, mesh_descendants=True)
     up = frame_up(shot, vs_prim)
