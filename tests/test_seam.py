@@ -83,14 +83,21 @@ def points_at(stage, times):
     return np.stack([np.asarray(attr.Get(float(t)), dtype=np.float64) for t in times])
 
 
-def reference_vd(demo, tmp_path, frames):
+def normals_at(stage, times):
+    attr = stage.GetPrimAtPath("/Character/Body").GetAttribute("normals")
+    return np.stack([np.asarray(attr.Get(float(t)), dtype=np.float64) for t in times])
+
+
+def reference_vd(demo, tmp_path, frames, normals: bool = False):
     """The view-dependent bake along the orbit camera alone (the part's own values)."""
     from vdusd.eval.bake import bake
 
     shot = Usd.Stage.Open(str(demo / "keyposes.usda"))
     bake(shot.GetPrimAtPath("/Character/ViewSpace"), shot.GetPrimAtPath("/ShotCamera"),
          tmp_path / "ref.usdc", frames=[float(f) for f in frames])
-    return points_at(Usd.Stage.Open(str(tmp_path / "ref.usdc")), frames)
+    ref = Usd.Stage.Open(str(tmp_path / "ref.usdc"))
+    return (points_at(ref, frames), normals_at(ref, frames)) if normals else \
+        points_at(ref, frames)
 
 
 def reference_skinned(shot_file, times):
@@ -141,8 +148,18 @@ def test_seam_hands_over(demo, points_shot, skel_shot, tmp_path, kind):
     tol = 0.0 if kind == "points" else 1e-5
     assert np.abs(P[:len(kf_frames)] - kf).max() <= tol
     # view-dependent part untouched: the orbit's own bake (its seam end included)
-    vd = reference_vd(demo, tmp_path, vd_frames)
+    vd, vd_n = reference_vd(demo, tmp_path, vd_frames, normals=True)
     assert np.abs(P[int(AT + LENGTH) - 1:] - vd).max() <= 1e-6
+    # normals: the keyframed animation's (UsdSkel-skinned for the SkelAnimation), the bake's,
+    # unit length across the seam
+    N = normals_at(stage, times)
+    assert np.abs(N[int(AT + LENGTH) - 1:] - vd_n).max() <= 1e-6
+    if kind == "points":
+        assert np.array_equal(N[:len(kf_frames)],
+                              normals_at(Usd.Stage.Open(str(shot_file)), kf_frames))
+    assert np.allclose(np.linalg.norm(N, axis=2), 1.0, atol=1e-5)
+    assert stage.GetPrimAtPath("/Character/Body").GetAttribute("normals").GetNumTimeSamples() \
+        == 48
     # the seam: steps of the points (RMS) and of the camera stay in line
     check_steps(P, times, AT, AT + LENGTH, rms=True)
     C = world_matrices(stage, "/SeamCamera", times)[:, 3, :3]

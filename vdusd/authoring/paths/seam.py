@@ -18,9 +18,11 @@ Outside the seam each part is authoritative and untouched: the keyframed frames 
 keyframed animation's own values (skinned by UsdSkel for a SkelAnimation), the view-dependent
 frames are the bake along the view-dependent camera over that part's frames only. The layer
 written, composed over the shot, holds the seam camera (and its VdCameraPath) over the whole
-shot and an over of every driven mesh with time-sampled points and extent (skinning made inert
-where the mesh has joint influences), VdProvenanceAPI method ``seam`` on the camera and path.
-Normals are not written: a mesh keeps its authored normals.
+shot and an over of every driven mesh with time-sampled points and extent, and normals where the
+mesh authors them (the keyframed animation's, skinned for a SkelAnimation; the bake's; blended
+and renormalised over the seam; flat values, an indexed primvar's indices blocked), skinning
+made inert where the mesh has joint influences; VdProvenanceAPI method ``seam`` on the camera
+and path.
 """
 
 from __future__ import annotations
@@ -190,6 +192,18 @@ def _baked_points(view_space: Usd.Prim, camera: Usd.Prim, frames, meshes: list[s
             path = Sdf.Path(m).AppendProperty(UsdGeom.Tokens.points)
             result[m] = np.stack([np.asarray(layer.QueryTimeSample(path, float(t)),
                                              dtype=np.float32) for t in frames])
+            for name in ("primvars:normals", "normals"):
+                npath = Sdf.Path(m).AppendProperty(name)
+                if layer.GetAttributeAtPath(npath) is None:
+                    continue
+                idx = layer.GetAttributeAtPath(Sdf.Path(m).AppendProperty(f"{name}:indices"))
+                ind = np.asarray(idx.default, dtype=np.int64) if idx is not None and \
+                    isinstance(idx.default, Vt.IntArray) else None
+                vals = [np.asarray(layer.QueryTimeSample(npath, float(t)), dtype=np.float32)
+                        for t in frames]
+                result[m + ":normals"] = np.stack([v[ind] if ind is not None else v
+                                                  for v in vals])
+                break
         del layer
     return result
 
@@ -281,6 +295,7 @@ def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf
     seam_vd = _baked_points(vs_work, cam.GetPrim(), fs, meshes) if len(fs) else {}
     kf_frames = fa if first == "keyframed" else fb
     w = smoothstep((fs - s0) / (s1 - s0))
+    warnings: list[str] = []
     for anim, target in zip(anims, query.targets, strict=True):
         kf = keyframed_points(shot, anim, np.concatenate([kf_frames, fs]))
         kf_part, kf_seam = kf[:len(kf_frames)], kf[len(kf_frames):]
@@ -292,6 +307,20 @@ def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf
                  if first == "keyframed" else
                  [(vd_frames, vd_points[anim.mesh]), (fs, mixed), (kf_frames, kf_part)])
         _write_points(layer, target, parts)
+        kn = keyframed_normals(shot, anim, np.concatenate([kf_frames, fs]))
+        vn, sn = vd_points.get(anim.mesh + ":normals"), seam_vd.get(anim.mesh + ":normals")
+        if kn is None or vn is None or (len(fs) and sn is None) or vn.shape[1:] != kn.shape[1:]:
+            if kn is not None:
+                warnings.append(f"{anim.mesh}: the keyframed and baked normals do not match "
+                                "(layout or count): the seam layer leaves its normals as "
+                                "authored")
+            continue
+        kn_part, kn_seam = kn[:len(kf_frames)], kn[len(kf_frames):]
+        mixed_n = _unit((1.0 - wk)[:, None, None] * kn_seam + wk[:, None, None] * sn) \
+            if len(fs) else kn_seam
+        _write_normals(layer, target, [(kf_frames, kn_part), (fs, mixed_n), (vd_frames, vn)]
+                       if first == "keyframed" else
+                       [(vd_frames, vn), (fs, mixed_n), (kf_frames, kn_part)])
     detail = json.dumps({"keyframedCamera": str(kf_cam.GetPath()),
                          "vdCamera": str(vd_cam.GetPath()), "first": first, "seam": [s0, s1],
                          "keyframed": [kf_lo, kf_hi], "viewDependent": [vd_lo, vd_hi],
@@ -306,13 +335,76 @@ def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf
                  f"other; compose over {Path(file).name}")
     export_layer(layer, out_path, comment="written by vdusd seam", stage=shot)
     bake_rng = (s0, float(vd_frames[-1])) if first == "keyframed" else (float(vd_frames[0]), s1)
-    warnings = [f"{t.path} authors normals: the seam layer writes its points and extent only, "
-                "so its normals stay as authored (not the bake's)"
-                for t in query.targets
-                if any(t.prim.GetAttribute(n) and t.prim.GetAttribute(n).HasAuthoredValue()
-                       for n in ("normals", "primvars:normals"))]
     return SeamResult(out_path, name, name + "_path", s0, s1, first, (kf_lo, kf_hi),
                       (vd_lo, vd_hi), bake_rng, full.times, anims, warnings)
+
+
+def mesh_normals(prim: Usd.Prim) -> tuple[str, str, bool] | None:
+    """(attribute name, interpolation, indexed) of the normals the mesh authors
+    (``primvars:normals`` wins over ``normals``, as in UsdGeom), None when it has none."""
+    pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals")
+    if pv and pv.HasAuthoredValue():
+        return "primvars:normals", str(pv.GetInterpolation()), pv.IsIndexed()
+    mesh = UsdGeom.Mesh(prim)
+    attr = mesh.GetNormalsAttr()
+    if attr and attr.HasAuthoredValue():
+        return "normals", str(mesh.GetNormalsInterpolation()), False
+    return None
+
+
+def keyframed_normals(stage: Usd.Stage, anim: KeyframedAnimation, times) -> np.ndarray | None:
+    """(F, M, 3) flat (indices expanded) unit normals of the keyframed animation at `times`:
+    the composed normals for time-sampled points, the rest normals skinned by UsdSkel (as
+    UsdSkel.BakeSkinning does) for a SkelAnimation; None when the mesh authors none."""
+    prim = stage.GetPrimAtPath(anim.mesh)
+    found = mesh_normals(prim)
+    if found is None:
+        return None
+    name, interp, _ = found
+    pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals") if name == "primvars:normals" else None
+
+    def flat(t) -> np.ndarray:
+        tc = Usd.TimeCode(float(t)) if t is not None else Usd.TimeCode.Default()
+        v = pv.ComputeFlattened(tc) if pv is not None else UsdGeom.Mesh(prim).GetNormalsAttr(
+            ).Get(tc)
+        return np.asarray(v, dtype=np.float32)
+
+    if anim.kind == "points":
+        return np.stack([flat(t) for t in times])
+    from vdusd.authoring.posing.skeleton import read_skel_animation, read_skeleton, skin_mesh
+
+    skel, _ = _anim_source(prim)
+    sk = read_skeleton(stage, skel.GetPath())
+    rest_n = flat(None)
+    rest = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=np.float32)
+    cache = UsdSkel.Cache()
+    out = []
+    for t in times:
+        sm = skin_mesh(stage, anim.mesh, read_skel_animation(stage, anim.source, sk, float(t)),
+                       points=rest, normals=rest_n, normals_interpolation=interp,
+                       time=float(t), cache=cache)
+        out.append(sm.normals if sm.normals is not None else rest_n)
+    return np.stack(out)
+
+
+def _unit(n: np.ndarray) -> np.ndarray:
+    return (n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)).astype(np.float32)
+
+
+def _write_normals(layer: Sdf.Layer, target, parts) -> None:
+    """Author the mesh's normals (its attribute and interpolation, flat values: an indexed
+    primvar's indices blocked in this layer) as time samples from `parts`."""
+    name, interp, indexed = mesh_normals(target.prim)
+    spec = layer.GetPrimAtPath(target.path)
+    attr = Sdf.AttributeSpec(spec, name, Sdf.ValueTypeNames.Normal3fArray)
+    attr.SetInfo("interpolation", interp)
+    if indexed:
+        idx = Sdf.AttributeSpec(spec, f"{name}:indices", Sdf.ValueTypeNames.IntArray)
+        idx.default = Sdf.ValueBlock()
+    for frames, values in parts:
+        for t, n in zip(frames, values, strict=True):
+            layer.SetTimeSample(attr.path, float(t),
+                                Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(n, np.float32)))
 
 
 def _write_points(layer: Sdf.Layer, target, parts) -> None:
