@@ -53,6 +53,7 @@ from vdusd.authoring.paths.track import (
 from vdusd.errors import VdError
 from vdusd.eval.camera_sampling import resolve_camera
 from vdusd.eval.query import ViewSpaceQuery, find_view_spaces
+from vdusd.schema.pose_variants import base_value
 from vdusd.schema.provenance import record_provenance
 
 DEFAULT_CAMERA = "/TransplantedCamera"
@@ -125,15 +126,18 @@ def up_alignment(src_up: np.ndarray, dst_up: np.ndarray) -> np.ndarray:
 
 
 def character_ground_point(query: ViewSpaceQuery, up: np.ndarray) -> np.ndarray:
-    """A′: the centroid of the rest points of every mesh the view space drives (composed at the
-    default time), in the view space frame, moved along unit `up` to the level of the lowest
-    point along up."""
+    """A′: the centroid of the rest points of every mesh the view space drives (its own points
+    outside the pose variant set, else its ``rest`` variant's, else as composed at the default
+    time: the selected pose does not matter), in the view space frame, moved along unit `up` to
+    the level of the lowest point along up."""
     cache = UsdGeom.XformCache()
     frame = np.asarray(cache.GetLocalToWorldTransform(query.prim), dtype=np.float64)
     to_frame = np.linalg.inv(frame)
     pts = []
     for t in query.targets:
-        p = np.asarray(t.composed_points, dtype=np.float64)
+        rest = base_value(t.prim, t.variant_set, UsdGeom.Tokens.points)
+        p = np.asarray(rest.value if rest is not None and rest.value is not None
+                       else t.composed_points, dtype=np.float64).reshape(-1, 3)
         M = np.asarray(cache.GetLocalToWorldTransform(t.prim), dtype=np.float64) @ to_frame
         pts.append(p @ M[:3, :3] + M[3, :3])
     P = np.concatenate(pts) if pts else np.zeros((0, 3))
