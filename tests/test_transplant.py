@@ -294,3 +294,24 @@ def test_ground_points_file_and_known_points(shot, tmp_path, capsys):
     assert doc["scaleFrom"] == "known points"
     _, Co, _, _ = read_out(tmp_path / "tp.usda")
     assert np.abs(Co - C).max() <= 1e-9 * 600
+
+
+def test_bake_along_the_transplanted_camera_and_its_path(shot, tmp_path):
+    """The animation follows the transplanted path: baking along the Camera and along its
+    VdCameraPath gives the same blend weights at every frame."""
+    from vdusd.eval.bake import bake
+
+    a_true = ground_truth_a_prime(shot)
+    C, R, f = known_path(a_true)
+    src = write_source(tmp_path / "tracked.usda", *foreign(C, R, a_true), f)
+    transplant(src, "/Rig/Tracked", Usd.Stage.Open(str(shot)), tmp_path / "tp.usda",
+               ground_point=A_SRC, known_dimension=(S_F, 1.0))
+    root = Sdf.Layer.CreateAnonymous("composed.usda")
+    root.subLayerPaths = [str(tmp_path / "tp.usda"), str(shot)]
+    stage = Usd.Stage.Open(root)
+    vs = stage.GetPrimAtPath("/Character/ViewSpace")
+    a = bake(vs, stage.GetPrimAtPath("/TransplantedCamera"), tmp_path / "a.usdc")
+    b = bake(vs, stage.GetPrimAtPath("/TransplantedCamera_path"), tmp_path / "b.usdc")
+    assert list(a.frames) == list(TIMES) == list(b.frames)
+    assert np.abs(a.pose_weights - b.pose_weights).max() <= 1e-6
+    assert np.ptp(a.pose_weights, axis=0).max() > 0.1  # the path moves through the view space
