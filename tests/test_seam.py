@@ -221,6 +221,13 @@ def test_bad_input(demo, points_shot, skel_shot, tmp_path, capsys):
                         '[(1, 1, 1), (1, 1, 1)]\n }\n}\n')
     assert_bad_input(["seam", str(bad_skel), *base[2:], "--at", "20", "--length", "4", "-o",
                       out], ws, capsys, r"RunUp.*entries|joint 'Tail' is not one of")
+    baked = ws / "hugo_baked.usda"  # the run-up camera over the shot that holds the demo bake
+    with_bake = Usd.Stage.CreateNew(str(baked))
+    with_bake.GetRootLayer().subLayerPaths.append("./shot.usda")
+    run_up_camera(with_bake)
+    with_bake.GetRootLayer().Save()
+    assert_bad_input(["seam", str(baked), *base[2:], "--at", "20", "--length", "4", "-o", out],
+                     ws, capsys, r"/Character/Body.*bake layer .*bake\.usdc.*without a bake")
     assert not (tmp_path / "out.usda").exists()
 
 
