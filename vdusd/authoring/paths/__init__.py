@@ -10,4 +10,8 @@
 * :mod:`.splines` — the Hermite pieces (position, focal length, rotation in the exponential map
   about the piece's first orientation) and the one-sided end derivatives they join to.
 * :mod:`.track` — cameras read into and written from camera states in a view space's frame.
+* :mod:`.describe` — what ``vdusd inspect`` reports about the cameras and paths these made
+  (VdProvenanceAPI method transplant / extend / seam).
+
+Entry points: :func:`.transplant.transplant`, :func:`.extend.extend_path`, :func:`.seam.seam`.
 """
