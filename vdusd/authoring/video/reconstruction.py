@@ -1,0 +1,425 @@
+"""Keyframe-based incremental reconstruction of a tracked camera (book §4.3.1).
+
+Input: KLT tracks (:class:`vdusd.authoring.video.klt.Tracks`, vdusd pixels) and intrinsics K
+(pixels; square pixels, principal point fixed). Steps:
+
+1. **Initial pair.** Frame 1 and the first later frame whose essential matrix (RANSAC,
+   ``cv2.findEssentialMat`` / ``cv2.recoverPose``) gives a median triangulation angle of at
+   least ``init_angle_deg``; the points seen by both are triangulated. When no frame gets a
+   measurable baseline (median angle below ``static_angle_deg`` everywhere) the camera only
+   rotates: :class:`StaticCameraError` (the rotation-only solution is
+   :func:`rotation_only`).
+2. **Incremental registration.** Every other frame is placed by PnP with RANSAC on the
+   triangulated tracks it sees (``cv2.solvePnPRansac``, refined by ``cv2.solvePnPRefineLM``
+   on the inliers). A frame becomes a *keyframe* when the triangulated points it sees drop
+   below ``keyframe_fraction`` of the last keyframe's, or its median image motion since the
+   last keyframe exceeds ``keyframe_motion`` of the image diagonal; at a keyframe the tracks
+   not yet triangulated are triangulated between their first registered observation and the
+   keyframe (angle ≥ ``min_angle_deg``, in front of both cameras, reprojection ≤
+   ``max_error_px``) and the keyframes are bundle-adjusted together.
+3. **Global bundle adjustment** of every frame and point over all observations
+   (:mod:`vdusd.authoring.video.bundle`), then observations farther than ``max_error_px``
+   (or four robust standard deviations) are dropped and the adjustment repeated.
+
+Poses are world to camera (x_c = R X + t; camera x right, y down, z forward); the world is
+the first frame's camera frame and its scale is arbitrary (the initial pair's baseline is 1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from vdusd.authoring.video.bundle import bundle_adjust
+
+Array = np.ndarray
+
+
+class ReconstructionError(ValueError):
+    """The tracks do not determine the cameras (message says why and on which frame)."""
+
+
+class StaticCameraError(ReconstructionError):
+    """No baseline: the camera only rotates (or stands still) over the video."""
+
+
+@dataclass(frozen=True)
+class ReconSettings:
+    """Settings of :func:`reconstruct` (angles in degrees, errors in pixels)."""
+
+    init_angle_deg: float = 3.0
+    static_angle_deg: float = 0.5
+    min_angle_deg: float = 1.5
+    ransac_px: float = 1.0
+    max_error_px: float = 2.5
+    min_points: int = 20
+    keyframe_fraction: float = 0.7
+    keyframe_motion: float = 0.08
+    loss_scale_px: float = 1.0
+
+
+@dataclass
+class Reconstruction:
+    """The reconstructed cameras and points.
+
+    R (N, 3, 3), t (N, 3): world-to-camera poses of every frame; focal_px, pp (2,): the
+    intrinsics; focal_std_px: standard deviation of a self-calibrated focal length (NaN when
+    it was given); points (M, 3) in the world; point_track (M,): the track index of each
+    point; rms_px (N,): each frame's reprojection RMS over its inlier observations;
+    observations (N,): their counts; keyframes: frame indices (0-based); warnings."""
+
+    R: Array
+    t: Array
+    focal_px: float
+    pp: Array
+    points: Array
+    point_track: Array
+    rms_px: Array
+    observations: Array
+    keyframes: list[int]
+    focal_std_px: float = float("nan")
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def centers(self) -> Array:
+        """Camera centres (N, 3) in the world: C = −Rᵀ t."""
+        return -np.einsum("nji,nj->ni", self.R, self.t)
+
+    @property
+    def rms_all_px(self) -> float:
+        """Reprojection RMS over every inlier observation (pixels)."""
+        n = np.maximum(self.observations, 0)
+        return float(np.sqrt(np.sum(self.rms_px ** 2 * n) / max(np.sum(n), 1)))
+
+
+def _K(f: float, pp: Array) -> Array:
+    return np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
+
+
+def _to_cv(xy: Array) -> Array:
+    """vdusd pixels -> OpenCV pixels (top-left pixel centre at 0, 0)."""
+    return (xy - 0.5).astype(np.float64)
+
+
+def triangulate(P1: Array, P2: Array, x1: Array, x2: Array) -> Array:
+    """Linear (DLT) triangulation of pixel pairs x1, x2 (n, 2) seen by 3×4 cameras P1, P2:
+    points (n, 3); vectorised over the points."""
+    A = np.stack([x1[:, 0, None] * P1[2] - P1[0], x1[:, 1, None] * P1[2] - P1[1],
+                  x2[:, 0, None] * P2[2] - P2[0], x2[:, 1, None] * P2[2] - P2[1]], axis=1)
+    A /= np.linalg.norm(A, axis=2, keepdims=True)
+    _, _, vt = np.linalg.svd(A)
+    X = vt[:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return X[:, :3] / X[:, 3:4]
+
+
+def _reproject(K: Array, R: Array, t: Array, X: Array) -> tuple[Array, Array]:
+    Xc = X @ R.T + t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = Xc[:, :2] / Xc[:, 2:3] * K[0, 0] + K[:2, 2]
+    return xy, Xc[:, 2]
+
+
+def _angles_deg(C1: Array, C2: Array | np.ndarray, X: Array) -> Array:
+    a = X - C1
+    b = X - C2
+    cos = np.sum(a * b, axis=-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _center(R: Array, t: Array) -> Array:
+    return -R.T @ t
+
+
+def _two_view(x0: Array, x1: Array, K: Array, s: ReconSettings
+              ) -> tuple[Array, Array, Array, float] | None:
+    """(R, t, inlier mask, median triangulation angle) of the pair, or None."""
+    import cv2
+
+    if len(x0) < max(s.min_points, 8):
+        return None
+    E, inl = cv2.findEssentialMat(_to_cv(x0), _to_cv(x1), K, cv2.RANSAC, 0.999, s.ransac_px)
+    if E is None or E.shape != (3, 3):
+        return None
+    _, R, t, inl2 = cv2.recoverPose(E, _to_cv(x0), _to_cv(x1), K, mask=inl.copy())
+    ok = inl2.ravel() > 0
+    if np.sum(ok) < s.min_points:
+        return None
+    t = t.ravel()
+    X = triangulate(K @ np.c_[np.eye(3), np.zeros(3)], K @ np.c_[R, t], x0[ok], x1[ok])
+    ang = _angles_deg(np.zeros(3), _center(R, t), X)
+    return R, t, ok, float(np.nanmedian(ang))
+
+
+def rotation_only(xy: Array, focal_px: float, pp: Array) -> tuple[Array, Array]:
+    """The rotation-only solution of a camera that does not translate: rotations (N, 3, 3)
+    relative to the first frame (camera axes), chained frame to frame from the rotation that
+    best maps the tracks' unit rays (Kabsch, on the inliers of a RANSAC homography), and each
+    frame's RMS (pixels) of the tracks of the previous frame mapped through it."""
+    import cv2
+
+    K = _K(focal_px, pp)
+    Kinv = np.linalg.inv(K)
+    n = xy.shape[0]
+    Rs = np.zeros((n, 3, 3))
+    Rs[0] = np.eye(3)
+    rms = np.zeros(n)
+    for i in range(1, n):
+        common = ~np.isnan(xy[i - 1, :, 0]) & ~np.isnan(xy[i, :, 0])
+        a, b = xy[i - 1, common], xy[i, common]
+        if len(a) < 4:
+            raise ReconstructionError(f"frame {i + 1}: {len(a)} features tracked from the "
+                                      "previous frame, too few for a rotation")
+        _, inl = cv2.findHomography(_to_cv(a), _to_cv(b), cv2.RANSAC, 2.0)
+        ok = inl.ravel() > 0 if inl is not None else np.ones(len(a), bool)
+        ra = np.c_[a[ok], np.ones(ok.sum())] @ Kinv.T
+        rb = np.c_[b[ok], np.ones(ok.sum())] @ Kinv.T
+        ra /= np.linalg.norm(ra, axis=1, keepdims=True)
+        rb /= np.linalg.norm(rb, axis=1, keepdims=True)
+        rel, _ = Rotation.align_vectors(rb, ra)
+        Rr = rel.as_matrix()
+        Rs[i] = Rr @ Rs[i - 1]
+        proj = ra @ Rr.T
+        px = proj[:, :2] / proj[:, 2:3] * focal_px + pp
+        rms[i] = float(np.sqrt(np.mean(np.sum((px - b[ok]) ** 2, axis=1))))
+    rms[0] = rms[1] if n > 1 else 0.0
+    return Rs, rms
+
+
+def _pnp(X: Array, x: Array, K: Array, guess: tuple[Array, Array] | None, s: ReconSettings
+         ) -> tuple[Array, Array, Array] | None:
+    """(R, t, inlier mask) of a frame from 3D-2D matches, or None."""
+    import cv2
+
+    if len(X) < 6:
+        return None
+    kw = {}
+    if guess is not None:
+        kw = {"rvec": cv2.Rodrigues(guess[0])[0].copy(), "tvec": guess[1].reshape(3, 1).copy(),
+              "useExtrinsicGuess": True}
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(X, _to_cv(x), K, None,
+                                             reprojectionError=2.0 * s.ransac_px,
+                                             iterationsCount=200, confidence=0.999,
+                                             flags=cv2.SOLVEPNP_ITERATIVE, **kw)
+    if not ok or inl is None or len(inl) < 6:
+        return None
+    idx = inl.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(X[idx], _to_cv(x[idx]), K, None, rvec, tvec)
+    mask = np.zeros(len(X), bool)
+    mask[idx] = True
+    return cv2.Rodrigues(rvec)[0], tvec.ravel(), mask
+
+
+def _observations(xy: Array, frames: list[int], tracks: Array) -> tuple[Array, Array, Array]:
+    """(camera index into `frames`, point index into `tracks`, pixels) of every observation
+    of the tracks on the frames."""
+    sub = xy[np.asarray(frames)][:, tracks]
+    vis = ~np.isnan(sub[..., 0])
+    ci, pi = np.nonzero(vis)
+    return ci, pi, sub[ci, pi]
+
+
+def _adjust(xy: Array, frames: list[int], R: Array, t: Array, X: dict[int, Array], f: float,
+            pp: Array, s: ReconSettings, *, free_focal: bool = False, fixed_first: bool = True,
+            max_iterations: int = 20):
+    """Bundle-adjust the poses of `frames` and the points X (track -> point) over the
+    observations on those frames; updates R, t, X in place; the result and its inputs."""
+    tracks = np.array(sorted(X), dtype=np.int64)
+    ci, pi, obs = _observations(xy, frames, tracks)
+    rv = Rotation.from_matrix(R[frames]).as_rotvec()
+    res = bundle_adjust(rv, t[frames], np.stack([X[k] for k in tracks]), f, pp, ci, pi, obs,
+                        fixed=(0,) if fixed_first else (), free_focal=free_focal,
+                        loss_scale_px=s.loss_scale_px, max_iterations=max_iterations)
+    R[frames] = Rotation.from_rotvec(res.rvecs).as_matrix()
+    t[frames] = res.tvecs
+    for k, p in zip(tracks, res.points, strict=True):
+        X[int(k)] = p
+
+    return res, tracks, ci, pi
+
+
+def reconstruct(xy: Array, focal_px: float, pp: Array, *, settings: ReconSettings | None = None,
+                free_focal: bool = False,
+                progress: Callable[[int], None] | None = None) -> Reconstruction:
+    """Cameras and points from tracks `xy` (N, T, 2; vdusd pixels, NaN = unobserved), see the
+    module docstring. `focal_px` is the focal length (the start value with `free_focal`);
+    `pp` the principal point (pixels). ReconstructionError / StaticCameraError when the
+    tracks do not determine the cameras. `progress(i)` after each registered frame.
+
+    BLAS runs single-threaded here (threadpoolctl): the dense systems are small (6 unknowns
+    per frame), and on a busy machine BLAS threads waiting for each other cost ten times
+    the work."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _reconstruct(xy, focal_px, pp, settings, free_focal, progress)
+
+
+def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings | None,
+                 free_focal: bool, progress: Callable[[int], None] | None) -> Reconstruction:
+    s = settings or ReconSettings()
+    n = xy.shape[0]
+    pp = np.asarray(pp, float)
+    f = float(focal_px)
+    K = _K(f, pp)
+    vis = ~np.isnan(xy[..., 0])
+    warnings: list[str] = []
+
+    # 1. initial pair
+    best = None
+    angles = []
+    for k in range(1, n):
+        common = vis[0] & vis[k]
+        if common.sum() < s.min_points:
+            break
+        tv = _two_view(xy[0, common], xy[k, common], K, s)
+        if tv is None:
+            continue
+        angles.append(tv[3])
+        if best is None or tv[3] > best[1][3]:
+            best = (k, tv, common)
+        if tv[3] >= s.init_angle_deg:
+            best = (k, tv, common)
+            break
+    if best is None:
+        raise ReconstructionError(f"frame 1 shares fewer than {s.min_points} tracked "
+                                  "features with any later frame (too few features to "
+                                  "initialise the reconstruction)")
+    if best[1][3] < s.static_angle_deg:
+        raise StaticCameraError(f"no baseline: the largest median triangulation angle from "
+                                f"frame 1 is {best[1][3]:.2f} deg (expected at least "
+                                f"{s.static_angle_deg:g}); the camera only rotates")
+    k0, (R1, t1, inl, ang), common = best
+    if ang < s.init_angle_deg:
+        warnings.append(f"small initial baseline: median triangulation angle {ang:.2f} deg "
+                        f"between frames 1 and {k0 + 1}")
+    R = np.tile(np.eye(3), (n, 1, 1))
+    t = np.zeros((n, 3))
+    R[k0], t[k0] = R1, t1 / np.linalg.norm(t1)
+    done = np.zeros(n, bool)
+    done[[0, k0]] = True
+    X: dict[int, Array] = {}
+    first = np.nonzero(common)[0][inl]
+    _triangulate_new(xy, first, 0, k0, R, t, K, X, s)
+    if len(X) < s.min_points:
+        raise ReconstructionError(f"only {len(X)} points triangulated from frames 1 and "
+                                  f"{k0 + 1} (too few features)")
+    keyframes = [0, k0]
+    _adjust(xy, keyframes, R, t, X, f, pp, s)
+    if progress:
+        progress(2)
+
+    # 2. incremental registration
+    order = [*range(1, k0), *range(k0 + 1, n)]
+    last_key = k0
+    registered = 2
+    for i in order:
+        tracks = np.array([k for k in X if vis[i, k]], dtype=np.int64)
+        guess_from = i - 1 if done[i - 1] else last_key
+        res = None
+        if len(tracks) >= 6:
+            Xs = np.stack([X[int(k)] for k in tracks])
+            res = _pnp(Xs, xy[i, tracks], K, (R[guess_from], t[guess_from]), s)
+        if res is None or res[2].sum() < max(6, s.min_points // 2):
+            got = 0 if res is None else int(res[2].sum())
+            raise ReconstructionError(f"frame {i + 1}: {got} of {len(tracks)} reconstructed "
+                                      "features agree on a camera (too few features; is the "
+                                      "moving character masked?)")
+        R[i], t[i] = res[0], res[1]
+        done[i] = True
+        registered += 1
+        if i > k0:
+            seen_key = sum(1 for k in X if vis[last_key, k])
+            moved = _median_motion(xy, last_key, i)
+            diag = float(np.hypot(*(2 * pp)))
+            if len(tracks) < s.keyframe_fraction * seen_key or moved > s.keyframe_motion * diag:
+                cand = np.nonzero(vis[i])[0]
+                cand = np.array([k for k in cand if int(k) not in X], dtype=np.int64)
+                _triangulate_pending(xy, cand, i, done, R, t, K, X, s)
+                keyframes.append(i)
+                _adjust(xy, sorted(keyframes), R, t, X, f, pp, s, max_iterations=10)
+                last_key = i
+        if progress:
+            progress(registered)
+
+    # 3. global bundle adjustment with outlier rejection
+    frames = list(range(n))
+    for _ in range(2):
+        res, tracks, ci, pi = _adjust(xy, frames, R, t, X, f, pp, s, free_focal=free_focal,
+                                      max_iterations=30)
+        f = res.focal_px
+        err = np.linalg.norm(res.residuals, axis=1)
+        sigma = 1.4826 * float(np.median(err)) / 1.1774  # |r| of 2D Gaussian: median 1.18 s
+        bad = err > max(s.max_error_px, 4.0 * sigma)
+        if not np.any(bad):
+            break
+        # drop the bad observations by blanking them in a copy of the table
+        xy = xy.copy()
+        xy[np.asarray(frames)[ci[bad]], tracks[pi[bad]]] = np.nan
+        counts = np.sum(~np.isnan(xy[:, tracks, 0]), axis=0)
+        for k in tracks[counts < 2]:
+            del X[int(k)]
+    res, tracks, ci, pi = _adjust(xy, frames, R, t, X, f, pp, s, free_focal=free_focal,
+                                  max_iterations=20)
+    f = res.focal_px
+    fstd = res.focal_std_px
+    e2 = np.sum(res.residuals ** 2, axis=1)
+    nobs = np.bincount(ci, minlength=n)
+    rms = np.sqrt(np.bincount(ci, weights=e2, minlength=n) / np.maximum(nobs, 1))
+    pts = np.stack([X[int(k)] for k in tracks])
+    return Reconstruction(R, t, f, pp, pts, tracks, rms, nobs, sorted(keyframes), fstd,
+                          warnings)
+
+
+def _median_motion(xy: Array, a: int, b: int) -> float:
+    common = ~np.isnan(xy[a, :, 0]) & ~np.isnan(xy[b, :, 0])
+    if not np.any(common):
+        return float("inf")
+    return float(np.median(np.linalg.norm(xy[b, common] - xy[a, common], axis=1)))
+
+
+def _accept(X: Array, K: Array, views: list[tuple[Array, Array, Array]], s: ReconSettings,
+            min_angle: float) -> Array:
+    """Mask of triangulated points in front of every view (R, t, pixels), reprojecting within
+    max_error_px, with a triangulation angle of at least `min_angle` between the first two."""
+    ok = np.all(np.isfinite(X), axis=1)
+    for R, t, x in views:
+        px, z = _reproject(K, R, t, X)
+        ok &= (z > 0) & (np.linalg.norm(px - x, axis=1) <= s.max_error_px)
+    (Ra, ta, _), (Rb, tb, _) = views[0], views[1]
+    ok &= _angles_deg(_center(Ra, ta), _center(Rb, tb), X) >= min_angle
+    return ok
+
+
+def _triangulate_new(xy: Array, tracks: Array, a: int, b: int, R: Array, t: Array, K: Array,
+                     X: dict[int, Array], s: ReconSettings) -> None:
+    """Triangulate `tracks` between frames a and b into X (the accepted ones)."""
+    if len(tracks) == 0:
+        return
+    Pa, Pb = K @ np.c_[R[a], t[a]], K @ np.c_[R[b], t[b]]
+    xa, xb = xy[a, tracks], xy[b, tracks]
+    P = triangulate(Pa, Pb, xa, xb)
+    ok = _accept(P, K, [(R[a], t[a], xa), (R[b], t[b], xb)], s, s.min_angle_deg)
+    for k, p in zip(tracks[ok], P[ok], strict=True):
+        X[int(k)] = p
+
+
+def _triangulate_pending(xy: Array, tracks: Array, i: int, done: Array, R: Array, t: Array,
+                         K: Array, X: dict[int, Array], s: ReconSettings) -> None:
+    """Triangulate each of `tracks` between its first registered observation and frame i."""
+    if len(tracks) == 0:
+        return
+    vis = ~np.isnan(xy[:, tracks, 0]) & done[:, None]
+    vis[i] = False
+    has = vis.any(axis=0)
+    first = np.argmax(vis, axis=0)
+    for a in np.unique(first[has]):
+        sel = tracks[has & (first == a)]
+        _triangulate_new(xy, sel, int(a), i, R, t, K, X, s)
+
+
+__all__ = ["ReconSettings", "Reconstruction", "ReconstructionError", "StaticCameraError",
+           "reconstruct", "rotation_only", "triangulate"]
