@@ -268,6 +268,7 @@ def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings 
     vis = ~np.isnan(xy[..., 0])
     warnings: list[str] = []
 
+    _check_rotation_only(xy, vis, K, s)
     # 1. initial pair
     best = None
     angles = []
@@ -372,6 +373,35 @@ def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings 
     pts = np.stack([X[int(k)] for k in tracks])
     return Reconstruction(R, t, f, pp, pts, tracks, rms, nobs, sorted(keyframes), fstd,
                           warnings)
+
+
+def _check_rotation_only(xy: Array, vis: Array, K: Array, s: ReconSettings) -> None:
+    """StaticCameraError when frame 1 and the farthest frame sharing enough tracks with it
+    are related by the homography of a pure rotation: at least 90% of the shared tracks
+    within 2·ransac_px of it, and K⁻¹ H K a scaled rotation (singular values within 2%)."""
+    import cv2
+
+    counts = np.sum(vis[0][None, :] & vis, axis=1)
+    ok = np.nonzero(counts >= max(s.min_points, 8))[0]
+    ok = ok[ok > 0]
+    if len(ok) == 0:
+        return
+    k = int(ok[-1])
+    common = vis[0] & vis[k]
+    a, b = _to_cv(xy[0, common]), _to_cv(xy[k, common])
+    Hm, _ = cv2.findHomography(a, b, cv2.RANSAC, s.ransac_px)
+    if Hm is None:
+        return
+    pa = np.c_[a, np.ones(len(a))] @ Hm.T
+    err = np.linalg.norm(pa[:, :2] / pa[:, 2:3] - b, axis=1)
+    if np.mean(err <= 2 * s.ransac_px) < 0.9:
+        return
+    sv = np.linalg.svd(np.linalg.inv(K) @ Hm @ K, compute_uv=False)
+    if sv[0] / sv[2] <= 1.02:
+        raise StaticCameraError(f"frames 1 and {k + 1} are related by a rotation about the "
+                                f"camera centre ({100 * np.mean(err <= 2 * s.ransac_px):.0f}% "
+                                "of the shared features within "
+                                f"{2 * s.ransac_px:g} px of its homography)")
 
 
 def _median_motion(xy: Array, a: int, b: int) -> float:

@@ -82,7 +82,7 @@ def default_scene(seed: int = 0) -> Scene:
         _rect(b0 + [0, s, s], [s, 0, 0], [0, 0, -s], 5, True),    # box top (+y)
     ]
     textures = [_texture(rng) for _ in range(6)]
-    points = np.array([b0 + [0, s, s], b0 + [s, s, s], [-3.0, 2.0, -3.0], [1.0, 2.0, -3.0]])
+    points = np.array([[-2.0, 2.0, -3.0], [1.0, 2.0, -3.0]])  # on the back wall, 3 apart
     return Scene(rects, textures, points)
 
 

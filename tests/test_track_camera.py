@@ -1,0 +1,468 @@
+"""`vdusd track-camera` (issue 14 part 1) against synthetic videos with known cameras.
+
+The videos are rendered by vdusd.authoring.video.synthetic: textured planes and a box seen
+through a known pinhole (f = 280 px on 320x240, principal point at the centre) along a known
+path, a textured figure moving in front (masked by a keyed MASK.json), clean, JPEG-compressed
+and motion-blurred. The written USD camera is reopened in a fresh stage and read back with
+CameraMatrix.from_usd at every time code; errors are measured against the rendering cameras:
+
+* rotation error: the angle of R_gt,i (R_est,i Aᵀ)ᵀ after the similarity alignment A (its
+  rotation the chordal mean of R_gt,iᵀ R_est,i over the frames, its scale and translation the
+  least-squares fit of the centres), and the gauge-free angle between R_i R_1ᵀ estimated and
+  true;
+* camera-centre error after the same alignment and after a centres-only (Umeyama)
+  similarity, relative to the extent of the true path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pxr import Usd, UsdGeom
+from scipy.spatial.transform import Rotation
+
+from vdusd.authoring.video.synthetic import make_video
+
+W, H = 320, 240
+FOCAL = 280.0
+FRAMES = 24
+
+
+# ------------------------------------------------------------------------------------------
+# ground-truth measures (independent of the code under test)
+
+
+def _rot_deg(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Angles (deg) of A_i B_iᵀ for stacks of rotations."""
+    return np.degrees(Rotation.from_matrix(A @ np.swapaxes(B, 1, 2)).magnitude())
+
+
+def pose_alignment(R_gt, C_gt, R_est, C_est):
+    """Similarity (s, A, b) with X_gt ≈ s A X_est + b: A the chordal mean of R_gt,iᵀ R_est,i
+    (R_est,i = R_gt,i A for a perfect reconstruction), s and b least squares on the centres."""
+    M = np.einsum("nji,njk->ik", R_gt, R_est)
+    U, _, Vt = np.linalg.svd(M)
+    A = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    P = C_est @ A.T
+    P0, G0 = P - P.mean(0), C_gt - C_gt.mean(0)
+    s = float(np.sum(P0 * G0) / np.sum(P0 ** 2))
+    return s, A, C_gt.mean(0) - s * P.mean(0)
+
+
+def umeyama(src, dst):
+    """Least-squares similarity dst ≈ s A src + b (Umeyama 1991)."""
+    ms, md = src.mean(0), dst.mean(0)
+    S0, D0 = src - ms, dst - md
+    U, sv, Vt = np.linalg.svd(D0.T @ S0 / len(src))
+    E = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+    A = U @ E @ Vt
+    s = float(np.trace(np.diag(sv) @ E) / np.mean(np.sum(S0 ** 2, axis=1)))
+    return s, A, md - s * A @ ms
+
+
+def errors(video, R_est, C_est) -> dict:
+    """Rotation and centre errors of estimated world-to-camera rotations (rows: x right,
+    y down, z forward) and centres against the video's rendering cameras."""
+    ext = float(np.linalg.norm(video.centers.max(0) - video.centers.min(0)))
+    s, A, b = pose_alignment(video.R, video.centers, R_est, C_est)
+    c_err = np.linalg.norm(s * C_est @ A.T + b - video.centers, axis=1) / ext
+    r_err = _rot_deg(video.R, R_est @ A.T)
+    rel = _rot_deg(video.R @ video.R[0].T, R_est @ R_est[0].T)
+    su, Au, bu = umeyama(C_est, video.centers)
+    u_err = np.linalg.norm(su * C_est @ Au.T + bu - video.centers, axis=1) / ext
+    return {"rot_med": float(np.median(r_err)), "rel_rot_med": float(np.median(rel)),
+            "centre_max": float(c_err.max()), "centre_umeyama_max": float(u_err.max()),
+            "scale": s}
+
+
+def usd_cameras(path: Path, n: int):
+    """(R (n,3,3), C (n,3), K (n,3,3)) read back from the written camera in a fresh stage."""
+    from vdusd.camera import CameraMatrix
+
+    stage = Usd.Stage.Open(str(path))
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/Track/Camera"))
+    assert cam
+    Rs, Cs, Ks = [], [], []
+    for i in range(n):
+        m = CameraMatrix.from_usd(cam, Usd.TimeCode(i + 1), image_size=(W, H))
+        Rs.append(m.R)
+        Cs.append(m.center)
+        Ks.append(m.K)
+    return np.stack(Rs), np.stack(Cs), np.stack(Ks), stage
+
+
+# ------------------------------------------------------------------------------------------
+# fixtures: rendered once per module
+
+
+def write_sequence(frames, folder: Path) -> str:
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"frame.{i + 1:04d}.png"), f)
+    return str(folder / "frame.%04d.png")
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    video = make_video(FRAMES, (W, H), focal_px=FOCAL)
+    root = tmp_path_factory.mktemp("track")
+    pattern = write_sequence(video.frames, root / "clean")
+    (root / "mask.json").write_text(json.dumps(video.mask_doc))
+    return video, root, pattern
+
+
+def run_cli(argv, capfd):
+    from vdusd.cli import main
+
+    status = main(argv)
+    out, err = capfd.readouterr()
+    return status, out, err
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): (hashlib.sha256(p.read_bytes()).hexdigest()
+                                         if p.is_file() else "dir")
+            for p in sorted(folder.rglob("*"))}
+
+
+# ------------------------------------------------------------------------------------------
+# the clean video through the CLI: USD content and accuracy
+
+
+def test_clean_video_cli(clean, capfd, tmp_path):
+    video, root, pattern = clean
+    out = tmp_path / "camera.usda"
+    status, stdout, err = run_cli(["track-camera", pattern, "--mask", str(root / "mask.json"),
+                                   "--focal-px", str(FOCAL), "-o", str(out), "--json"], capfd)
+    assert status == 0, err
+    info = json.loads(stdout)
+    assert info["frames"] == FRAMES and info["camera_prim"] == "/Track/Camera"
+    assert len(info["rms_px"]) == FRAMES and info["focal_px"] == pytest.approx(FOCAL)
+    R, C, K, stage = usd_cameras(out, FRAMES)
+    # stage timing: one sample per frame at the video's rate (an image sequence: 24 fps)
+    assert stage.GetTimeCodesPerSecond() == 24 and stage.GetFramesPerSecond() == 24
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1, FRAMES)
+    cam = stage.GetPrimAtPath("/Track/Camera")
+    xf = UsdGeom.Xformable(cam).GetOrderedXformOps()[0]
+    assert xf.GetAttr().GetTimeSamples() == [float(i + 1) for i in range(FRAMES)]
+    np.testing.assert_allclose(K[:, 0, 0], FOCAL, rtol=1e-5)
+    np.testing.assert_allclose(K[:, :2, 2], np.tile([W / 2, H / 2], (FRAMES, 1)), atol=1e-3)
+    # accuracy against the rendering cameras
+    e = errors(video, R, C)
+    assert e["rot_med"] <= 0.3 and e["rel_rot_med"] <= 0.3, e
+    assert e["centre_max"] <= 0.01 and e["centre_umeyama_max"] <= 0.01, e
+    # per-frame RMS: on the camera, one sample per frame, near the noise (8-bit rendering)
+    rms = cam.GetAttribute("vdusd:reprojectionRmsPx")
+    vals = np.array([rms.Get(float(i + 1)) for i in range(FRAMES)])
+    np.testing.assert_allclose(vals, info["rms_px"], rtol=1e-6)
+    assert np.all(vals < 0.5) and info["rms_all_px"] < 0.3
+    # the background points: a guide, lying on the scene's planes after the alignment
+    pts_prim = UsdGeom.Points(stage.GetPrimAtPath("/Track/BackgroundPoints"))
+    assert UsdGeom.Imageable(pts_prim).GetPurposeAttr().Get() == UsdGeom.Tokens.guide
+    X = np.array(pts_prim.GetPointsAttr().Get(), float)
+    assert len(X) == info["points"] > 100
+    s, A, b = pose_alignment(video.R, video.centers, R, C)
+    Xg = s * X @ A.T + b
+    d = np.min(np.stack([np.abs((Xg - r.origin) @ np.cross(r.u, r.v)
+                                / np.linalg.norm(np.cross(r.u, r.v)))
+                         for r in video.scene.rects]), axis=0)
+    # depth precision at 4-7 units with a 1.8-unit baseline, f = 280 px and ~0.15 px noise is
+    # about z^2 / (f b) * 0.15 = 0.005-0.015 units
+    assert np.median(d) < 0.02 and np.quantile(d, 0.95) < 0.08, np.quantile(d, [0.5, 0.95])
+
+
+@pytest.mark.parametrize("kind", ["jpeg", "blur"])
+def test_degraded_videos(kind):
+    """JPEG compression (quality 60) and motion blur (a half-frame shutter) through the
+    library entry point."""
+    from vdusd.authoring.video.track_camera import TrackOptions, track_camera
+    from vdusd.authoring.video.video_io import MaskKeys
+
+    kw = {"jpeg_quality": 60} if kind == "jpeg" else {"motion_blur": 5, "noise_sigma": 1.0}
+    video = make_video(20, (W, H), focal_px=FOCAL, seed=3, **kw)
+    doc = video.mask_doc
+    mask = MaskKeys(np.array([k["frame"] for k in doc["keys"]]),
+                    [[np.array(p) for p in k["polygons"]] for k in doc["keys"]], (W, H))
+    track = track_camera(video.frames, 30.0, TrackOptions(focal_px=FOCAL, mask=mask))
+    e = errors(video, track.R, track.centers)
+    assert e["rot_med"] <= 0.3 and e["rel_rot_med"] <= 0.3, e
+    assert e["centre_max"] <= 0.01, e
+    assert track.rms_all_px < 0.6, track.rms_all_px
+
+
+def test_self_calibration_and_known_distance_on_a_movie(clean, capfd, tmp_path):
+    """An MJPG movie (OpenCV writes and reads it): no intrinsics given, so the focal length
+    is self-calibrated with its uncertainty; the known distance between two back-wall points
+    3 m apart fixes the scale, so the path is metric."""
+    video, root, _ = clean
+    movie = tmp_path / "clip.avi"
+    wr = cv2.VideoWriter(str(movie), cv2.VideoWriter_fourcc(*"MJPG"), 25, (W, H), False)
+    assert wr.isOpened()
+    for f in video.frames:
+        wr.write(f)
+    wr.release()
+    Xa, Xb = video.scene.points[:2]
+    xc = np.stack([Xa, Xb]) @ video.R[0].T + video.t[0]
+    px = xc[:, :2] / xc[:, 2:] * FOCAL + [W / 2, H / 2]
+    dist = float(np.linalg.norm(Xa - Xb))
+    arg = f"{px[0, 0]},{px[0, 1]}:{px[1, 0]},{px[1, 1]}={dist}"
+    out = tmp_path / "cam.usdc"
+    status, stdout, err = run_cli(["track-camera", str(movie), "--mask",
+                                   str(root / "mask.json"), "--known-distance", arg,
+                                   "-o", str(out), "--json"], capfd)
+    assert status == 0, err
+    info = json.loads(stdout)
+    assert info["fps"] == 25 and info["self_calibrated"] and info["scale_known"]
+    assert abs(info["focal_px"] - FOCAL) <= 0.02 * FOCAL, info["focal_px"]
+    assert 0 < info["focal_std_px"] < 0.05 * FOCAL
+    R, C, _, stage = usd_cameras(out, FRAMES)
+    assert stage.GetTimeCodesPerSecond() == 25
+    e = errors(video, R, C)
+    assert e["rot_med"] <= 0.3 and e["centre_max"] <= 0.01, e
+    assert e["scale"] == pytest.approx(1.0, abs=0.02)  # metres: no scale left to fit
+
+
+def test_rotation_only(tmp_path, capfd):
+    """A panning camera: refused with the rotation-only solution offered; with
+    --rotation-only every camera sits at the origin and the rotations are right."""
+    video = make_video(12, (W, H), focal_px=FOCAL, kind="rotate", figure=False, seed=5)
+    pattern = write_sequence(video.frames, tmp_path / "pan")
+    before = snapshot(tmp_path)
+    out = tmp_path / "pan.usda"
+    status, _, err = run_cli(["track-camera", pattern, "--focal-px", str(FOCAL), "-o",
+                              str(out)], capfd)
+    lines = err.strip().splitlines()
+    assert status == 2 and len(lines) == 1 and "--rotation-only" in lines[0], err
+    assert "static camera" in lines[0] and snapshot(tmp_path) == before
+    status, stdout, err = run_cli(["track-camera", pattern, "--focal-px", str(FOCAL),
+                                   "--rotation-only", "-o", str(out), "--json"], capfd)
+    assert status == 0, err
+    assert json.loads(stdout)["rotation_only"]
+    R, C, _, _ = usd_cameras(out, 12)
+    np.testing.assert_allclose(C, 0.0, atol=1e-5)
+    rel = _rot_deg(video.R @ video.R[0].T, R @ R[0].T)
+    assert np.median(rel) <= 0.3 and rel.max() <= 0.6, rel
+
+
+# ------------------------------------------------------------------------------------------
+# bad input: exit 2, one line, inputs unchanged, no file left
+
+
+def _garbage(ws: Path) -> list[str]:
+    (ws / "bad.mp4").write_bytes(os.urandom(2000))
+    return ["bad.mp4"]
+
+
+def _empty(ws: Path) -> list[str]:
+    (ws / "empty.mp4").write_bytes(b"")
+    return ["empty.mp4"]
+
+
+def _no_frames(ws: Path) -> list[str]:
+    (ws / "seq").mkdir()
+    return [str(Path("seq") / "frame.%04d.png")]
+
+
+def _single(ws: Path) -> list[str]:
+    (ws / "one").mkdir()
+    cv2.imwrite(str(ws / "one" / "frame.0001.png"), make_video(1, (W, H)).frames[0])
+    return [str(Path("one") / "frame.%04d.png")]
+
+
+def _uniform(ws: Path) -> list[str]:
+    (ws / "flat").mkdir()
+    for i in range(5):
+        cv2.imwrite(str(ws / "flat" / f"frame.{i + 1:04d}.png"), np.full((H, W), 128, np.uint8))
+    return [str(Path("flat") / "frame.%04d.png"), "--focal-px", "280"]
+
+
+def _full_mask(ws: Path) -> list[str]:
+    (ws / "v").mkdir()
+    for i, f in enumerate(make_video(4, (W, H), figure=False).frames):
+        cv2.imwrite(str(ws / "v" / f"frame.{i + 1:04d}.png"), f)
+    doc = {"image": {"width": W, "height": H},
+           "keys": [{"frame": 1, "polygons": [[[-5, -5], [W + 5, -5], [W + 5, H + 5],
+                                               [-5, H + 5]]]}]}
+    (ws / "mask.json").write_text(json.dumps(doc))
+    return [str(Path("v") / "frame.%04d.png"), "--mask", "mask.json"]
+
+
+def _mask_mismatch(ws: Path) -> list[str]:
+    args = _full_mask(ws)
+    doc = {"image": {"width": W, "height": H},
+           "keys": [{"frame": 1, "polygons": [[[0, 0], [10, 0], [10, 10]]]},
+                    {"frame": 5, "polygons": [[[0, 0], [10, 0], [10, 10], [0, 10]]]}]}
+    (ws / "mask.json").write_text(json.dumps(doc))
+    return args
+
+
+def _bad_distance(ws: Path) -> list[str]:
+    return [*_single(ws)[:1], "--known-distance", "1,2:3=4"]
+
+
+CASES = {
+    "unreadable video": (_garbage, "OpenCV cannot open"),  # in a fresh process: see below
+    "empty video": (_empty, "empty"),
+    "pattern without frames": (_no_frames, "no frame"),
+    "single frame": (_single, "at least 2"),
+    "too few features": (_uniform, "features"),
+    "mask covering everything": (_full_mask, "mask covers"),
+    "mask keys not interpolable": (_mask_mismatch, "vertex by vertex"),
+    "bad known distance": (_bad_distance, "X1,Y1:X2,Y2=METERS"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_bad_input(name, tmp_path, capfd, monkeypatch):
+    setup, expected = CASES[name]
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    args = setup(ws)
+    monkeypatch.chdir(ws)
+    before = snapshot(ws)
+    argv = ["track-camera", *args, "-o", "cam.usda"]
+    if name == "unreadable video":
+        # FFmpeg logs to file descriptor 2 from C; the console script captures that, which
+        # only a real process shows
+        import subprocess
+        import sys
+
+        from conftest import REPO
+
+        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        proc = subprocess.run([sys.executable, "-m", "vdusd.cli", *argv], cwd=ws, env=env,
+                              capture_output=True, text=True, timeout=120, check=False)
+        status, stdout, err = proc.returncode, proc.stdout, proc.stderr
+    else:
+        status, stdout, err = run_cli(argv, capfd)
+    lines = err.strip().splitlines()
+    assert status == 2, (status, err)
+    assert len(lines) == 1 and lines[0].startswith("vdusd track-camera: error:"), err
+    assert expected in lines[0], lines[0]
+    assert "Traceback" not in err and stdout == ""
+    assert snapshot(ws) == before  # inputs byte-identical, no file left
+
+
+# ------------------------------------------------------------------------------------------
+# the pieces
+
+
+def test_read_frames_exr_and_sequences(tmp_path):
+    """EXR frames (linear float, OpenImageIO) come back as 8-bit sRGB; a gap in a sequence
+    is refused."""
+    import OpenImageIO as oiio  # noqa: N813
+
+    from vdusd.authoring.video.video_io import read_frames
+    from vdusd.errors import VdError
+
+    rng = np.random.default_rng(0)
+    lin = rng.random((3, 16, 24)).astype(np.float32)
+    for i in range(3):
+        spec = oiio.ImageSpec(24, 16, 1, oiio.FLOAT)
+        out = oiio.ImageOutput.create(str(tmp_path / f"f.{i + 7}.exr"))
+        out.open(str(tmp_path / f"f.{i + 7}.exr"), spec)
+        out.write_image(lin[i][:, :, None])
+        out.close()
+    frames, fps = read_frames(tmp_path / "f.%d.exr", fps=12)
+    srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+    assert fps == 12 and frames.shape == (3, 16, 24) and frames.dtype == np.uint8
+    assert np.abs(frames.astype(int) - np.round(srgb * 255)).max() <= 1
+    (tmp_path / "f.8.exr").unlink()
+    with pytest.raises(VdError, match=r"frame 8 .* is missing"):
+        read_frames(tmp_path / "f.%d.exr")
+
+
+def test_mask_interpolation(tmp_path):
+    """Keys interpolated vertex by vertex, held outside the keyed range; the raster covers the
+    polygon (pixels with the top-left pixel's centre at (0.5, 0.5))."""
+    from vdusd.authoring.video.video_io import load_mask, mask_for_frame, mask_polygons
+
+    a = [[10, 10], [50, 10], [50, 30], [10, 30]]
+    b = [[110, 60], [150, 60], [150, 80], [110, 80]]
+    doc = {"image": {"width": 200, "height": 100},
+           "keys": [{"frame": 9, "polygons": [b]}, {"frame": 1, "polygons": [a]}]}
+    (tmp_path / "m.json").write_text(json.dumps(doc))
+    m = load_mask(tmp_path / "m.json")
+    np.testing.assert_allclose(mask_polygons(m, 5)[0], (np.array(a) + np.array(b)) / 2)
+    np.testing.assert_allclose(mask_polygons(m, 0)[0], a)
+    np.testing.assert_allclose(mask_polygons(m, 20)[0], b)
+    r = mask_for_frame(m, 5, (200, 100))
+    # polygon [60, 100] x [35, 55]: pixel centres i + 0.5 inside
+    expect = np.zeros((100, 200), bool)
+    expect[35:55, 60:100] = True
+    assert np.sum(r != expect) <= 2 * (40 + 20)  # boundary pixels only
+    assert r[45, 80] and not r[45, 30] and not r[20, 80]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 30), st.integers(31, 60), st.floats(0, 1))
+def test_mask_vertices_move_on_segments(k0, k1, a):
+    """Between two keys every vertex lies on the segment joining its two key positions, at
+    the frame's fraction of the way."""
+    from vdusd.authoring.video.video_io import MaskKeys, mask_polygons
+
+    rng = np.random.default_rng(k0 * 100 + k1)
+    p, q = rng.uniform(0, 300, (2, 7, 2))
+    m = MaskKeys(np.array([k0, k1]), [[p], [q]], (320, 240))
+    frame = k0 + a * (k1 - k0)
+    got = mask_polygons(m, frame)[0]
+    np.testing.assert_allclose(got, p + (frame - k0) / (k1 - k0) * (q - p), atol=1e-9)
+
+
+def _ba_problem(rng, noise=0.3):
+    n_cam, n_pts = 6, 80
+    X = rng.uniform([-3, -2, 3], [3, 2, 7], (n_pts, 3))
+    rv = np.c_[np.zeros(n_cam), np.linspace(0, 0.25, n_cam), np.zeros(n_cam)]
+    tv = np.c_[np.linspace(0, -1.2, n_cam), np.zeros(n_cam), np.linspace(0, 0.3, n_cam)]
+    Rm = Rotation.from_rotvec(rv).as_matrix()
+    ci, pi = np.meshgrid(np.arange(n_cam), np.arange(n_pts), indexing="ij")
+    ci, pi = ci.ravel(), pi.ravel()
+    Xc = np.einsum("nij,nj->ni", Rm[ci], X[pi]) + tv[ci]
+    keep = np.all(np.abs(Xc[:, :2] / Xc[:, 2:]) < 0.8, axis=1)
+    ci, pi, Xc = ci[keep], pi[keep], Xc[keep]
+    obs = 300.0 * Xc[:, :2] / Xc[:, 2:] + [160.0, 120.0] + rng.normal(0, noise, (len(ci), 2))
+    moved = (np.arange(n_cam) > 0)[:, None]
+    start = dict(rvecs=rv + rng.normal(0, 0.01, rv.shape) * moved,
+                 tvecs=tv + rng.normal(0, 0.02, tv.shape) * moved,
+                 points=X + rng.normal(0, 0.05, X.shape), focal_px=290.0,
+                 pp=np.array([160.0, 120.0]), cam_idx=ci, pt_idx=pi, obs=obs)
+    return start
+
+
+def test_bundle_solvers_agree():
+    """The Schur-complement Levenberg–Marquardt and scipy's least_squares (sparse analytic
+    Jacobian) reach the same minimum from the same perturbed start, at the noise level."""
+    from vdusd.authoring.video.bundle import bundle_adjust
+
+    start = _ba_problem(np.random.default_rng(4))
+    a = bundle_adjust(**start, free_focal=True, max_iterations=50)
+    b = bundle_adjust(**start, free_focal=True, solver="scipy", max_iterations=200)
+    ca, cb = np.sum(a.residuals ** 2), np.sum(b.residuals ** 2)
+    assert abs(ca - cb) <= 1e-4 * cb, (ca, cb)
+    assert a.focal_px == pytest.approx(b.focal_px, abs=0.05)
+    n, m = a.residuals.size, 6 * 5 + 3 * 80 + 1
+    rms = np.sqrt(np.sum(a.residuals ** 2) / (n - m))
+    assert rms == pytest.approx(0.3, rel=0.1)  # the noise level per coordinate
+
+
+def test_focal_uncertainty_matches_the_spread():
+    """The reported focal standard deviation matches the spread of the focal lengths over
+    independent noise draws (Monte Carlo, 16 draws: within a factor 1.7)."""
+    from vdusd.authoring.video.bundle import bundle_adjust
+
+    got, std = [], []
+    for seed in range(16):
+        r = bundle_adjust(**_ba_problem(np.random.default_rng(100 + seed)), free_focal=True)
+        got.append(r.focal_px)
+        std.append(r.focal_std_px)
+    spread = float(np.std(got, ddof=1))
+    assert 1 / 1.7 <= np.mean(std) / spread <= 1.7, (np.mean(std), spread)
+    assert abs(np.mean(got) - 300.0) <= 3 * spread / 4 + 0.05
