@@ -282,5 +282,25 @@ def make_video(frames: int = 24, size: tuple[int, int] = (320, 240), *, focal_px
     return SyntheticVideo(out, K, R, t, centers, scene, fig, mask_doc)
 
 
+def pose_errors(video: SyntheticVideo, R: Array, centers: Array) -> dict[str, float]:
+    """Errors of estimated world-to-camera rotations R (N, 3, 3; rows x right, y down, z
+    forward) and centres (N, 3) against the video's cameras, after the similarity that
+    aligns the poses (rotation: the chordal mean of R_gt,iᵀ R_i; scale and translation: least
+    squares on the centres): ``rot_median_deg``, ``rot_max_deg``, ``centre_max_pct`` and
+    ``centre_rms_pct`` (percent of the true path's extent)."""
+    M = np.einsum("nji,njk->ik", video.R, R)
+    U, _, Vt = np.linalg.svd(M)
+    A = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    P = centers @ A.T
+    P0, G0 = P - P.mean(0), video.centers - video.centers.mean(0)
+    s = float(np.sum(P0 * G0) / max(np.sum(P0 ** 2), 1e-300))
+    err = np.linalg.norm(s * P0 - G0, axis=1)
+    ext = float(np.linalg.norm(video.centers.max(0) - video.centers.min(0)))
+    rot = np.degrees(Rotation.from_matrix(video.R @ np.swapaxes(R @ A.T, 1, 2)).magnitude())
+    return {"rot_median_deg": float(np.median(rot)), "rot_max_deg": float(rot.max()),
+            "centre_max_pct": 100 * float(err.max()) / ext,
+            "centre_rms_pct": 100 * float(np.sqrt(np.mean(err ** 2))) / ext}
+
+
 __all__ = ["Figure", "Rect", "Scene", "SyntheticVideo", "camera_path", "default_figure",
-           "default_scene", "draw_figure", "look_at_rt", "make_video", "render"]
+           "default_scene", "draw_figure", "look_at_rt", "make_video", "pose_errors", "render"]
