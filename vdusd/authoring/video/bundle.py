@@ -201,11 +201,12 @@ class _Problem:
         k = Jc.shape[2]
         wJc = Jc * wt[:, None, None]
         wJp = Jp * wt[:, None, None]
-        UU = np.matmul(wJc.transpose(0, 2, 1), Jc)
-        gcs = np.matmul(wJc.transpose(0, 2, 1), r[:, :, None])[:, :, 0]
-        WW = np.matmul(wJc.transpose(0, 2, 1), Jp)           # (n, k, 3)
-        VV = np.matmul(wJp.transpose(0, 2, 1), Jp)
-        gps = np.matmul(wJp.transpose(0, 2, 1), r[:, :, None])[:, :, 0]
+        wJcT, wJpT = wJc.transpose(0, 2, 1), wJp.transpose(0, 2, 1)
+        UU = np.matmul(wJcT, Jc)
+        gcs = np.matmul(wJcT, r[:, :, None])[:, :, 0]
+        WW = np.matmul(wJcT, Jp)           # (n, k, 3)
+        VV = np.matmul(wJpT, Jp)
+        gps = np.matmul(wJpT, r[:, :, None])[:, :, 0]
         pts = self.pt_idx
         V = np.stack([np.bincount(pts, weights=VV[:, i, j], minlength=self.n_pts)
                       for i in range(3) for j in range(3)], axis=1).reshape(-1, 3, 3)
@@ -252,7 +253,7 @@ def _block_inverse(V: Array) -> Array:
 
 def _reduced(U: Array, Wm: Array, Vinv: Array) -> tuple[Array, Array]:
     """(S = U − W V⁻¹ Wᵀ, Y = W V⁻¹ (n_cc, n_pts, 3)): the reduced camera system."""
-    Y = np.einsum("cpj,pjk->cpk", Wm, Vinv)
+    Y = np.matmul(Wm.transpose(1, 0, 2), Vinv).transpose(1, 0, 2)
     n = len(U)
     return U - Y.reshape(n, -1) @ Wm.reshape(n, -1).T, Y
 
@@ -266,8 +267,9 @@ def _solve_spd(S: Array, b: Array) -> Array:
 
 def _levenberg_marquardt(pb: _Problem, delta: float, max_iter: int) -> tuple[Array, int]:
     """Minimise Σ Huber(|r_k(x)|) by Levenberg–Marquardt on the IRLS-weighted normal
-    equations with the points eliminated by the Schur complement (module docstring).
-    Returns (x, iterations)."""
+    equations with the points eliminated by the Schur complement (module docstring), until
+    an accepted step lowers the cost by less than 1e-7 of it (or no step does). Returns (x,
+    iterations)."""
     x = pb.x0()
     r = pb.residuals(x)
     cost, wt = _huber(r, delta)
@@ -280,13 +282,13 @@ def _levenberg_marquardt(pb: _Problem, delta: float, max_iter: int) -> tuple[Arr
         step = np.zeros_like(x)
         while lam < 1e10:
             Ud = U + lam * np.diag(np.maximum(np.diag(U), 1e-9))
-            dV = np.maximum(np.einsum("nii->ni", V), 1e-9)
+            dV = np.maximum(np.diagonal(V, axis1=1, axis2=2), 1e-9)
             Vinv = _block_inverse(V + lam * dV[:, :, None] * np.eye(3))
             S, Y = _reduced(Ud, Wm, Vinv)
             n_cc = len(U)
             dc = _solve_spd(S, -gc + Y.reshape(n_cc, -1) @ gp.ravel())
-            rhs = -gp - np.einsum("cpj,c->pj", Wm, dc)
-            dp = np.einsum("nij,nj->ni", Vinv, rhs)
+            rhs = -gp - np.tensordot(dc, Wm, axes=(0, 0))
+            dp = np.matmul(Vinv, rhs[:, :, None])[:, :, 0]
             step[:pb.nc] = dc[:pb.nc]
             step[pb.nc:pb.nc + 3 * pb.n_pts] = dp.ravel()
             if pb.free_focal:
@@ -301,7 +303,7 @@ def _levenberg_marquardt(pb: _Problem, delta: float, max_iter: int) -> tuple[Arr
                 improved = True
                 break
             lam *= 6.0
-        if not improved or rel < 1e-10 or \
+        if not improved or rel < 1e-7 or \
                 np.linalg.norm(step) <= 1e-12 * (np.linalg.norm(x) + 1e-12):
             break
     return x, it

@@ -243,11 +243,14 @@ def _adjust(xy: Array, frames: list[int], R: Array, t: Array, X: dict[int, Array
 
 def reconstruct(xy: Array, focal_px: float, pp: Array, *, settings: ReconSettings | None = None,
                 free_focal: bool = False,
-                progress: Callable[[int], None] | None = None) -> Reconstruction:
+                progress: Callable[[int], None] | None = None,
+                refine: bool = True) -> Reconstruction:
     """Cameras and points from tracks `xy` (N, T, 2; vdusd pixels, NaN = unobserved), see the
     module docstring. `focal_px` is the focal length (the start value with `free_focal`);
     `pp` the principal point (pixels). ReconstructionError / StaticCameraError when the
     tracks do not determine the cameras. `progress(i)` after each registered frame.
+    ``refine=False`` stops after one global adjustment of at most 8 iterations, without the
+    outlier pass (a quick score, e.g. for a focal length candidate).
 
     BLAS runs single-threaded here (threadpoolctl): the dense systems are small (6 unknowns
     per frame), and on a busy machine BLAS threads waiting for each other cost ten times
@@ -255,11 +258,12 @@ def reconstruct(xy: Array, focal_px: float, pp: Array, *, settings: ReconSetting
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return _reconstruct(xy, focal_px, pp, settings, free_focal, progress)
+        return _reconstruct(xy, focal_px, pp, settings, free_focal, progress, refine)
 
 
 def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings | None,
-                 free_focal: bool, progress: Callable[[int], None] | None) -> Reconstruction:
+                 free_focal: bool, progress: Callable[[int], None] | None,
+                 refine: bool = True) -> Reconstruction:
     s = settings or ReconSettings()
     n = xy.shape[0]
     pp = np.asarray(pp, float)
@@ -348,7 +352,7 @@ def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings 
 
     # 3. global bundle adjustment with outlier rejection
     frames = list(range(n))
-    for _ in range(2):
+    for _ in range(2 if refine else 0):
         res, tracks, ci, pi = _adjust(xy, frames, R, t, X, f, pp, s, free_focal=free_focal,
                                       max_iterations=30)
         f = res.focal_px
@@ -364,7 +368,7 @@ def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings 
         for k in tracks[counts < 2]:
             del X[int(k)]
     res, tracks, ci, pi = _adjust(xy, frames, R, t, X, f, pp, s, free_focal=free_focal,
-                                  max_iterations=20)
+                                  max_iterations=20 if refine else 8)
     f = res.focal_px
     fstd = res.focal_std_px
     e2 = np.sum(res.residuals ** 2, axis=1)

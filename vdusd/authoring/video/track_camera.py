@@ -325,15 +325,16 @@ def track_camera(frames: Array, fps: float, options: TrackOptions | None = None,
 
 def _self_calibrate(xy: Array, size: tuple[int, int], pp: Array, opts: TrackOptions,
                     progress: Callable[[int], None]):
-    """Self-calibration: reconstruct with each start focal length (multiples of max(W, H)),
-    keep the one with the lowest reprojection RMS, then refine the focal length in the
-    bundle adjustment (its standard deviation from the normal equations)."""
+    """Self-calibration: a quick reconstruction with each start focal length (multiples of
+    max(W, H)), keep the one with the lowest reprojection RMS, then the full reconstruction
+    from it with the focal length refined by the bundle adjustment (its standard deviation
+    from the normal equations)."""
     best = None
     errors: list[ReconstructionError] = []
     for m in opts.focal_candidates:
         f0 = m * max(size)
         try:
-            rec = reconstruct(xy, f0, pp, settings=opts.recon, free_focal=False)
+            rec = reconstruct(xy, f0, pp, settings=opts.recon, free_focal=False, refine=False)
         except StaticCameraError:
             raise
         except ReconstructionError as exc:
