@@ -466,3 +466,33 @@ def test_focal_uncertainty_matches_the_spread():
     spread = float(np.std(got, ddof=1))
     assert 1 / 1.7 <= np.mean(std) / spread <= 1.7, (np.mean(std), spread)
     assert abs(np.mean(got) - 300.0) <= 3 * spread / 4 + 0.05
+
+
+def test_klt_tracks_stay_off_the_mask(clean):
+    """No observation of a background track falls inside the keyed mask of its frame, and
+    the tracks of the static scene satisfy the rendering cameras' epipolar geometry."""
+    from vdusd.authoring.video.klt import track_features
+    from vdusd.authoring.video.video_io import load_mask, mask_for_frame
+
+    video, root, _ = clean
+    mask = load_mask(root / "mask.json")
+    masks = np.stack([mask_for_frame(mask, i + 1, (W, H)) for i in range(FRAMES)])
+    tr = track_features(video.frames, masks)
+    f, t = np.nonzero(tr.visible)
+    xy = tr.xy[f, t]
+    inside = masks[f, np.clip(xy[:, 1].astype(int), 0, H - 1),
+                   np.clip(xy[:, 0].astype(int), 0, W - 1)]
+    assert not np.any(inside)
+    # epipolar check against the true cameras between frames 1 and 8
+    both = tr.visible[0] & tr.visible[7]
+    Kinv = np.linalg.inv(video.K)
+    Rr = video.R[7] @ video.R[0].T
+    tt = video.t[7] - Rr @ video.t[0]
+    tx = np.array([[0, -tt[2], tt[1]], [tt[2], 0, -tt[0]], [-tt[1], tt[0], 0]])
+    F = Kinv.T @ tx @ Rr @ Kinv
+    a = np.c_[tr.xy[0, both], np.ones(both.sum())]
+    b = np.c_[tr.xy[7, both], np.ones(both.sum())]
+    line = a @ F.T
+    d = np.abs(np.sum(b * line, axis=1)) / np.linalg.norm(line[:, :2], axis=1)
+    assert both.sum() > 100 and np.median(d) < 0.15 and np.quantile(d, 0.95) < 1.0, \
+        np.quantile(d, [0.5, 0.95])
