@@ -308,6 +308,14 @@ def _bad_distance(ws: Path) -> list[str]:
     return [*_single(ws)[:1], "--known-distance", "1,2:3=4"]
 
 
+def _bad_prim(ws: Path) -> list[str]:
+    return [*_single(ws)[:1], "--camera-prim", "Camera"]
+
+
+def _bad_fov(ws: Path) -> list[str]:
+    return [*_single(ws)[:1], "--fov", "180"]
+
+
 CASES = {
     "unreadable video": (_garbage, "OpenCV cannot open"),  # in a fresh process: see below
     "empty video": (_empty, "empty"),
@@ -317,6 +325,8 @@ CASES = {
     "mask covering everything": (_full_mask, "mask covers"),
     "mask keys not interpolable": (_mask_mismatch, "vertex by vertex"),
     "bad known distance": (_bad_distance, "X1,Y1:X2,Y2=METERS"),
+    "relative camera prim": (_bad_prim, "not an absolute prim path"),
+    "angle of view out of range": (_bad_fov, "0 < fov < 180"),
 }
 
 

@@ -53,7 +53,9 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
     from vdusd.authoring.video.track_camera import (
         TrackOptions,
+        check_camera_prim,
         check_size,
+        intrinsics,
         load_calibration,
         parse_known_distance,
         summary,
@@ -69,15 +71,16 @@ def run(args: argparse.Namespace) -> int:
         raise VdError("output must end in .usda, .usdc or .usd", file=str(out))
     if args.fps is not None and not args.fps > 0:
         raise VdError(f"--fps {args.fps} must be > 0")
+    check_camera_prim(args.camera_prim)
     kd = parse_known_distance(args.known_distance) if args.known_distance else None
     K = load_calibration(args.calibration) if args.calibration else None
     mask = load_mask(args.mask) if args.mask else None
-    frames, fps = read_frames(args.video, gray=True, fps=args.fps)
-    check_output_path(out)  # the video's files are inputs now: -o must not name one
-    size = (frames.shape[2], frames.shape[1])
-    check_size(K, mask, size, args.video)
     opts = TrackOptions(focal_px=args.focal_px, fov_deg=args.fov, K=K, mask=mask,
                         known_distance=kd, rotation_only=args.rotation_only)
+    intrinsics(opts, (2, 2))  # refuse a bad --focal-px / --fov before reading the video
+    frames, fps = read_frames(args.video, gray=True, fps=args.fps)
+    check_output_path(out)  # the video's files are inputs now: -o must not name one
+    check_size(K, mask, (frames.shape[2], frames.shape[1]), args.video)
     bars: dict[str, Progress] = {}
 
     def progress(stage: str, done: int, total: int) -> None:

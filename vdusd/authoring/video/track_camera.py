@@ -150,9 +150,10 @@ class CameraTrack:
         return self.K @ np.concatenate([self.R, self.t[:, :, None]], axis=2)
 
 
-def _intrinsics(options: TrackOptions, size: tuple[int, int], source: str
-                ) -> tuple[float | None, Array]:
-    """(focal px or None = self-calibrate, principal point)."""
+def intrinsics(options: TrackOptions, size: tuple[int, int]) -> tuple[float | None, Array]:
+    """(focal length in pixels, or None to self-calibrate; principal point (2,) pixels) of
+    `options` for a W×H video. VdError for more than one source of intrinsics or a focal
+    length / angle of view out of range."""
     import math
 
     w, h = size
@@ -263,7 +264,7 @@ def track_camera(frames: Array, fps: float, options: TrackOptions | None = None,
         raise VdError(f"the video has {n} frame{'s' if n != 1 else ''}; camera tracking needs "
                       "at least 2 (a moving camera over several frames)", file=source)
     size = (w, h)
-    focal, pp = _intrinsics(opts, size, source)
+    focal, pp = intrinsics(opts, size)
     masks = _masks(opts, n, size)
     tr = track_features(frames, masks, opts.klt,
                         progress=(lambda i: progress("tracking", i + 1, n)) if progress
@@ -376,9 +377,7 @@ def write_camera_track(track: CameraTrack, out: str | os.PathLike[str], *,
     out_path = check_output_path(out)
     if out_path.suffix not in (".usda", ".usdc", ".usd"):
         raise VdError("output must end in .usda, .usdc or .usd", file=str(out_path))
-    if not Sdf.Path.IsValidPathString(camera_prim) or \
-            not Sdf.Path(camera_prim).IsAbsoluteRootOrPrimPath() or camera_prim == "/":
-        raise VdError(f"--camera-prim {camera_prim!r} is not an absolute prim path")
+    check_camera_prim(camera_prim)
     stage = Usd.Stage.CreateInMemory()
     n = track.frames
     fps = float(track.fps)
@@ -442,6 +441,19 @@ def write_camera_track(track: CameraTrack, out: str | os.PathLike[str], *,
     return camera_prim
 
 
+def check_camera_prim(camera_prim: str) -> None:
+    """VdError unless `camera_prim` is an absolute prim path other than the root, without
+    variant selections (e.g. /Track/Camera)."""
+    from pxr import Sdf
+
+    ok = Sdf.Path.IsValidPathString(camera_prim)
+    path = Sdf.Path(camera_prim) if ok else Sdf.Path()
+    if not ok or not path.IsAbsolutePath() or not path.IsPrimPath() \
+            or path.ContainsPrimVariantSelection():
+        raise VdError(f"--camera-prim {camera_prim!r} is not an absolute prim path (expected "
+                      "e.g. /Track/Camera)")
+
+
 def summary(track: CameraTrack, camera_prim: str, out: str) -> dict:
     """The --json summary of a tracked camera."""
     return {"output": str(out), "camera_prim": camera_prim, "frames": track.frames,
@@ -495,5 +507,6 @@ def check_size(K: Array | None, mask: MaskKeys | None, size: Sequence[int], sour
                       "(another aspect ratio)", file=mask.file)
 
 
-__all__ = ["CameraTrack", "KnownDistance", "TrackOptions", "check_size", "load_calibration",
-           "parse_known_distance", "summary", "track_camera", "write_camera_track"]
+__all__ = ["CameraTrack", "KnownDistance", "TrackOptions", "check_camera_prim", "check_size",
+           "intrinsics", "load_calibration", "parse_known_distance", "summary", "track_camera",
+           "write_camera_track"]
