@@ -228,6 +228,17 @@ def test_self_calibration_and_known_distance_on_a_movie(clean, capfd, tmp_path):
     e = errors(video, R, C)
     assert e["rot_med"] <= 0.3 and e["centre_max"] <= 0.01, e
     assert e["scale"] == pytest.approx(1.0, abs=0.02)  # metres: no scale left to fit
+    # the layer passes the Omniverse asset validator (extents of the guide points included)
+    import shutil
+    import subprocess
+    import sys
+
+    exe = shutil.which("omni_asset_validate") or str(Path(sys.executable).parent /
+                                                     "omni_asset_validate")
+    proc = subprocess.run([exe, str(out)], capture_output=True, text=True, timeout=300,
+                          check=False, env={"PATH": "/usr/bin:/bin"})
+    log = proc.stdout + proc.stderr
+    assert "No issues found" in log or ("Failures: 0" in log and "Errors: 0" in log), log[-2000:]
 
 
 def test_rotation_only(tmp_path, capfd):

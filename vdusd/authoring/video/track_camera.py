@@ -428,13 +428,15 @@ def write_camera_track(track: CameraTrack, out: str | os.PathLike[str], *,
     cam.GetPrim().SetCustomDataByKey(TRACK_KEY, info)
     if pts is not None:
         gp = UsdGeom.Points.Define(stage, points_path)
-        gp.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(pts, np.float32)))
-        extent = Vt.Vec3fArray([Gf.Vec3f(*map(float, pts.min(axis=0))),
-                                Gf.Vec3f(*map(float, pts.max(axis=0)))])
-        gp.CreateExtentAttr(extent)
+        P32 = Vt.Vec3fArray.FromNumpy(np.asarray(pts, np.float32))
         diag = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
-        gp.CreateWidthsAttr(Vt.FloatArray([max(diag * 0.004, 1e-6)]))
-        gp.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+        # one width per point (USD's extent computation of Points needs vertex widths)
+        widths = Vt.FloatArray.FromNumpy(np.full(len(pts), max(diag * 0.004, 1e-6),
+                                                 np.float32))
+        gp.CreatePointsAttr(P32)
+        gp.CreateWidthsAttr(widths)
+        gp.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
+        gp.CreateExtentAttr(UsdGeom.Points.ComputeExtent(P32, widths))
         UsdGeom.Imageable(gp).CreatePurposeAttr(UsdGeom.Tokens.guide)
     export_layer(stage.GetRootLayer(), out_path,
                  comment=f"vdusd track-camera {os.path.basename(source)}".strip())
