@@ -12,7 +12,8 @@ level of noise). For each:
             from the depths of the points the pairs share), no bundle adjustment;
 * self-cal: ours without the focal length (self-calibrated; the focal error is printed).
 
-Printed side by side: frames/s of the whole run (tracking included), median and max rotation
+Printed side by side: frames/s of the whole run (tracking included; wall clock, and per CPU
+second of this process, which a busy shared machine distorts less), median and max rotation
 error (degrees) and max / RMS camera-centre error (% of the path's extent) after the
 similarity alignment of the poses (vdusd.authoring.video.synthetic.pose_errors), and the
 reprojection RMS (px). Targets: median rotation error ≤ 0.3°, centre error ≤ 1 %.
@@ -87,27 +88,29 @@ def main() -> None:
     variants = {"clean": {}, "jpeg q60": {"jpeg_quality": 60},
                 "motion blur": {"motion_blur": 5, "noise_sigma": 1.0}}
     print(f"{args.frames} frames of {w}x{h}, f = {focal:g} px, moving figure masked")
-    print(f"{'video':<12} {'method':<9} {'frames/s':>9} {'rot med':>8} {'rot max':>8} "
+    print(f"{'video':<12} {'method':<9} {'frames/s':>9} {'/cpu-s':>7} {'rot med':>8} "
+          f"{'rot max':>8} "
           f"{'C max %':>8} {'C rms %':>8} {'RMS px':>7} {'focal':>14}")
     for name, kw in variants.items():
         video = make_video(args.frames, (w, h), focal_px=focal, seed=args.seed, **kw)
         mask = _mask(video.mask_doc)
         rows = []
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         tr = track_camera(video.frames, 24.0, TrackOptions(focal_px=focal, mask=mask))
-        dt = time.perf_counter() - t0
-        rows.append(("ours", dt, pose_errors(video, tr.R, tr.centers), tr.rms_all_px, ""))
-        t0 = time.perf_counter()
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        rows.append(("ours", dt, dc, pose_errors(video, tr.R, tr.centers), tr.rms_all_px, ""))
+        t0, c0 = time.perf_counter(), time.process_time()
         Rb, Cb = baseline(video.frames, mask, video.K)
-        dt = time.perf_counter() - t0
-        rows.append(("baseline", dt, pose_errors(video, Rb, Cb), float("nan"), ""))
-        t0 = time.perf_counter()
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        rows.append(("baseline", dt, dc, pose_errors(video, Rb, Cb), float("nan"), ""))
+        t0, c0 = time.perf_counter(), time.process_time()
         sc = track_camera(video.frames, 24.0, TrackOptions(mask=mask))
-        dt = time.perf_counter() - t0
-        rows.append(("self-cal", dt, pose_errors(video, sc.R, sc.centers), sc.rms_all_px,
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        rows.append(("self-cal", dt, dc, pose_errors(video, sc.R, sc.centers), sc.rms_all_px,
                      f"{sc.focal_px:.1f}±{sc.focal_std_px:.1f}"))
-        for method, dt, e, rms, extra in rows:
-            print(f"{name:<12} {method:<9} {args.frames / dt:9.1f} {e['rot_median_deg']:8.3f} "
+        for method, dt, dc, e, rms, extra in rows:
+            print(f"{name:<12} {method:<9} {args.frames / dt:9.1f} {args.frames / dc:7.1f} "
+                  f"{e['rot_median_deg']:8.3f} "
                   f"{e['rot_max_deg']:8.3f} {e['centre_max_pct']:8.3f} "
                   f"{e['centre_rms_pct']:8.3f} {rms:7.3f} {extra:>14}")
 
