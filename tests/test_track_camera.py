@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -517,3 +518,31 @@ def test_klt_tracks_stay_off_the_mask(clean):
     d = np.abs(np.sum(b * line, axis=1)) / np.linalg.norm(line[:, :2], axis=1)
     assert both.sum() > 100 and np.median(d) < 0.15 and np.quantile(d, 0.95) < 1.0, \
         np.quantile(d, [0.5, 0.95])
+
+
+def test_reconstruction_reaches_the_noise_level():
+    """Exact projections of random scene points along the synthetic path plus Gaussian noise
+    of sigma = 0.25 px, tracks cut into runs as KLT's are: the reprojection RMS (length of
+    the 2D error) is sigma * sqrt(2) within 10 %, and the poses are right."""
+    from vdusd.authoring.video.reconstruction import reconstruct
+    from vdusd.authoring.video.synthetic import camera_path, look_at_rt
+
+    rng = np.random.default_rng(7)
+    n, m, sigma = 16, 300, 0.25
+    C, T = camera_path(n)
+    Rs, ts = zip(*(look_at_rt(c, g) for c, g in zip(C, T, strict=True)), strict=True)
+    R, t = np.stack(Rs), np.stack(ts)
+    X = np.c_[rng.uniform(-3, 3, m), rng.uniform(0, 3, m), rng.uniform(-3, 0.5, m)]
+    xc = np.einsum("nij,mj->nmi", R, X) + t[:, None]
+    xy = xc[..., :2] / xc[..., 2:] * FOCAL + [W / 2, H / 2] + rng.normal(0, sigma, (n, m, 2))
+    out = (xy[..., 0] < 0) | (xy[..., 0] > W) | (xy[..., 1] < 0) | (xy[..., 1] > H)
+    start = rng.integers(-8, 8, m)   # runs: tracks start and end at random frames
+    length = rng.integers(6, 20, m)
+    f = np.arange(n)[:, None]
+    out |= (f < start[None]) | (f >= (start + length)[None])
+    xy[out] = np.nan
+    rec = reconstruct(xy, FOCAL, np.array([W / 2, H / 2]))
+
+    e = errors(SimpleNamespace(R=R, centers=C), rec.R, rec.centers)
+    assert rec.rms_all_px == pytest.approx(sigma * np.sqrt(2), rel=0.1), rec.rms_all_px
+    assert e["rot_med"] <= 0.05 and e["centre_max"] <= 0.005, e
