@@ -262,6 +262,16 @@ def test_rotation_only(tmp_path, capfd):
     np.testing.assert_allclose(C, 0.0, atol=1e-5)
     rel = _rot_deg(video.R @ video.R[0].T, R @ R[0].T)
     assert np.median(rel) <= 0.3 and rel.max() <= 0.6, rel
+    # without intrinsics: the focal length from the rotation's homographies, with its std
+    status, stdout, err = run_cli(["track-camera", pattern, "--rotation-only", "-o", str(out),
+                                   "--json"], capfd)
+    assert status == 0, err
+    info = json.loads(stdout)
+    assert info["self_calibrated"] and 0 < info["focal_std_px"] < 0.01 * FOCAL
+    assert abs(info["focal_px"] - FOCAL) <= max(4 * info["focal_std_px"], 0.005 * FOCAL)
+    R, _, K, _ = usd_cameras(out, 12)
+    np.testing.assert_allclose(K[:, 0, 0], info["focal_px"], rtol=1e-5)
+    assert np.median(_rot_deg(video.R @ video.R[0].T, R @ R[0].T)) <= 0.3
 
 
 # ------------------------------------------------------------------------------------------

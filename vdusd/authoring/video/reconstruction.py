@@ -154,20 +154,13 @@ def _two_view(x0: Array, x1: Array, K: Array, s: ReconSettings
     return R, t, ok, float(np.nanmedian(ang))
 
 
-def rotation_only(xy: Array, focal_px: float, pp: Array) -> tuple[Array, Array]:
-    """The rotation-only solution of a camera that does not translate: rotations (N, 3, 3)
-    relative to the first frame (camera axes), chained frame to frame from the rotation that
-    best maps the tracks' unit rays (Kabsch, on the inliers of a RANSAC homography), and each
-    frame's RMS (pixels) of the tracks of the previous frame mapped through it."""
+def _rotation_pairs(xy: Array) -> list[tuple[Array, Array]]:
+    """Per frame i ≥ 1: the pixels (a, b) of the tracks shared with frame i − 1 that are
+    inliers of a RANSAC homography (2 px) between the two frames."""
     import cv2
 
-    K = _K(focal_px, pp)
-    Kinv = np.linalg.inv(K)
-    n = xy.shape[0]
-    Rs = np.zeros((n, 3, 3))
-    Rs[0] = np.eye(3)
-    rms = np.zeros(n)
-    for i in range(1, n):
+    pairs = []
+    for i in range(1, xy.shape[0]):
         common = ~np.isnan(xy[i - 1, :, 0]) & ~np.isnan(xy[i, :, 0])
         a, b = xy[i - 1, common], xy[i, common]
         if len(a) < 4:
@@ -175,18 +168,70 @@ def rotation_only(xy: Array, focal_px: float, pp: Array) -> tuple[Array, Array]:
                                       "previous frame, too few for a rotation")
         _, inl = cv2.findHomography(_to_cv(a), _to_cv(b), cv2.RANSAC, 2.0)
         ok = inl.ravel() > 0 if inl is not None else np.ones(len(a), bool)
-        ra = np.c_[a[ok], np.ones(ok.sum())] @ Kinv.T
-        rb = np.c_[b[ok], np.ones(ok.sum())] @ Kinv.T
+        pairs.append((a[ok], b[ok]))
+    return pairs
+
+
+def _chain_rotations(pairs: list[tuple[Array, Array]], focal_px: float, pp: Array
+                     ) -> tuple[Array, Array, Array]:
+    """(rotations (N, 3, 3), per-frame RMS (N,), squared errors per pair) of the pairs'
+    rotations chained frame to frame (Kabsch on unit rays) for one focal length."""
+    Kinv = np.linalg.inv(_K(focal_px, pp))
+    n = len(pairs) + 1
+    Rs = np.zeros((n, 3, 3))
+    Rs[0] = np.eye(3)
+    rms = np.zeros(n)
+    sse = np.zeros(n)
+    for i, (a, b) in enumerate(pairs, start=1):
+        ra = np.c_[a, np.ones(len(a))] @ Kinv.T
+        rb = np.c_[b, np.ones(len(b))] @ Kinv.T
         ra /= np.linalg.norm(ra, axis=1, keepdims=True)
         rb /= np.linalg.norm(rb, axis=1, keepdims=True)
-        rel, _ = Rotation.align_vectors(rb, ra)
-        Rr = rel.as_matrix()
+        Rr = Rotation.align_vectors(rb, ra)[0].as_matrix()
         Rs[i] = Rr @ Rs[i - 1]
         proj = ra @ Rr.T
-        px = proj[:, :2] / proj[:, 2:3] * focal_px + pp
-        rms[i] = float(np.sqrt(np.mean(np.sum((px - b[ok]) ** 2, axis=1))))
+        e2 = np.sum((proj[:, :2] / proj[:, 2:3] * focal_px + pp - b) ** 2, axis=1)
+        sse[i] = float(np.sum(e2))
+        rms[i] = float(np.sqrt(np.mean(e2)))
     rms[0] = rms[1] if n > 1 else 0.0
-    return Rs, rms
+    return Rs, rms, sse
+
+
+def rotation_only(xy: Array, focal_px: float | None, pp: Array
+                  ) -> tuple[Array, Array, float, float]:
+    """The rotation-only solution of a camera that does not translate: (rotations (N, 3, 3)
+    relative to the first frame (camera axes), each frame's RMS (pixels) of the tracks of the
+    previous frame mapped through its rotation, the focal length, its standard deviation).
+
+    The rotations are chained frame to frame from the rotation that best maps the tracks'
+    unit rays (Kabsch, on the inliers of a RANSAC homography). Without `focal_px` the focal
+    length is the one that minimises the summed squared mapping errors (a bounded scalar
+    search over 0.3–3 × max(W, H), W×H taken as twice the principal point), and its
+    standard deviation comes from the curvature of that sum (σ² = 2 s² / SSE''(f), s² the
+    residual variance); with `focal_px` the deviation is NaN."""
+    from scipy.optimize import minimize_scalar
+
+    pairs = _rotation_pairs(xy)
+    std = float("nan")
+    if focal_px is None:
+        m = 2.0 * float(max(pp))
+
+        def cost(logf: float) -> float:
+            return float(np.sum(_chain_rotations(pairs, float(np.exp(logf)), pp)[2]))
+
+        res = minimize_scalar(cost, bounds=(np.log(0.3 * m), np.log(3.0 * m)),
+                              method="bounded", options={"xatol": 1e-5})
+        focal_px = float(np.exp(res.x))
+        h = 1e-3 * focal_px
+        sse = [float(np.sum(_chain_rotations(pairs, focal_px + d, pp)[2]))
+               for d in (-h, 0.0, h)]
+        curv = (sse[0] - 2 * sse[1] + sse[2]) / h ** 2
+        nres = 2 * sum(len(a) for a, _ in pairs)
+        s2 = sse[1] / max(nres - 3 * len(pairs) - 1, 1)
+        if curv > 0:
+            std = float(np.sqrt(2.0 * s2 / curv))
+    Rs, rms, _ = _chain_rotations(pairs, float(focal_px), pp)
+    return Rs, rms, float(focal_px), std
 
 
 def _pnp(X: Array, x: Array, K: Array, guess: tuple[Array, Array] | None, s: ReconSettings

@@ -282,15 +282,14 @@ def track_camera(frames: Array, fps: float, options: TrackOptions | None = None,
             progress("solving", i, n)
 
     if opts.rotation_only:
-        f = focal if focal is not None else float(max(w, h))
-        if focal is None:
-            warnings.append(f"rotation only: focal length not self-calibrated, {f:g} px "
-                            "assumed (give --focal-px or --fov)")
-        Rs, rms = rotation_only(tr.xy, f, pp)
+        try:
+            Rs, rms, f, fstd = rotation_only(tr.xy, focal, pp)
+        except ReconstructionError as exc:
+            raise VdError(str(exc), file=source) from None
         K = np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
         R = Rs @ _FLIP
         return CameraTrack(R, np.zeros((n, 3)), K, size, float(fps), np.zeros((0, 3)), rms,
-                           tr.visible.sum(axis=1), float("nan"), False, False, True, [1],
+                           tr.visible.sum(axis=1), fstd, focal is None, False, True, [1],
                            tr.xy.shape[1], warnings)
     try:
         if focal is not None:
