@@ -556,3 +556,27 @@ def test_reconstruction_reaches_the_noise_level():
     e = errors(SimpleNamespace(R=R, centers=C), rec.R, rec.centers)
     assert rec.rms_all_px == pytest.approx(sigma * np.sqrt(2), rel=0.1), rec.rms_all_px
     assert e["rot_med"] <= 0.05 and e["centre_max"] <= 0.005, e
+
+
+def test_calibration_files_and_intrinsics(tmp_path):
+    """K.json in both forms gives K; --fov gives f = W / 2 / tan(fov / 2); malformed files
+    and two sources of intrinsics are refused with one line naming the file or options."""
+    from vdusd.authoring.video.track_camera import TrackOptions, intrinsics, load_calibration
+    from vdusd.errors import VdError
+
+    (tmp_path / "k1.json").write_text(json.dumps({"K": [[300, 0, 150], [0, 300, 110],
+                                                        [0, 0, 1]]}))
+    (tmp_path / "k2.json").write_text(json.dumps({"focal_px": 250.5,
+                                                  "principal_point": [161, 119]}))
+    (tmp_path / "bad.json").write_text(json.dumps({"K": [[300, 0, 150], [0, 300, 110]]}))
+    K1 = load_calibration(str(tmp_path / "k1.json"))
+    np.testing.assert_array_equal(K1, [[300, 0, 150], [0, 300, 110], [0, 0, 1]])
+    f, pp = intrinsics(TrackOptions(K=load_calibration(str(tmp_path / "k2.json"))), (W, H))
+    assert f == 250.5 and list(pp) == [161, 119]
+    f, pp = intrinsics(TrackOptions(fov_deg=60.0), (W, H))
+    assert f == pytest.approx(W / 2 / np.tan(np.radians(30.0))) and list(pp) == [160, 120]
+    assert intrinsics(TrackOptions(), (W, H))[0] is None  # self-calibration
+    with pytest.raises(VdError, match=r"bad\.json.*\$\.K: expected 3 rows"):
+        load_calibration(str(tmp_path / "bad.json"))
+    with pytest.raises(VdError, match="at most one"):
+        intrinsics(TrackOptions(focal_px=300.0, K=K1), (W, H))
