@@ -21,6 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", help="A:B[:STEP] (default: the camera's time samples)")
     p.add_argument("--weights", action="store_true",
                    help="also write per-frame key view and pose weights as custom attributes")
+    p.add_argument("--as", dest="mode", choices=("points", "blendshapes"), default="points",
+                   help="points: every frame's points (default); blendshapes: a UsdSkel "
+                   "blend-shape rig (one BlendShape per used pose) and per-frame weights")
     p.add_argument("-o", "--output", required=True, help="OUT.usdc or OUT.usda")
     p.add_argument("--into", metavar="SHOT.usda",
                    help="also add OUT as the strongest sublayer of this layer (rewritten "
@@ -43,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     frames = parse_frames(args.frames) if args.frames is not None else None
     camera = resolve_camera(stage, args.camera)
     result = bake(view_space, camera, args.output, frames=frames, weights=args.weights,
-                  quiet=args.quiet or args.json)
+                  quiet=args.quiet or args.json, mode=args.mode)
     warn_all(result.warnings)
     n = len(result.frames)
     first, last = (float(result.frames[0]), float(result.frames[-1]))
@@ -51,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         rng = (first, last) if math.isfinite(first) and math.isfinite(last) else None
         add_to_shot(args.into, result.path, strongest=True, time_range=rng)
     summary = {"output": str(result.path), "viewspace": vs, "camera": args.camera,
-               "frames": n, "first": first if math.isfinite(first) else None,
+               "mode": args.mode, "frames": n, "first": first if math.isfinite(first) else None,
                "last": last if math.isfinite(last) else None, "into": args.into,
                "seconds": round(result.seconds, 4), "warnings": result.warnings}
     emit(args, summary, [f"wrote {result.path}: {n} frame(s) in {result.seconds:.2f} s "

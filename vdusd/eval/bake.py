@@ -32,6 +32,8 @@ from vdusd.atomic import atomic_output, check_output_path
 from vdusd.budget import check_bake
 from vdusd.errors import VdError
 from vdusd.eval.blend import Evaluator
+from vdusd.eval.blendshapes import author_rig, write_weights
+from vdusd.eval.blendshapes import check_budget as check_rig_budget
 from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_camera, sample_camera
 from vdusd.eval.extent import chunk_bounds
 from vdusd.eval.normals import BakeNormals, bake_normals
@@ -59,6 +61,9 @@ class BakeResult:
     inert_skinning: list[str] = field(default_factory=list)
     """The driven meshes whose UsdSkel skinning the bake layer made inert."""
 
+
+MODES = ("points", "blendshapes")
+"""Bake output modes: every frame's points, or a UsdSkel blend-shape rig plus weights."""
 
 BLEND_CHUNK = 32
 """Frames blended per matrix product. (c, P) @ (P, 3N) in float32 reads every pose once per
@@ -147,6 +152,9 @@ class BakePlan:
     warnings: list[str] = field(default_factory=list)
     eval_seconds: float = 0.0
     started: float = 0.0
+    mode: str = "points"
+    """What the layer holds: "points" (every frame's points) or "blendshapes" (a UsdSkel
+    blend-shape rig and per-frame weights, :mod:`vdusd.eval.blendshapes`)."""
 
     @property
     def frame_count(self) -> int:
@@ -160,11 +168,14 @@ class BakePlan:
 def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeom.Camera |
               CameraPath | str | Sdf.Path, out: str | os.PathLike[str] | None = None,
               *legacy: str | os.PathLike[str], frames: list[float] | None = None,
-              weights: bool = False, budget: bool = True) -> BakePlan:
+              weights: bool = False, budget: bool = True, mode: str = "points") -> BakePlan:
     """Check the bake's arguments and inputs and compute everything but the frames' points:
     the :class:`BakePlan` that :func:`write_frames` writes from. Nothing is written. With
-    `budget` the whole bake's memory estimate is checked (a chunked bake checks its chunk)."""
+    `budget` the whole bake's memory estimate is checked (a chunked bake checks its chunk).
+    `mode` is "points" or "blendshapes" (:data:`MODES`)."""
     t0 = _time.perf_counter()
+    if mode not in MODES:
+        raise VdError(f"bake mode {mode!r} is not one of {', '.join(MODES)}")
     if isinstance(view_space, Usd.Stage):
         if len(legacy) != 1:
             raise TypeError("bake(stage, view_space_path, camera_path, out, ...) takes four "
@@ -203,8 +214,10 @@ def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | U
     query = ViewSpaceQuery(vs_prim, mesh_descendants=True)
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
-    if budget:  # before any big array; normals count as a second array when any mesh has them
+    if budget and mode == "points":  # before any big array; normals count as a second array
         check_bake(len(times), query.data.num_points, arrays=bake_arrays(query))
+    elif budget:  # the rig's own estimate: poses x points, a few floats per frame
+        check_rig_budget(query)
     cam = sample_camera(cam_prim, vs_prim, times)
     data = query.data
     if data.num_key_views == 1:
@@ -235,9 +248,13 @@ def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | U
         skel = bound_skeleton(t.prim)
         by = f"skinned by {skel.GetPath()}" if skel is not None else "has joint influences"
         warnings.append(f"{t.path} is {by}: the bake layer makes its skinning inert "
-                        "(skel:skeleton blocked) so its baked points are not skinned again")
+                        "(skel:skeleton blocked) so its baked points are not skinned again"
+                        if mode == "points" else f"{t.path} ({by}): the bake layer binds it "
+                        "to the bake's blend-shape skeleton instead (identity transforms), so "
+                        "its blended key poses are not skinned again")
     return BakePlan(stage, out_path, query, cam, times, evaluator, many.pose_weights,
-                    many.key_weights, normals, inert, weights, warnings, eval_seconds, t0)
+                    many.key_weights, normals, inert, weights, warnings, eval_seconds, t0,
+                    mode)
 
 
 def bake_arrays(query: ViewSpaceQuery) -> int:
@@ -250,15 +267,19 @@ def bake_arrays(query: ViewSpaceQuery) -> int:
 def bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeom.Camera |
          CameraPath | str | Sdf.Path, out: str | os.PathLike[str] | None = None,
          *legacy: str | os.PathLike[str], frames: list[float] | None = None,
-         weights: bool = False, quiet: bool = True) -> BakeResult:
+         weights: bool = False, quiet: bool = True, mode: str = "points") -> BakeResult:
     """Evaluate `view_space` (a VdViewSpace prim or its schema object) for `camera` (a
     UsdGeomCamera or VdCameraPath prim, or its schema object) at every frame and write the bake
     layer to `out` (.usdc/.usd crate or .usda by extension), like
     ``UsdSkel.BakeSkinning(root, interval)``. Returns the weights and where it wrote.
 
+    `mode` "blendshapes" writes a UsdSkel blend-shape rig and per-frame weights instead of
+    every frame's points (:mod:`vdusd.eval.blendshapes`).
+
     The older form ``bake(stage, view_space_path, camera_path, out, ...)`` (paths as strings)
     is accepted too."""
-    plan = plan_bake(view_space, camera, out, *legacy, frames=frames, weights=weights)
+    plan = plan_bake(view_space, camera, out, *legacy, frames=frames, weights=weights,
+                     mode=mode)
     write_bake_layer(plan, 0, plan.frame_count, quiet=quiet)
     return result_of(plan)
 
@@ -282,8 +303,11 @@ def write_bake_layer(plan: BakePlan, lo: int, hi: int, *, out_path: Path | None 
         if layer is None:
             raise VdError("USD could not create the bake layer", file=str(out_path))
         write_header(layer, plan, lo, hi, out_path)
-        specs = author_overs(layer, plan)
-        write_frames(layer, plan, specs, lo, hi, quiet=quiet)
+        if plan.mode == "blendshapes":
+            write_weights(layer, plan, author_rig(layer, plan), lo, hi, quiet=quiet)
+        else:
+            specs = author_overs(layer, plan)
+            write_frames(layer, plan, specs, lo, hi, quiet=quiet)
         if not layer.Save():
             raise VdError("USD could not write the bake layer", file=str(out_path))
         del layer
