@@ -114,6 +114,9 @@ class MeshRig:
     """How many of its shapes list ``pointIndices``."""
     normals: str
     """How its normals are written: "none", "normalOffsets" or "per-frame"."""
+    normal_deviation: float = 0.0
+    """Largest difference (unit vectors) of a pose's authored-layout normal from the per-point
+    normal written for it (faceVarying normals made per point; 0 for vertex normals)."""
     frame_normals: BakeNormals | None = None
     frame_normals_spec: Sdf.AttributeSpec | None = None
     key_weights: Sdf.AttributeSpec | None = None
@@ -237,24 +240,22 @@ def _choose_base(rest: np.ndarray, poses: np.ndarray, weights_total: np.ndarray,
     return q if cost_pose < cost_rest else None
 
 
-def _per_point(values: np.ndarray, corner_point: np.ndarray, n: int) -> np.ndarray | None:
-    """(…, C, 3) per-corner normals as (…, N, 3) per point (the renormalised mean of each
-    point's corners) when every corner agrees with its point's normal within
-    :data:`~vdusd.eval.normals.SHARED_TOLERANCE`, else None."""
+def _per_point(values: np.ndarray, corner_point: np.ndarray, n: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(K, C, 3) per-corner normals as (K, N, 3) per point (the renormalised mean of each
+    point's corners) and (K,) the largest difference of a corner from its point's normal."""
     v = np.asarray(values, dtype=np.float64)
-    lead = v.shape[:-2]
-    flat = v.reshape(-1, v.shape[-2], 3)
-    out = np.empty((flat.shape[0], n, 3))
-    for i, f in enumerate(flat):
+    out = np.empty((v.shape[0], n, 3))
+    dev = np.zeros(v.shape[0])
+    for i, f in enumerate(v):
         acc = np.zeros((n, 3))
         for axis in range(3):
             acc[:, axis] = np.bincount(corner_point, weights=f[:, axis], minlength=n)
         norm = np.linalg.norm(acc, axis=1)
         acc /= np.where(norm > 1e-12, norm, 1.0)[:, None]
-        if np.abs(acc[corner_point] - f).max(initial=0.0) > SHARED_TOLERANCE:
-            return None
+        dev[i] = np.abs(acc[corner_point] - f).max(initial=0.0)
         out[i] = acc
-    return out.reshape(*lead, n, 3).astype(np.float32)
+    return out.astype(np.float32), dev
 
 
 def _pose_normals(bn: BakeNormals, poses: np.ndarray, num_poses: int) -> np.ndarray:
@@ -277,13 +278,17 @@ def _elements(values: np.ndarray, bn: BakeNormals) -> np.ndarray:
     return values
 
 
-def _vertex_normals(target: TargetQuery, bn: BakeNormals, base_elems: np.ndarray,
-                    pose_elems: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """(base (N, 3), poses (U, N, 3)) per-point normals, or None when the authored layout has
-    hard edges (corners of one point that disagree)."""
+def _vertex_normals(target: TargetQuery, bn: BakeNormals, authored: np.ndarray,
+                    base_elems: np.ndarray, pose_elems: np.ndarray, n: int
+                    ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """(base (N, 3), poses (U, N, 3)) per-point normals and the largest difference of a pose's
+    corner normal from its point's (0 for vertex normals), or None when the `authored` normals
+    have hard edges (corners of one point that differ by more than
+    :data:`~vdusd.eval.normals.SHARED_TOLERANCE`): smooth shading stays smooth, a pose's
+    corners are averaged per point."""
     interp = bn.interpolation
     if interp in _VERTEX_LIKE:
-        return base_elems, pose_elems
+        return base_elems, pose_elems, 0.0
     mesh = UsdGeom.Mesh(target.prim)
     fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
     counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
@@ -296,9 +301,12 @@ def _vertex_normals(target: TargetQuery, bn: BakeNormals, base_elems: np.ndarray
         corner_values = lambda a: np.repeat(a[..., :1, :], len(fvi), axis=-2)  # noqa: E731
     else:
         return None
+    _, dev = _per_point(corner_values(authored[None]), fvi, n)
+    if dev[0] > SHARED_TOLERANCE:
+        return None
     both = np.concatenate([base_elems[None], pose_elems])
-    per_point = _per_point(corner_values(both), fvi, n)
-    return None if per_point is None else (per_point[0], per_point[1:])
+    per_point, dev = _per_point(corner_values(both), fvi, n)
+    return per_point[0], per_point[1:], float(dev.max(initial=0.0))
 
 
 def _attr(spec: Sdf.PrimSpec, name: str, type_name, value=None, *, uniform: bool = False,
@@ -366,8 +374,8 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
     allb = np.concatenate(bases) if bases else np.zeros((0, 3), np.float32)
     size = float(np.linalg.norm(allb.max(0) - allb.min(0))) if len(allb) else 0.0
     tol = SPARSE_TOLERANCE * size
-    for t in query.targets:
-        _check_topology(t, names)
+    for t in query.targets:  # every pose, used or not: the rig's topology is the base's
+        _check_topology(t, list(data.pose_names))
     roots: dict[Sdf.Path, tuple[Sdf.Path, Sdf.AttributeSpec]] = {}
     anims: list[Sdf.AttributeSpec] = []
     rigs: list[MeshRig] = []
@@ -405,6 +413,7 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
         # normals: per point with normalOffsets when they can be, else per frame
         pose_n = base_n = None
         normals_mode = "none"
+        deviation = 0.0
         frame_normals = frame_spec = None
         if bn is not None:
             pn_all = _elements(_pose_normals(bn, used, len(data.pose_names)), bn)
@@ -412,10 +421,12 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
 
             bvals = read_base_normals(t.prim, t.variant_set)
             b_layout = bvals.flat() if bn.block_indices else bvals.values
-            b_elems = _elements(np.asarray(b_layout, np.float32), bn) if q is None else pn_all[q]
-            vn = _vertex_normals(t, bn, b_elems, pn_all, len(rest))
+            b_elems = _elements(np.asarray(b_layout, np.float32), bn) if q is None else \
+                pn_all[q]
+            authored = _elements(np.asarray(b_layout, np.float32), bn)
+            vn = _vertex_normals(t, bn, authored, b_elems, pn_all, len(rest))
             if vn is not None:
-                base_n, pose_n = vn
+                base_n, pose_n, deviation = vn
                 normals_mode = "normalOffsets"
                 nattr = _attr(spec, bn.name, Sdf.ValueTypeNames.Normal3fArray,
                               Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(base_n)),
@@ -477,7 +488,7 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
             pw = _attr(spec, "vd:poseWeights", Sdf.ValueTypeNames.FloatArray)
         rigs.append(MeshRig(t.path, mesh_channels, shapes,
                             "rest" if q is None else names[q], sparse, normals_mode,
-                            frame_normals, frame_spec, kw, pw))
+                            deviation, frame_normals, frame_spec, kw, pw))
     cld = dict(layer.customLayerData)
     prov = dict(cld.get("vdusd", {}))
     prov["mode"] = MODE

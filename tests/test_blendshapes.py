@@ -1,0 +1,426 @@
+"""`vdusd bake --as blendshapes` (issue 13 a): a UsdSkel blend-shape rig and per-frame weights
+whose UsdSkel.BakeSkinning equals the points-mode bake within 1e-5 of the character's size at
+every frame, on the demo and on the real skinned multi-mesh characters (rest != bind, Z up, cm,
+faceVarying normals with and without hard edges). Every check reopens the written files in a
+fresh stage; the ground truth (key poses, which points a pose moves) is constructed here."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
+
+import vdusd  # noqa: F401  (registers the schema)
+from vdusd.authoring.viewspace import add_pose_sample, define_key_view, define_view_space
+from vdusd.cli import main
+from vdusd.errors import VdError
+from vdusd.eval.bake import bake
+from vdusd.eval.query import find_view_spaces
+from vdusd.schema.pose_variants import write_pose_variant
+from vdusd.schema.skinning import has_joint_influences
+
+REAL = Path(__file__).parent / "fixtures" / "real"
+EXACT = 1e-5
+
+
+# ------------------------------------------------------------------------------------------
+# helpers
+
+
+def _wrapper(*layers: Path) -> Usd.Stage:
+    """A stage on an anonymous root layer with `layers` as sublayers, strongest first: no file
+    is edited."""
+    root = Sdf.Layer.CreateAnonymous(".usda")
+    root.subLayerPaths = [str(p) for p in layers]
+    return Usd.Stage.Open(root)
+
+
+def _points(stage: Usd.Stage, path: str, t: float) -> np.ndarray:
+    return np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(path)).GetPointsAttr().Get(t),
+                      dtype=np.float64)
+
+
+def _normals(stage: Usd.Stage, path: str, t: float) -> tuple[np.ndarray, str]:
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(path))
+    return (np.asarray(mesh.GetNormalsAttr().Get(t), dtype=np.float64),
+            mesh.GetNormalsInterpolation())
+
+
+def _skinned(bake_file: Path, shot: Path, frames: list[float]) -> Usd.Stage:
+    """UsdSkel.BakeSkinning of the shot with `bake_file` as its strongest sublayer."""
+    stage = _wrapper(bake_file, shot)
+    assert UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(min(frames), max(frames)))
+    return stage
+
+
+def _size(stage: Usd.Stage, meshes, t: float) -> float:
+    pts = np.concatenate([_points(stage, m, t) for m in meshes])
+    return float(np.linalg.norm(pts.max(0) - pts.min(0)))
+
+
+def _fvi(stage: Usd.Stage, path: str) -> np.ndarray:
+    return np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(path)).GetFaceVertexIndicesAttr().Get())
+
+
+def _point_mean(normals: np.ndarray, fvi: np.ndarray, n: int) -> np.ndarray:
+    """Per-corner normals averaged per point and renormalised (float64)."""
+    acc = np.zeros((n, 3))
+    np.add.at(acc, fvi, normals)
+    return acc / np.linalg.norm(acc, axis=1)[:, None]
+
+
+def _assert_matches_points_bake(shot: Path, points_bake: Path, bs_bake: Path, meshes,
+                                frames: list[float], normal_frames: list[float] | None = None
+                                ) -> dict:
+    """BakeSkinning of the blend-shape shot == the points-mode shot's composed points, within
+    EXACT of the size at every frame; normals at `normal_frames` (default all) within 1e-4 per
+    corner, where faceVarying normals the blend-shape bake made per point are compared with the
+    points bake's averaged per point. Returns the worst point and normal differences."""
+    ref = _wrapper(points_bake, shot)
+    got = _skinned(bs_bake, shot, frames)
+    size = _size(ref, meshes, frames[0])
+    worst = {"points": 0.0, "normals": 0.0}
+    for m in meshes:
+        fvi = _fvi(ref, m)
+        for t in frames:
+            gp = _points(got, m, t)
+            err = np.abs(gp - _points(ref, m, t)).max() / size
+            assert err <= EXACT, (m, t, err)
+            worst["points"] = max(worst["points"], float(err))
+            rn, ri = _normals(ref, m, t)
+            if not len(rn) or t not in (frames if normal_frames is None else normal_frames):
+                continue
+            gn, gi = _normals(got, m, t)
+            if gi == "vertex" and ri == "faceVarying":
+                rn = _point_mean(rn, fvi, len(gp))
+            elif gi != ri:
+                raise AssertionError((m, gi, ri))
+            diff = np.abs(gn - rn).max()
+            assert diff <= 1e-4, (m, t, diff)
+            worst["normals"] = max(worst["normals"], float(diff))
+    return worst
+
+
+def _layer_mesh_shapes(layer: Sdf.Layer, mesh: str) -> list[str]:
+    rel = layer.GetRelationshipAtPath(f"{mesh}.skel:blendShapeTargets")
+    return [str(p) for p in rel.targetPathList.explicitItems] if rel else []
+
+
+# ------------------------------------------------------------------------------------------
+# the demo
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    from vdusd.demo.shot import build_demo
+
+    return build_demo(tmp_path_factory.mktemp("bs") / "demo", resolution="small",
+                      frames=(1, 12), preview=False)
+
+
+def test_demo_blendshape_bake_equals_points_bake(demo, tmp_path):
+    shot = demo.files.shot
+    stage = Usd.Stage.Open(str(shot))
+    vs = find_view_spaces(stage)[0]
+    cam = stage.GetPrimAtPath("/ShotCamera")
+    pts = bake(vs, cam, tmp_path / "points.usdc")
+    bs = bake(vs, cam, tmp_path / "bs.usdc", mode="blendshapes")
+    frames = [float(f) for f in pts.frames]
+    worst = _assert_matches_points_bake(shot, tmp_path / "points.usdc", tmp_path / "bs.usdc",
+                                        ["/Character/Body"], frames)
+    assert worst["points"] < EXACT
+    layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "bs.usdc"))
+    assert layer.customLayerData["vdusd"]["mode"] == "blendshapes"
+    # one shape per used pose that moves the mesh (the base needs none), named by the pose
+    used = np.flatnonzero(np.any(bs.pose_weights != 0, axis=0))
+    assert 0 < len(used) < bs.pose_weights.shape[1]  # the demo camera leaves poses unused
+    shapes = _layer_mesh_shapes(layer, "/Character/Body")
+    assert len(used) - 1 <= len(shapes) <= len(used)
+    anim = layer.GetPrimAtPath("/Character/VdBlendSkeleton/VdBlendWeights")
+    assert anim.typeName == "SkelAnimation"
+    assert layer.ListTimeSamplesForPath(anim.path.AppendProperty("blendShapeWeights")) == \
+        frames
+    # nothing per frame but the weights: no points or normals samples in the layer
+    for attr in ("points", "normals", "extent"):
+        assert layer.GetNumTimeSamplesForPath(f"/Character/Body.{attr}") == 0
+    # vertex normals go into normalOffsets
+    for s in shapes:
+        assert layer.GetAttributeAtPath(f"{s}.normalOffsets") is not None
+    # the mesh is bound to the bake's skeleton, whose animation source carries the weights
+    composed = _wrapper(tmp_path / "bs.usdc", shot)
+    binding = UsdSkel.BindingAPI(composed.GetPrimAtPath("/Character/Body"))
+    skel = binding.GetInheritedSkeleton()
+    assert skel.GetPath() == Sdf.Path("/Character/VdBlendSkeleton")
+    src = UsdSkel.BindingAPI(skel.GetPrim()).GetAnimationSource()
+    assert src.GetPath() == anim.path
+
+
+def test_mesh_under_no_skelroot_gets_one_in_the_bake_layer(shot_dir, tmp_path):
+    """The box shot's mesh sits under a plain Xform: the bake layer retypes it SkelRoot (UsdSkel
+    applies blend shapes only below one), and removing the layer gives the Xform back."""
+    shot = shot_dir / "shot.usda"
+    stage = Usd.Stage.Open(str(shot))
+    assert stage.GetPrimAtPath("/Character").GetTypeName() == "Xform"
+    vs, cam = find_view_spaces(stage)[0], stage.GetPrimAtPath("/ShotCamera")
+    frames = [1.0, 5.0, 9.5, 17.0, 24.0]
+    bake(vs, cam, tmp_path / "pts.usda", frames=frames)
+    bake(vs, cam, tmp_path / "bs.usda", frames=frames, mode="blendshapes")
+    _assert_matches_points_bake(shot, tmp_path / "pts.usda", tmp_path / "bs.usda",
+                                ["/Character/Body"], frames)
+    assert _wrapper(tmp_path / "bs.usda", shot).GetPrimAtPath("/Character").IsA(UsdSkel.Root)
+    assert Usd.Stage.Open(str(shot)).GetPrimAtPath("/Character").GetTypeName() == "Xform"
+
+
+# ------------------------------------------------------------------------------------------
+# the real characters
+
+
+def _real_shot(folder: Path, fixture: str) -> tuple[Path, list[str], dict, list[float]]:
+    """shot.usda over a copy of real `fixture` (referenced at its defaultPrim, as `vdusd init`
+    does) with three key poses on every skinned mesh, built in the mesh's local space from its
+    world-space points: "lean" (every point sheared along x by 0.2 of its height above the
+    centre), "raise" (the points above 85 % of the height moved up by 5 % of the size, the rest
+    bit for bit unmoved) and "nod" (the points above 95 % moved sideways by 3 % of the size).
+    Key views Front (lean at distance d, raise at 2d) and Side (nod at d) with key cameras;
+    /BakeCam at the Front key camera (frame 1), the Side one (2), between them (3) and on the
+    Front axis at 1.5 d (4). Returns (shot, meshes, {mesh: {pose or "rest": local points}},
+    frames)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    src = REAL / fixture
+    shutil.copy(src, folder / "character.usdc")
+    char = Usd.Stage.Open(str(folder / "character.usdc"))
+    root = char.GetDefaultPrim().GetPath()
+    shot = Sdf.Layer.CreateNew(str(folder / "shot.usda"))
+    shot.subLayerPaths = ["./camera.usda", "./viewspace.usda", "./poses.usda"]
+    for key in ("upAxis", "metersPerUnit", "framesPerSecond", "timeCodesPerSecond"):
+        if char.GetRootLayer().pseudoRoot.HasInfo(key):
+            shot.pseudoRoot.SetInfo(key, char.GetRootLayer().pseudoRoot.GetInfo(key))
+    shot.startTimeCode, shot.endTimeCode = 1, 4
+    spec = Sdf.CreatePrimInLayer(shot, root)
+    spec.specifier, spec.typeName = Sdf.SpecifierDef, char.GetDefaultPrim().GetTypeName()
+    spec.referenceList.prependedItems.append(Sdf.Reference("./character.usdc", root))
+    shot.defaultPrim = root.name
+    for name in ("camera.usda", "viewspace.usda", "poses.usda"):
+        Sdf.Layer.CreateNew(str(folder / name)).Save()
+    shot.Save()
+    stage = Usd.Stage.Open(str(folder / "shot.usda"))
+    meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh) and has_joint_influences(p)]
+    up = np.array([0.0, 0, 1]) if UsdGeom.GetStageUpAxis(stage) == "Z" else np.array([0.0, 1, 0])
+    right = np.array([1.0, 0, 0])
+    front = np.cross(up, right)
+    cache = UsdGeom.XformCache()
+    local, world, xf = {}, {}, {}
+    for m in meshes:
+        local[m] = np.asarray(UsdGeom.Mesh(m).GetPointsAttr().Get(), dtype=np.float32)
+        xf[m] = np.asarray(cache.GetLocalToWorldTransform(m))
+        world[m] = local[m] @ xf[m][:3, :3] + xf[m][3, :3]
+    allw = np.concatenate(list(world.values()))
+    centre = 0.5 * (allw.min(0) + allw.max(0))
+    size = float(np.linalg.norm(allw.max(0) - allw.min(0)))
+    heights = allw @ up
+    h85, h95 = np.quantile(heights, 0.85), np.quantile(heights, 0.95)
+    poses: dict[str, dict[str, np.ndarray]] = {}
+    stage.SetEditTarget(Usd.EditTarget(Sdf.Layer.Find(str(folder / "poses.usda"))))
+    for m in meshes:
+        inv = np.linalg.inv(xf[m])
+        h = world[m] @ up
+        lean_w = world[m] + 0.2 * ((h - centre @ up)[:, None] * right)
+        got = {"lean": (lean_w @ inv[:3, :3] + inv[3, :3]).astype(np.float32)}
+        for name, above, shift in (("raise", h85, 0.05 * size * up),
+                                   ("nod", h95, 0.03 * size * right)):
+            p = local[m].copy()
+            p[h > above] += (shift @ inv[:3, :3]).astype(np.float32)
+            got[name] = p
+        poses[str(m.GetPath())] = got
+        for name, pts in got.items():
+            write_pose_variant(stage, m.GetPath(), name, pts)
+        got["rest"] = local[m]
+    vs_path = root.AppendChild("ViewSpace")
+    stage.SetEditTarget(Usd.EditTarget(Sdf.Layer.Find(str(folder / "viewspace.usda"))))
+    define_view_space(stage, vs_path, meshes[0].GetPath())
+    stage.GetPrimAtPath(vs_path).GetRelationship("vd:target").SetTargets([root])
+    vs_inv = np.linalg.inv(np.asarray(cache.GetLocalToWorldTransform(stage.GetPrimAtPath(
+        vs_path))))
+    centre_vs = centre @ vs_inv[:3, :3] + vs_inv[3, :3]
+    dist = 2.0 * size
+    eyes = {}
+    for kname, d_w, samples in (("Front", -front, (("lean", 1.0), ("raise", 2.0))),
+                                ("Side", -right, (("nod", 1.0),))):
+        d_vs = d_w @ vs_inv[:3, :3]
+        define_key_view(stage, vs_path, kname, direction=tuple(d_vs / np.linalg.norm(d_vs)),
+                        look_at=tuple(centre_vs))
+        for pose, k in samples:
+            eye = centre - k * dist * d_w
+            eyes[pose] = eye
+            add_pose_sample(stage, vs_path.AppendChild(kname),
+                            distance=float(np.linalg.norm((eye - centre) @ vs_inv[:3, :3])),
+                            focal_length=50.0, pose=pose)
+    stage.SetEditTarget(Usd.EditTarget(Sdf.Layer.Find(str(folder / "camera.usda"))))
+    cam = UsdGeom.Camera.Define(stage, "/BakeCam")
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateClippingRangeAttr((0.01 * size, 10 * size))
+    op = cam.AddTransformOp()
+    mid = centre + dist * (front + right) / np.sqrt(2.0)
+    for t, eye in ((1, eyes["lean"]), (2, eyes["nod"]), (3, mid),
+                   (4, centre + 1.5 * dist * front)):
+        view = Gf.Matrix4d().SetLookAt(Gf.Vec3d(*eye), Gf.Vec3d(*centre), Gf.Vec3d(*up))
+        op.Set(view.GetInverse(), t)
+    for name in ("camera.usda", "viewspace.usda", "poses.usda"):
+        Sdf.Layer.Find(str(folder / name)).Save()
+    return folder / "shot.usda", [str(m.GetPath()) for m in meshes], poses, [1.0, 2.0, 3.0, 4.0]
+
+
+@pytest.mark.parametrize("fixture", ["bcn_epileptic_anim.usdc", "bcn_epileptic_cm.usdc",
+                                     "minetest_character.usdc"])
+def test_real_character_blendshape_bake_equals_points_bake(tmp_path, fixture):
+    shot, meshes, poses, frames = _real_shot(tmp_path / "shot", fixture)
+    stage = Usd.Stage.Open(str(shot))
+    vs = find_view_spaces(stage)[0]
+    cam = stage.GetPrimAtPath("/BakeCam")
+    bake(vs, cam, tmp_path / "pts.usdc", frames=frames)
+    res = bake(vs, cam, tmp_path / "bs.usdc", frames=frames, mode="blendshapes")
+    assert res.meshes == meshes and res.inert_skinning == meshes
+    worst = _assert_matches_points_bake(shot, tmp_path / "pts.usdc", tmp_path / "bs.usdc",
+                                        meshes, frames, normal_frames=[1.0, 2.0])
+    # at the key cameras: the constructed key poses (the character's skeleton, rest != bind,
+    # and its animation do not move them)
+    got = _skinned(tmp_path / "bs.usdc", shot, frames)
+    size = _size(got, meshes, 1.0)
+    for t, pose in ((1.0, "lean"), (2.0, "nod")):
+        for m in meshes:
+            err = np.abs(_points(got, m, t) - poses[m][pose]).max()
+            assert err <= EXACT * size, (m, t, err)
+    # every shape holds exactly the points its pose moves from the layer's base
+    out = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "bs.usdc"))
+    sparse = 0
+    for m in meshes:
+        base = np.asarray(out.GetAttributeAtPath(f"{m}.points").default)
+        truth = poses[m]
+        assert any(np.array_equal(base, v) for v in truth.values()), m
+        for s in _layer_mesh_shapes(out, m):
+            pose = Sdf.Path(s).name
+            moved = np.flatnonzero(np.any(truth[pose] != base, axis=1))
+            idx = out.GetAttributeAtPath(f"{s}.pointIndices")
+            if idx is not None:  # the points it moves, and those whose normals it changes
+                sparse += 1
+                held = np.asarray(idx.default)
+                assert set(moved) <= set(held) and len(held) < 0.75 * len(base)
+                off = np.asarray(out.GetAttributeAtPath(f"{s}.offsets").default)
+                np.testing.assert_allclose(off, (truth[pose] - base)[held], rtol=0,
+                                           atol=1e-6 * size)
+    assert sparse >= 1
+    # the authored faceVarying normals are smooth (every corner of a point agrees): they are
+    # written per point with normalOffsets, nothing per frame
+    for m in meshes:
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(m))
+        assert mesh.GetNormalsInterpolation() == "faceVarying"
+        authored = np.asarray(mesh.GetNormalsAttr().Get(), dtype=np.float64)
+        fvi = _fvi(stage, m)
+        smooth = np.abs(_point_mean(authored, fvi, len(poses[m]["rest"]))[fvi] - authored).max()
+        assert smooth < 1e-5
+        assert out.GetNumTimeSamplesForPath(f"{m}.normals") == 0
+        assert out.GetAttributeAtPath(f"{m}.normals").GetInfo("interpolation") == "vertex"
+    assert not [w for w in res.warnings if "written per frame" in w]
+    assert worst["points"] <= EXACT
+
+
+# ------------------------------------------------------------------------------------------
+# the command and bad input
+
+
+def _snapshot(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_cli_bake_as_blendshapes(demo, tmp_path, capsys):
+    out = tmp_path / "cli_bs.usda"
+    code = main(["bake", str(demo.files.shot), "--camera", "/ShotCamera", "--as", "blendshapes",
+                 "--frames", "1:6", "-o", str(out), "--json"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    summary = json.loads(cap.out)
+    assert summary["mode"] == "blendshapes" and summary["frames"] == 6
+    layer = Sdf.Layer.OpenAsAnonymous(str(out))
+    assert layer.customLayerData["vdusd"]["mode"] == "blendshapes"
+    assert layer.GetPrimAtPath("/Character/VdBlendSkeleton/VdBlendWeights") is not None
+
+
+def test_topology_differing_between_poses_is_refused(demo, tmp_path, capsys):
+    folder = tmp_path / "topo"
+    shutil.copytree(demo.files.folder, folder)
+    stage = Usd.Stage.Open(str(folder / "shot.usda"))
+    body = stage.GetPrimAtPath("/Character/Body")
+    pose = sorted(body.GetVariantSet("vdPose").GetVariantNames())[1]
+    extra = Sdf.Layer.CreateNew(str(folder / "topo.usda"))
+    over = Sdf.CreatePrimInLayer(extra, "/Character/Body")
+    over.specifier = Sdf.SpecifierOver
+    vset = Sdf.VariantSetSpec(over, "vdPose")
+    variant = Sdf.VariantSpec(vset, pose)
+    fvi = np.asarray(UsdGeom.Mesh(body).GetFaceVertexIndicesAttr().Get())
+    attr = Sdf.AttributeSpec(variant.primSpec, "faceVertexIndices", Sdf.ValueTypeNames.IntArray)
+    attr.default = list(np.roll(fvi, 1).tolist())
+    extra.Save()
+    shot = Sdf.Layer.FindOrOpen(str(folder / "shot.usda"))
+    shot.subLayerPaths.insert(0, "./topo.usda")
+    shot.Save()
+    before = _snapshot(folder)
+    stage = Usd.Stage.Open(str(folder / "shot.usda"))
+    with pytest.raises(VdError, match=rf"topo\.usda: /Character/Body: pose '{pose}' authors "
+                       "faceVertexIndices"):
+        bake(find_view_spaces(stage)[0], stage.GetPrimAtPath("/ShotCamera"),
+             folder / "bs.usdc", mode="blendshapes")
+    code = main(["bake", str(folder / "shot.usda"), "--camera", "/ShotCamera", "--as",
+                 "blendshapes", "-o", str(folder / "bs2.usdc")])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 2 and len(err) == 1 and "faceVertexIndices" in err[0], err
+    assert _snapshot(folder) == before  # inputs unchanged, no output or temporary left
+    # the points bake of the same shot still works (it writes points only)
+    bake(find_view_spaces(stage)[0], stage.GetPrimAtPath("/ShotCamera"), folder / "pts.usdc",
+         frames=[1.0])
+
+
+def test_hard_edged_normals_are_written_per_frame(tmp_path):
+    """A cube whose faces share their edge points, with faceVarying normals one per face (hard
+    edges): UsdSkel's normalOffsets cannot carry them (per point), so the blend-shape bake
+    writes them per frame, as the points bake does, and says so."""
+    from conftest import axis_samples, box_mesh
+
+    from vdusd.authoring.layers import MeshData, orbit_camera, write_view_space
+
+    box = box_mesh(2)
+    uniq, inverse = np.unique(np.round(box.points, 6), axis=0, return_inverse=True)
+    fvi = inverse.reshape(-1)[np.asarray(box.face_vertex_indices)]
+    cube = MeshData(uniq.astype(np.float32), box.face_vertex_counts, fvi, write_normals=False)
+    folder = tmp_path / "cube"
+    folder.mkdir()
+    files = write_view_space(folder, axis_samples(cube), mesh=cube,
+                             write_camera=lambda st: orbit_camera(st, frames=(1, 8),
+                                                                  look_at=(0, 0, 0)))
+    corners = cube.points[fvi].reshape(-1, 4, 3)
+    face_n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    face_n /= np.linalg.norm(face_n, axis=1)[:, None]
+    layer = Sdf.Layer.FindOrOpen(str(files.character))
+    spec = layer.GetPrimAtPath("/Character/Body")
+    attr = Sdf.AttributeSpec(spec, "normals", Sdf.ValueTypeNames.Normal3fArray)
+    attr.default = np.repeat(face_n, 4, axis=0).astype(np.float32).tolist()
+    attr.SetInfo("interpolation", "faceVarying")
+    layer.Save()
+    stage = Usd.Stage.Open(str(files.shot))
+    vs, cam = find_view_spaces(stage)[0], stage.GetPrimAtPath("/ShotCamera")
+    frames = [1.0, 3.0, 4.5, 8.0]
+    bake(vs, cam, tmp_path / "pts.usda", frames=frames)
+    res = bake(vs, cam, tmp_path / "bs.usda", frames=frames, mode="blendshapes")
+    assert [w for w in res.warnings if "faceVarying normals have hard edges" in w]
+    out = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "bs.usda"))
+    assert out.GetNumTimeSamplesForPath("/Character/Body.normals") == len(frames)
+    for s in _layer_mesh_shapes(out, "/Character/Body"):
+        assert out.GetAttributeAtPath(f"{s}.normalOffsets") is None
+    worst = _assert_matches_points_bake(files.shot, tmp_path / "pts.usda", tmp_path / "bs.usda",
+                                        ["/Character/Body"], frames)
+    assert worst["normals"] <= 1e-6
