@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -424,3 +427,36 @@ def test_hard_edged_normals_are_written_per_frame(tmp_path):
     worst = _assert_matches_points_bake(files.shot, tmp_path / "pts.usda", tmp_path / "bs.usda",
                                         ["/Character/Body"], frames)
     assert worst["normals"] <= 1e-6
+
+
+def _bpy_python() -> str | None:
+    """The Python with Blender's bpy module (``VDUSD_BPY``, default /work/bpyvenv), or None."""
+    exe = os.environ.get("VDUSD_BPY", "/work/bpyvenv/bin/python")
+    if not Path(exe).exists():
+        return None
+    proc = subprocess.run([exe, "-c", "import bpy"], capture_output=True, check=False,
+                          timeout=120)
+    return exe if proc.returncode == 0 else None
+
+
+def test_blender_shows_animated_shape_keys_equal_to_the_points_bake(tmp_path):
+    """Optional (skipped without bpy): Blender 5's USD import of the minetest character's
+    blend-shape bake has animated shape keys whose evaluated vertices equal the points bake
+    within 1e-5 of the size at the baked frames."""
+    exe = _bpy_python()
+    if exe is None:
+        pytest.skip("bpy is not importable (set VDUSD_BPY to a Python with Blender's bpy)")
+    script = Path(__file__).parents[1] / "tools" / "real_assets" / \
+        "blender_blendshapes_check.py"
+    proc = subprocess.run([sys.executable, str(script), str(REAL / "minetest_character.usdc"),
+                           str(tmp_path / "mt"), "--frames", "1", "2", "3", "--bpy", exe,
+                           "--tolerance", "1e-5", "--json"], capture_output=True, text=True,
+                          check=False, timeout=600,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout)
+    assert summary["worst_relative"] <= 1e-5
+    for row in summary["meshes"].values():
+        assert row["blender_object"] is not None
+        assert len(row["shape_keys"]) >= 2  # Basis and at least one pose
+        assert row["animated"] and all(n == 3 for n in row["animated"].values())
