@@ -4,7 +4,8 @@ Prints, measured side by side in this process:
   (a) evaluation alone (weights + blend) in frames per second;
   (b) total bake time / the raw floor: writing the same 240 point arrays with Sdf into a .usdc;
   (c) total bake time / UsdSkel.BakeSkinning of a skinned mesh of the same size, same frames.
-Targets: (a) >= 1000 frames/s, (b) <= 1.25, (c) <= 1.0.
+  (d) ``--as blendshapes`` against the points bake: bake time ratio and layer size ratio.
+Targets: (a) >= 1000 frames/s, (b) <= 1.25, (c) <= 1.0, (d) time <= 0.2, size <= 0.05.
 
 With --normals the mesh authors vertex normals (and every pose variant carries its own): the
 bake then writes a normals array per frame too (the key poses' normals blended), and the floor
@@ -113,6 +114,10 @@ def main() -> None:
     def our_bake() -> None:
         bake(stage, "/Character/ViewSpace", "/ShotCamera", tmp / "bake.usdc")
 
+    def bs_bake() -> None:
+        bake(stage, "/Character/ViewSpace", "/ShotCamera", tmp / "bake_bs.usdc",
+             mode="blendshapes")
+
     # UsdSkel: the same mesh skinned by a 240-frame SkelAnimation, baked by BakeSkinning
     skel_stage_path = tmp / "skel.usda"
 
@@ -137,11 +142,17 @@ def main() -> None:
     st.GetRootLayer().Save()
     del st
 
-    t_floor, t_bake, t_skel = interleaved_best(
-        [floor, our_bake, skel_bake], args.repeat,
-        [tmp / "floor.usdc", tmp / "bake.usdc", tmp / "skel_baked.usdc"])
+    t_floor, t_bake, t_skel, t_bs = interleaved_best(
+        [floor, our_bake, skel_bake, bs_bake], args.repeat,
+        [tmp / "floor.usdc", tmp / "bake.usdc", tmp / "skel_baked.usdc", tmp / "bake_bs.usdc"])
     baked = Sdf.Layer.FindOrOpen(str(tmp / "bake.usdc"))
     assert baked.GetNumTimeSamplesForPath("/Character/Body.points") == args.frames
+    bs_layer = Sdf.Layer.FindOrOpen(str(tmp / "bake_bs.usdc"))
+    weights_path = "/Character/VdBlendSkeleton/VdBlendWeights.blendShapeWeights"
+    assert bs_layer.GetNumTimeSamplesForPath(weights_path) == args.frames
+    shapes = len(bs_layer.GetPrimAtPath("/Character/Body").nameChildren)
+    size_pts = (tmp / "bake.usdc").stat().st_size
+    size_bs = (tmp / "bake_bs.usdc").stat().st_size
     print(f"vdusd bake benchmark: {n} points, {len(samples)} samples in {len(DIRECTIONS)} key "
           f"views, {args.frames} frames, .usdc (best of {args.repeat})"
           + (", with vertex normals" if args.normals else ""))
@@ -151,6 +162,9 @@ def main() -> None:
           f"(bake {t_bake:.3f} s, floor {t_floor:.3f} s; target <= 1.25)")
     print(f"(c) bake / UsdSkel.BakeSkinning {t_bake / t_skel:8.2f}            "
           f"(BakeSkinning {t_skel:.3f} s; target <= 1.0)")
+    print(f"(d) --as blendshapes / points: time {t_bs / t_bake:.3f} (bake {t_bs:.3f} s; target "
+          f"<= 0.2), layer size {size_bs / size_pts:.4f} ({size_bs / 1e6:.1f} MB vs "
+          f"{size_pts / 1e6:.1f} MB; target <= 0.05; {shapes} BlendShape prims)")
     _ = UsdGeom
 
 

@@ -56,6 +56,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from vdusd.budget import check as check_budget_estimate
 from vdusd.errors import VdError
+from vdusd.eval.extent import points_bounds
 from vdusd.eval.normals import SHARED_TOLERANCE, BakeNormals
 from vdusd.progress import Progress
 from vdusd.schema.pose_variants import base_points, base_value, read_variant_values
@@ -171,14 +172,16 @@ def _check_topology(target: TargetQuery, names: list[str]) -> None:
     """VdError when a pose variant of `names` authors other faces than the base mesh."""
     prim = target.prim
     for attr in (UsdGeom.Tokens.faceVertexCounts, UsdGeom.Tokens.faceVertexIndices):
-        found = base_value(prim, target.variant_set, attr)
-        base = found.value if found is not None else prim.GetAttribute(attr).Get()
-        base_arr = np.asarray(base if base is not None else [], dtype=np.int64)
         values = read_variant_values(prim, target.variant_set, names, attr,
                                      holder=target.variant_holder)
+        base_arr = None
         for name, vv in values.items():
             if vv is None or vv.value is None:
                 continue
+            if base_arr is None:  # read only when some pose authors faces
+                found = base_value(prim, target.variant_set, attr)
+                base = found.value if found is not None else prim.GetAttribute(attr).Get()
+                base_arr = np.asarray(base if base is not None else [], dtype=np.int64)
             got = np.asarray(vv.value, dtype=np.int64)
             if got.shape != base_arr.shape or not np.array_equal(got, base_arr):
                 raise VdError(f"pose {name!r} authors {attr} ({len(got)} values) unlike the "
@@ -220,24 +223,34 @@ def _geom_bind(prim: Usd.Prim, root: Usd.Prim) -> Gf.Matrix4d:
     return cache.GetLocalToWorldTransform(prim) * cache.GetLocalToWorldTransform(root).GetInverse()
 
 
-def _stored(offsets: np.ndarray, tol: float) -> int:
-    """Elements a shape with (N, 3) `offsets` stores: 0 when nothing moves, the moved count when
-    sparse, else N."""
-    moved = int(np.count_nonzero(np.any(np.abs(offsets) > tol, axis=1)))
-    return moved if moved < SPARSE_FRACTION * len(offsets) else len(offsets)
+def _moved(offsets: np.ndarray, tol: float) -> np.ndarray:
+    """(N,) bool: the rows of (N, 3) `offsets` with a coordinate larger than `tol` in magnitude
+    (three column passes: numpy's axis-1 reduction of an (N, 3) array is several times
+    slower)."""
+    a = np.abs(offsets)
+    return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]) > tol
+
+
+def _stored(moved: np.ndarray) -> int:
+    """Offsets a shape with `moved` rows stores: the moved count when sparse, else all rows."""
+    k = int(np.count_nonzero(moved))
+    return k if k < SPARSE_FRACTION * len(moved) else len(moved)
 
 
 def _choose_base(rest: np.ndarray, poses: np.ndarray, weights_total: np.ndarray, tol: float
-                 ) -> int | None:
+                 ) -> tuple[int | None, list[np.ndarray] | None]:
     """The base with the fewer stored offsets: None (the rest points: every used pose is a
-    shape, the points are written) or the index in `poses` of the most weighted pose (it needs
-    no shape)."""
+    shape) or the index in `poses` of the most weighted pose (it needs no shape); and, for the
+    rest base, each pose's moved rows (reused by the caller)."""
     if not len(poses):
-        return None
+        return None, []
     q = int(np.argmax(weights_total))
-    cost_rest = sum(_stored(p - rest, tol) for p in poses)
-    cost_pose = sum(_stored(p - poses[q], tol) for i, p in enumerate(poses) if i != q)
-    return q if cost_pose < cost_rest else None
+    masks = [_moved(p - rest, tol) for p in poses]
+    cost_rest = sum(_stored(m) for m in masks)
+    if cost_rest >= len(poses) * len(rest):  # all dense: a pose base saves one shape
+        return q, None
+    cost_pose = sum(_stored(_moved(p - poses[q], tol)) for i, p in enumerate(poses) if i != q)
+    return (q, None) if cost_pose < cost_rest else (None, masks)
 
 
 def _per_point(values: np.ndarray, corner_point: np.ndarray, n: int
@@ -371,8 +384,9 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
     channels = channel_names(names)
     totals = np.asarray(plan.pose_weights)[:, used].sum(axis=0) if used.size else np.zeros(0)
     bases = [base_points(t.prim, t.variant_set).astype(np.float32) for t in query.targets]
-    allb = np.concatenate(bases) if bases else np.zeros((0, 3), np.float32)
-    size = float(np.linalg.norm(allb.max(0) - allb.min(0))) if len(allb) else 0.0
+    lo_hi = [points_bounds(b) for b in bases if len(b)]
+    size = float(np.linalg.norm(np.max([b[1] for b in lo_hi], axis=0)
+                                - np.min([b[0] for b in lo_hi], axis=0))) if lo_hi else 0.0
     tol = SPARSE_TOLERANCE * size
     for t in query.targets:  # every pose, used or not: the rig's topology is the base's
         _check_topology(t, list(data.pose_names))
@@ -387,8 +401,8 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
             roots[root.GetPath()] = _author_skeleton(layer, root, retype, channels)
             anims.append(roots[root.GetPath()][1])
         skel_path = roots[root.GetPath()][0]
-        poses = np.asarray(data.poses[used][:, r], dtype=np.float32)
-        q = _choose_base(rest, poses, totals, tol)
+        poses = np.take(data.poses[:, r], used, axis=0)
+        q, rest_moved = _choose_base(rest, poses, totals, tol)
         base = rest if q is None else poses[q]
         spec = Sdf.CreatePrimInLayer(layer, t.path)
         spec.specifier = Sdf.SpecifierOver
@@ -396,8 +410,8 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
         _apply(spec, *schemas)
         _attr(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray,
               Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(base)))
-        every = np.concatenate([base[None], poses]) if len(poses) else base[None]
-        lo_hi = np.stack([every.min(axis=(0, 1)), every.max(axis=(0, 1))]).astype(np.float32)
+        bounds = points_bounds(np.concatenate([base[None], poses]).reshape(-1, 3))
+        lo_hi = np.ascontiguousarray(bounds, dtype=np.float32)
         _attr(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array,
               Vt.Vec3fArray.FromNumpy(lo_hi))
         # the bake's skeleton replaces the character's binding in this over
@@ -446,12 +460,12 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
         for i, ch in enumerate(channels):
             if q is not None and i == q:
                 continue
-            off = (poses[i].astype(np.float64) - base).astype(np.float32)
-            moved = np.any(np.abs(off) > tol, axis=1)
+            off = poses[i] - base  # float32: the exact difference, rounded once
+            moved = rest_moved[i].copy() if rest_moved is not None else _moved(off, tol)
             noff = None
             if pose_n is not None:
-                noff = (pose_n[i].astype(np.float64) - base_n).astype(np.float32)
-                moved |= np.any(np.abs(noff) > NORMAL_TOLERANCE, axis=1)
+                noff = np.asarray(pose_n[i] - base_n, dtype=np.float32)
+                moved |= _moved(noff, NORMAL_TOLERANCE)
             if not moved.any():
                 continue
             shape_name = ch
