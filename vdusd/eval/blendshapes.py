@@ -225,8 +225,8 @@ def _geom_bind(prim: Usd.Prim, root: Usd.Prim) -> Gf.Matrix4d:
 
 def _moved(offsets: np.ndarray, tol: float) -> np.ndarray:
     """(N,) bool: the rows of (N, 3) `offsets` with a coordinate larger than `tol` in magnitude
-    (three column passes: numpy's axis-1 reduction of an (N, 3) array is several times
-    slower)."""
+    (three column passes: numpy's axis-1 reductions of an (N, 3) array are several times
+    slower, einsum and gemv too)."""
     a = np.abs(offsets)
     return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]) > tol
 
@@ -237,7 +237,7 @@ def _stored(moved: np.ndarray) -> int:
     return k if k < SPARSE_FRACTION * len(moved) else len(moved)
 
 
-def _choose_base(rest: np.ndarray, poses: np.ndarray, weights_total: np.ndarray, tol: float
+def _choose_base(rest: np.ndarray, poses: list[np.ndarray], weights_total: np.ndarray, tol: float
                  ) -> tuple[int | None, list[np.ndarray] | None]:
     """The base with the fewer stored offsets: None (the rest points: every used pose is a
     shape) or the index in `poses` of the most weighted pose (it needs no shape); and, for the
@@ -401,7 +401,7 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
             roots[root.GetPath()] = _author_skeleton(layer, root, retype, channels)
             anims.append(roots[root.GetPath()][1])
         skel_path = roots[root.GetPath()][0]
-        poses = np.take(data.poses[:, r], used, axis=0)
+        poses = [data.poses[int(j), r] for j in used]  # views, no copy
         q, rest_moved = _choose_base(rest, poses, totals, tol)
         base = rest if q is None else poses[q]
         spec = Sdf.CreatePrimInLayer(layer, t.path)
@@ -410,8 +410,8 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
         _apply(spec, *schemas)
         _attr(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray,
               Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(base)))
-        bounds = points_bounds(np.concatenate([base[None], poses]).reshape(-1, 3))
-        lo_hi = np.ascontiguousarray(bounds, dtype=np.float32)
+        each = np.stack([points_bounds(p) for p in [base, *poses]])
+        lo_hi = np.stack([each[:, 0].min(axis=0), each[:, 1].max(axis=0)]).astype(np.float32)
         _attr(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array,
               Vt.Vec3fArray.FromNumpy(lo_hi))
         # the bake's skeleton replaces the character's binding in this over
