@@ -460,3 +460,27 @@ def test_blender_shows_animated_shape_keys_equal_to_the_points_bake(tmp_path):
         assert row["blender_object"] is not None
         assert len(row["shape_keys"]) >= 2  # Basis and at least one pose
         assert row["animated"] and all(n == 3 for n in row["animated"].values())
+
+
+def test_weights_of_a_run_of_frames_go_into_another_layer(demo, tmp_path):
+    """The writer API a chunked bake uses: the rig in one layer, frames [lo, hi) of the
+    weights in another (declared there as overs), equal to the whole bake's samples."""
+    from vdusd.eval.bake import plan_bake
+    from vdusd.eval.blendshapes import author_rig, write_weights
+
+    stage = Usd.Stage.Open(str(demo.files.shot))
+    vs, cam = find_view_spaces(stage)[0], stage.GetPrimAtPath("/ShotCamera")
+    bake(vs, cam, tmp_path / "whole.usda", mode="blendshapes")
+    plan = plan_bake(vs, cam, tmp_path / "part.usda", mode="blendshapes", budget=False)
+    assert plan.mode == "blendshapes"
+    rig = author_rig(Sdf.Layer.CreateAnonymous(".usda"), plan)
+    part = Sdf.Layer.CreateNew(str(tmp_path / "part.usda"))
+    write_weights(part, plan, rig, 3, 7)
+    part.Save()
+    whole = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "whole.usda"))
+    part = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "part.usda"))
+    path = "/Character/VdBlendSkeleton/VdBlendWeights.blendShapeWeights"
+    assert part.ListTimeSamplesForPath(path) == [4.0, 5.0, 6.0, 7.0]
+    for t in (4.0, 5.0, 6.0, 7.0):
+        assert list(part.QueryTimeSample(path, t)) == list(whole.QueryTimeSample(path, t))
+    assert part.GetPrimAtPath("/Character/VdBlendSkeleton").specifier == Sdf.SpecifierOver

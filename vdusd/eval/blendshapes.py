@@ -524,12 +524,15 @@ def write_weights(layer: Sdf.Layer, plan: BakePlan, rig: RigSpecs, lo: int, hi: 
                   quiet: bool = True) -> None:
     """Write the time samples of frames ``[lo, hi)``: every SkelAnimation's
     ``blendShapeWeights`` (the used poses' weights of the frame), the per-frame normals of
-    meshes whose normals cannot be offsets, and (when the plan says so) the weights API."""
+    meshes whose normals cannot be offsets, and (when the plan says so) the weights API.
+    `layer` may be another layer than the rig's (a value clip): the attributes are then
+    declared in it as overs."""
     times = plan.times
     w_all = np.asarray(plan.pose_weights, dtype=np.float32)
     key_w = plan.key_weights
     frame_n = [m for m in rig.meshes if m.frame_normals is not None]
     chunk = None
+    made: dict[Sdf.Path, Sdf.AttributeSpec] = {}
     with Progress(hi - lo, "bake", quiet=quiet) as progress:
         for i in range(lo, hi):
             tc = times[i]
@@ -551,9 +554,27 @@ def write_weights(layer: Sdf.Layer, plan: BakePlan, rig: RigSpecs, lo: int, hi: 
                     vals.append((m.pose_weights, Vt.FloatArray.FromNumpy(
                         np.asarray(plan.pose_weights[i], dtype=np.float32))))
             for attr_spec, value in vals:
+                if attr_spec.layer != layer:
+                    attr_spec = _spec_in(layer, attr_spec, made)
                 if isinstance(value_time, Usd.TimeCode):
                     attr_spec.default = value
                 else:
                     layer.SetTimeSample(attr_spec.path, value_time, value)
             progress.update(i - lo + 1)
+
+
+def _spec_in(layer: Sdf.Layer, spec: Sdf.AttributeSpec, made: dict) -> Sdf.AttributeSpec:
+    """The attribute spec at `spec`'s path in `layer` (e.g. a value clip's layer, whose rig
+    was authored in another), declared there (an over, same type and interpolation) if
+    missing."""
+    if spec.path not in made:
+        found = layer.GetAttributeAtPath(spec.path)
+        if found is None:
+            prim = layer.GetPrimAtPath(spec.path.GetPrimPath()) or Sdf.CreatePrimInLayer(
+                layer, spec.path.GetPrimPath())
+            found = Sdf.AttributeSpec(prim, spec.name, spec.typeName)
+            if spec.HasInfo("interpolation"):
+                found.SetInfo("interpolation", spec.GetInfo("interpolation"))
+        made[spec.path] = found
+    return made[spec.path]
 
