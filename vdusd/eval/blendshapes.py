@@ -136,6 +136,8 @@ class RigSpecs:
     meshes: list[MeshRig]
     size: float
     warnings: list[str] = field(default_factory=list)
+    layer: Sdf.Layer | None = None
+    """The layer the rig was authored in (held, so its specs stay valid)."""
 
 
 def check_budget(query: ViewSpaceQuery) -> float:
@@ -511,7 +513,7 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
     for w in warnings:
         if w not in plan.warnings:
             plan.warnings.append(w)
-    return RigSpecs(used, channels, anims, rigs, size, warnings)
+    return RigSpecs(used, channels, anims, rigs, size, warnings, layer)
 
 
 def _is_ours(prim: Usd.Prim, name: str) -> bool:
