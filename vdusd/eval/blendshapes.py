@@ -247,6 +247,10 @@ def _choose_base(rest: np.ndarray, poses: list[np.ndarray], weights_total: np.nd
     if not len(poses):
         return None, []
     q = int(np.argmax(weights_total))
+    step = max(1, len(rest) // 4096)  # a quick look first: every pose moving every point?
+    sample = [np.count_nonzero(_moved(p[::step] - rest[::step], tol)) for p in poses]
+    if min(sample) >= 0.95 * len(rest[::step]):
+        return q, None  # all (nearly) dense from the rest: a pose base saves a shape
     masks = [_moved(p - rest, tol) for p in poses]
     cost_rest = sum(_stored(m) for m in masks)
     if cost_rest >= len(poses) * len(rest):  # all dense: a pose base saves one shape
