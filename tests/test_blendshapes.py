@@ -148,9 +148,9 @@ def test_demo_blendshape_bake_equals_points_bake(demo, tmp_path):
     assert anim.typeName == "SkelAnimation"
     assert layer.ListTimeSamplesForPath(anim.path.AppendProperty("blendShapeWeights")) == \
         frames
-    # nothing per frame but the weights: no points or normals samples in the layer
+    # nothing per frame but the weights: points, normals and extent hold one value
     for attr in ("points", "normals", "extent"):
-        assert layer.GetNumTimeSamplesForPath(f"/Character/Body.{attr}") == 0
+        assert layer.ListTimeSamplesForPath(f"/Character/Body.{attr}") == [frames[0]]
     # vertex normals go into normalOffsets
     for s in shapes:
         assert layer.GetAttributeAtPath(f"{s}.normalOffsets") is not None
@@ -302,7 +302,9 @@ def test_real_character_blendshape_bake_equals_points_bake(tmp_path, fixture):
     out = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "bs.usdc"))
     sparse = 0
     for m in meshes:
-        base = np.asarray(out.GetAttributeAtPath(f"{m}.points").default)
+        assert out.ListTimeSamplesForPath(f"{m}.points") == [frames[0]]  # held, no default
+        assert not out.GetAttributeAtPath(f"{m}.points").HasDefaultValue()
+        base = np.asarray(out.QueryTimeSample(f"{m}.points", frames[0]))
         truth = poses[m]
         assert any(np.array_equal(base, v) for v in truth.values()), m
         for s in _layer_mesh_shapes(out, m):
@@ -326,7 +328,7 @@ def test_real_character_blendshape_bake_equals_points_bake(tmp_path, fixture):
         fvi = _fvi(stage, m)
         smooth = np.abs(_point_mean(authored, fvi, len(poses[m]["rest"]))[fvi] - authored).max()
         assert smooth < 1e-5
-        assert out.GetNumTimeSamplesForPath(f"{m}.normals") == 0
+        assert out.GetNumTimeSamplesForPath(f"{m}.normals") == 1  # one held value
         assert out.GetAttributeAtPath(f"{m}.normals").GetInfo("interpolation") == "vertex"
     assert not [w for w in res.warnings if "written per frame" in w]
     assert worst["points"] <= EXACT
@@ -506,3 +508,36 @@ def test_budget_is_the_rigs_own_estimate(demo, tmp_path, capsys):
     finally:
         budget.reset()
     assert not (tmp_path / "p.usdc").exists() and not (tmp_path / "c.usdc").exists()
+
+
+def test_a_shot_holding_a_blendshape_bake_bakes_again_the_same(demo, tmp_path):
+    """The blend-shape layer's base points are a held time sample, not a default: a later
+    reader's base points (the strongest default outside the pose variants) stay the asset's,
+    so baking again from a shot that holds it gives the same points and normals."""
+    from vdusd.schema.pose_variants import base_points
+
+    shot = demo.files.shot
+    stage = Usd.Stage.Open(str(shot))
+    vs, cam = find_view_spaces(stage)[0], stage.GetPrimAtPath("/ShotCamera")
+    rest = base_points(stage.GetPrimAtPath("/Character/Body"), "vdPose")
+    bake(vs, cam, tmp_path / "first.usdc")
+    bake(vs, cam, tmp_path / "bs.usdc", mode="blendshapes")
+    over = Sdf.Layer.CreateNew(str(tmp_path / "shot_bs.usda"))
+    over.subLayerPaths = [str(tmp_path / "bs.usdc"), str(shot)]
+    over.Save()
+    again = Usd.Stage.Open(str(tmp_path / "shot_bs.usda"))
+    np.testing.assert_array_equal(
+        base_points(again.GetPrimAtPath("/Character/Body"), "vdPose"), rest)
+    vs2, cam2 = find_view_spaces(again)[0], again.GetPrimAtPath("/ShotCamera")
+    res = bake(vs2, cam2, tmp_path / "second.usdc")
+    bake(vs2, cam2, tmp_path / "bs2.usdc", mode="blendshapes")
+    first = _wrapper(tmp_path / "first.usdc", shot)
+    second = _wrapper(tmp_path / "second.usdc", tmp_path / "shot_bs.usda")
+    for t in [float(f) for f in res.frames]:
+        np.testing.assert_array_equal(_points(second, "/Character/Body", t),
+                                      _points(first, "/Character/Body", t))
+        np.testing.assert_array_equal(_normals(second, "/Character/Body", t)[0],
+                                      _normals(first, "/Character/Body", t)[0])
+    _assert_matches_points_bake(tmp_path / "shot_bs.usda", tmp_path / "second.usdc",
+                                tmp_path / "bs2.usdc", ["/Character/Body"],
+                                [float(f) for f in res.frames])

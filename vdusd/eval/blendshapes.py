@@ -7,10 +7,12 @@ per driven mesh, one ``UsdSkelBlendShape`` per pose that is used (its weight is 
 frame of the plan) and moves the mesh, with the offsets pose − base, and one ``SkelAnimation``
 whose ``blendShapeWeights`` are the pose weights, time-sampled per frame:
 
-- **Base.** The mesh's ``points`` are authored (default value) as the base the offsets are
-  taken from: its own base points (:func:`vdusd.schema.pose_variants.base_points`), or one of
-  the used poses when that stores fewer offsets (that pose then needs no blend shape). The
-  layer so stands alone whatever variant is selected or whatever older bake lies beneath it.
+- **Base.** The mesh's ``points`` are authored as the base the offsets are taken from: its
+  own base points (:func:`vdusd.schema.pose_variants.base_points`), or one of the used poses
+  when that stores fewer offsets (that pose then needs no blend shape). They are one time
+  sample, held at every time, not a default (which later readers would take for the asset's
+  own base points); so are the extent and re-authored normals. The layer so stands alone
+  whatever variant is selected or whatever older bake lies beneath it.
 - **Sparse offsets.** A shape lists ``pointIndices`` when it moves fewer than
   :data:`SPARSE_FRACTION` of the points; an offset no larger than :data:`SPARSE_TOLERANCE`
   times the character's size (the bounding-box diagonal of every driven mesh's base points)
@@ -396,6 +398,20 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
     tol = SPARSE_TOLERANCE * size
     for t in query.targets:  # every pose, used or not: the rig's topology is the base's
         _check_topology(t, list(data.pose_names))
+    t0 = plan.times[0] if len(plan.times) else Usd.TimeCode.Default()
+    t0 = None if isinstance(t0, Usd.TimeCode) and t0.IsDefault() else float(
+        t0.GetValue() if isinstance(t0, Usd.TimeCode) else t0)
+
+    def held(attr: Sdf.AttributeSpec, value) -> None:
+        """One time sample at the first frame (held at every time), not a default: the mesh's
+        base (:func:`vdusd.schema.pose_variants.base_value`, the strongest default outside
+        the pose variants) stays the asset's for every later reader. A bake at the default
+        time writes a default."""
+        if t0 is None:
+            attr.default = value
+        else:
+            layer.SetTimeSample(attr.path, t0, value)
+
     roots: dict[Sdf.Path, tuple[Sdf.Path, Sdf.AttributeSpec]] = {}
     anims: list[Sdf.AttributeSpec] = []
     rigs: list[MeshRig] = []
@@ -414,12 +430,12 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
         spec.specifier = Sdf.SpecifierOver
         schemas = ["SkelBindingAPI"] + (["VdBakeWeightsAPI"] if plan.weights else [])
         _apply(spec, *schemas)
-        _attr(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray,
-              Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(base)))
+        held(_attr(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray),
+             Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(base)))
         each = np.stack([points_bounds(p) for p in [base, *poses]])
         lo_hi = np.stack([each[:, 0].min(axis=0), each[:, 1].max(axis=0)]).astype(np.float32)
-        _attr(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array,
-              Vt.Vec3fArray.FromNumpy(lo_hi))
+        held(_attr(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array),
+             Vt.Vec3fArray.FromNumpy(lo_hi))
         # the bake's skeleton replaces the character's binding in this over
         _rel(spec, "skel:skeleton", [skel_path])
         _attr(spec, "skel:joints", Sdf.ValueTypeNames.TokenArray, Vt.TokenArray([JOINT]),
@@ -448,13 +464,12 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
             if vn is not None:
                 base_n, pose_n, deviation = vn
                 normals_mode = "normalOffsets"
-                nattr = _attr(spec, bn.name, Sdf.ValueTypeNames.Normal3fArray,
-                              Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(base_n)),
-                              interpolation=UsdGeom.Tokens.vertex)
-                del nattr
+                held(_attr(spec, bn.name, Sdf.ValueTypeNames.Normal3fArray,
+                           interpolation=UsdGeom.Tokens.vertex),
+                     Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(base_n)))
                 if bn.name.startswith("primvars:"):
-                    idx = _attr(spec, f"{bn.name}:indices", Sdf.ValueTypeNames.IntArray)
-                    idx.default = Sdf.ValueBlock()
+                    held(_attr(spec, f"{bn.name}:indices", Sdf.ValueTypeNames.IntArray),
+                         Sdf.ValueBlock())
             else:
                 normals_mode = "per-frame"
                 frame_normals, frame_spec = bn, bn.author_spec(spec)
