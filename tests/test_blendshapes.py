@@ -49,8 +49,14 @@ def _points(stage: Usd.Stage, path: str, t: float) -> np.ndarray:
 
 
 def _normals(stage: Usd.Stage, path: str, t: float) -> tuple[np.ndarray, str]:
+    """The normals a UsdGeom consumer reads at `t`: ``primvars:normals`` when it has a value
+    (flattened through its indices), else ``normals``; and their interpolation."""
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath(path))
-    return (np.asarray(mesh.GetNormalsAttr().Get(t), dtype=np.float64),
+    pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
+    if pv and pv.Get(t) is not None:
+        return np.asarray(pv.ComputeFlattened(t), dtype=np.float64), pv.GetInterpolation()
+    value = mesh.GetNormalsAttr().Get(t)
+    return (np.asarray(value if value is not None else [], dtype=np.float64),
             mesh.GetNormalsInterpolation())
 
 
@@ -331,6 +337,20 @@ def test_real_character_blendshape_bake_equals_points_bake(tmp_path, fixture):
         assert out.GetNumTimeSamplesForPath(f"{m}.normals") == 1  # one held value
         assert out.GetAttributeAtPath(f"{m}.normals").GetInfo("interpolation") == "vertex"
     assert not [w for w in res.warnings if "written per frame" in w]
+    # a shot holding the blend-shape bake bakes again as before (the base normals keep their
+    # own faceVarying interpolation under the bake's per-point ones)
+    over = Sdf.Layer.CreateNew(str(tmp_path / "shot_bs.usda"))
+    over.subLayerPaths = [str(tmp_path / "bs.usdc"), str(shot)]
+    over.Save()
+    again = Usd.Stage.Open(str(tmp_path / "shot_bs.usda"))
+    bake(find_view_spaces(again)[0], again.GetPrimAtPath("/BakeCam"), tmp_path / "pts2.usdc",
+         frames=frames)
+    first, second = _wrapper(tmp_path / "pts.usdc", shot), _wrapper(tmp_path / "pts2.usdc",
+                                                                     tmp_path / "shot_bs.usda")
+    for m in meshes:
+        for t in frames:
+            np.testing.assert_array_equal(_points(second, m, t), _points(first, m, t))
+            np.testing.assert_array_equal(_normals(second, m, t)[0], _normals(first, m, t)[0])
     assert worst["points"] <= EXACT
 
 
@@ -541,3 +561,39 @@ def test_a_shot_holding_a_blendshape_bake_bakes_again_the_same(demo, tmp_path):
     _assert_matches_points_bake(tmp_path / "shot_bs.usda", tmp_path / "second.usdc",
                                 tmp_path / "bs2.usdc", ["/Character/Body"],
                                 [float(f) for f in res.frames])
+
+
+def test_primvar_normals_are_carried_in_normals_with_offsets(shot_dir, tmp_path):
+    """A mesh authoring vertex ``primvars:normals``: UsdSkel applies normalOffsets to the
+    ``normals`` attribute only, so the bake writes the per-point normals there and blocks the
+    primvar; BakeSkinning's normals then equal the points bake's blended primvar."""
+    char = Sdf.Layer.FindOrOpen(str(next(shot_dir.glob("character.usd*"))))
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Character/Body"))
+    from vdusd.eval.normals import VertexNormals
+
+    fvc = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+    fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get())
+    pts = np.asarray(mesh.GetPointsAttr().Get())
+    spec = char.GetPrimAtPath("/Character/Body")
+    attr = Sdf.AttributeSpec(spec, "primvars:normals", Sdf.ValueTypeNames.Normal3fArray)
+    attr.default = VertexNormals(fvc, fvi, len(pts)).compute(pts).tolist()
+    attr.SetInfo("interpolation", "vertex")
+    char.Save()
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    vs, cam = find_view_spaces(stage)[0], stage.GetPrimAtPath("/ShotCamera")
+    frames = [1.0, 4.0, 7.5, 13.0]
+    bake(vs, cam, tmp_path / "pts.usda", frames=frames)
+    bake(vs, cam, tmp_path / "bs.usda", frames=frames, mode="blendshapes")
+    out = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "bs.usda"))
+    assert out.GetAttributeAtPath("/Character/Body.normals").GetInfo("interpolation") == "vertex"
+    shapes = _layer_mesh_shapes(out, "/Character/Body")
+    assert shapes and all(out.GetAttributeAtPath(f"{s}.normalOffsets") for s in shapes)
+    ref = _wrapper(tmp_path / "pts.usda", shot_dir / "shot.usda")
+    assert _normals(ref, "/Character/Body", 4.0)[1] == "vertex"  # the primvar, blended
+    worst = _assert_matches_points_bake(shot_dir / "shot.usda", tmp_path / "pts.usda",
+                                        tmp_path / "bs.usda", ["/Character/Body"], frames)
+    assert worst["normals"] <= 1e-4
+    composed = _wrapper(tmp_path / "bs.usda", shot_dir / "shot.usda")
+    pv = UsdGeom.PrimvarsAPI(composed.GetPrimAtPath("/Character/Body")).GetPrimvar("normals")
+    assert pv.Get(4.0) is None  # blocked: UsdGeom consumers read `normals`

@@ -29,16 +29,18 @@ whose ``blendShapeWeights`` are the pose weights, time-sampled per frame:
   blended points by identity transforms, and a DCC's armature leaves them where they are.
   A mesh under no SkelRoot gets one: the top-most ``Xform`` above it is retyped ``SkelRoot`` in
   the bake layer (removing the layer gives the asset back exactly).
-- **Normals.** UsdSkel applies ``normalOffsets`` to vertex (and varying) normals and then
-  renormalises: normalise(n_base + Σ w_p (n_p − n_base)) = normalise(Σ w_p n_p), the points
-  bake's normals exactly (:class:`vdusd.eval.normals.BakeNormals`). It leaves faceVarying
-  normals alone (measured with ``UsdSkel.BakeSkinning``: no offsets applied, values
-  unchanged). So faceVarying, uniform and constant normals whose corners agree per point in
-  the base and in every used pose (smooth shading, e.g. every BCN mesh as Blender exports it)
-  are re-authored per point (``vertex``, indices blocked) with ``normalOffsets``: nothing per
-  frame. Normals with hard edges (corners of one point that disagree) cannot be per point;
-  they are written per frame in their authored layout as the points bake writes them, and the
-  bake says so in a warning.
+- **Normals.** UsdSkel applies ``normalOffsets`` to the ``normals`` attribute when it is
+  vertex (or varying) and then renormalises: normalise(n_base + Σ w_p (n_p − n_base)) =
+  normalise(Σ w_p n_p), the points bake's normals exactly
+  (:class:`vdusd.eval.normals.BakeNormals`). It leaves faceVarying normals alone and ignores
+  ``primvars:normals`` (measured with ``UsdSkel.BakeSkinning``: no offsets applied, values
+  unchanged). So the bake writes per-point normals into ``normals`` (``vertex``; a
+  ``primvars:normals``, which UsdGeom would prefer, is blocked) with ``normalOffsets``, nothing
+  per frame, whenever the authored normals are vertex/varying, or faceVarying, uniform or
+  constant with every corner of a point agreeing (smooth shading, e.g. every BCN mesh as
+  Blender exports it; a pose's corners are then averaged per point). Normals with hard edges
+  (corners of one point that differ) cannot be per point; they are written per frame in their
+  authored layout as the points bake writes them, and the bake says so in a warning.
 - **Topology.** Blend shapes offset the base points: a pose variant that authors a different
   ``faceVertexCounts`` or ``faceVertexIndices`` than the base mesh is refused.
 
@@ -464,12 +466,14 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
             if vn is not None:
                 base_n, pose_n, deviation = vn
                 normals_mode = "normalOffsets"
-                held(_attr(spec, bn.name, Sdf.ValueTypeNames.Normal3fArray,
+                # UsdSkel applies normalOffsets to the `normals` attribute only (measured:
+                # not to primvars:normals), so the per-point normals go there and a
+                # primvars:normals (which UsdGeom would prefer) is blocked
+                held(_attr(spec, UsdGeom.Tokens.normals, Sdf.ValueTypeNames.Normal3fArray,
                            interpolation=UsdGeom.Tokens.vertex),
                      Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(base_n)))
-                if bn.name.startswith("primvars:"):
-                    held(_attr(spec, f"{bn.name}:indices", Sdf.ValueTypeNames.IntArray),
-                         Sdf.ValueBlock())
+                if bn.name != UsdGeom.Tokens.normals:
+                    held(_attr(spec, bn.name, Sdf.ValueTypeNames.Normal3fArray), Sdf.ValueBlock())
             else:
                 normals_mode = "per-frame"
                 frame_normals, frame_spec = bn, bn.author_spec(spec)

@@ -533,19 +533,34 @@ class BaseNormals:
         return self.values if self.indices is None else self.values[self.indices]
 
 
+def _interpolation_beside(prim: Usd.Prim, name: str, layer: str) -> str | None:
+    """The interpolation of attribute `name` authored on a spec of `prim` in layer `layer`
+    (the one authoring its base value), or None."""
+    for spec in prim.GetPrimStack():
+        if spec.layer.identifier != layer:
+            continue
+        attr = spec.attributes.get(name)
+        if attr is not None and attr.HasInfo("interpolation"):
+            return str(attr.GetInfo("interpolation"))
+    return None
+
+
 def read_base_normals(prim: Usd.Prim, variant_set: str | None = None) -> BaseNormals | None:
     """The mesh's base normals: ``primvars:normals`` when it has a base value (UsdGeom prefers
     it over ``normals``; DCC exporters write it), else ``normals``; each read like
     :func:`base_value` (authored outside the pose variant set, else in the ``rest`` variant),
-    with the composed interpolation and, for the primvar, its base ``:indices``. None when the
-    mesh authors neither."""
+    with the interpolation authored beside that value (else the composed one: a stronger layer,
+    e.g. a blend-shape bake that re-authors normals per point, does not change what the base
+    values mean) and, for the primvar, its base ``:indices``. None when the mesh authors
+    neither."""
     variant_set = variant_set or pose_variant_set(prim)
     for name in ("primvars:normals", UsdGeom.Tokens.normals):
         found = base_value(prim, variant_set, name)
         if found is None or found.value is None:
             continue
         attr = prim.GetAttribute(name)
-        interp = attr.GetMetadata("interpolation") if attr else None
+        interp = _interpolation_beside(prim, name, found.layer) or (
+            attr.GetMetadata("interpolation") if attr else None)
         if name == UsdGeom.Tokens.normals:
             interp = interp or UsdGeom.Tokens.vertex  # the schema's fallback for normals
         indices = None
