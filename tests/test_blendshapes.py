@@ -366,7 +366,7 @@ def _snapshot(folder: Path) -> dict[str, str]:
 def test_cli_bake_as_blendshapes(demo, tmp_path, capsys):
     out = tmp_path / "cli_bs.usda"
     code = main(["bake", str(demo.files.shot), "--camera", "/ShotCamera", "--as", "blendshapes",
-                 "--frames", "1:6", "-o", str(out), "--json"])
+                 "--frames", "1:6", "--weights", "-o", str(out), "--json"])
     cap = capsys.readouterr()
     assert code == 0, cap.err
     summary = json.loads(cap.out)
@@ -374,6 +374,16 @@ def test_cli_bake_as_blendshapes(demo, tmp_path, capsys):
     layer = Sdf.Layer.OpenAsAnonymous(str(out))
     assert layer.customLayerData["vdusd"]["mode"] == "blendshapes"
     assert layer.GetPrimAtPath("/Character/VdBlendSkeleton/VdBlendWeights") is not None
+    # --weights: the per-frame pose weights beside the animation's, the same numbers
+    anim = "/Character/VdBlendSkeleton/VdBlendWeights"
+    channels = list(layer.GetAttributeAtPath(f"{anim}.blendShapes").default)
+    names = list(layer.GetAttributeAtPath("/Character/Body.vd:poseNames").default)
+    assert layer.GetNumTimeSamplesForPath("/Character/Body.vd:poseWeights") == 6
+    for t in range(1, 7):
+        full = np.asarray(layer.QueryTimeSample("/Character/Body.vd:poseWeights", t))
+        used = np.asarray(layer.QueryTimeSample(f"{anim}.blendShapeWeights", t))
+        np.testing.assert_array_equal(used, full[[names.index(c) for c in channels]])
+        assert abs(full.sum() - 1) < 1e-6
 
 
 def test_topology_differing_between_poses_is_refused(demo, tmp_path, capsys):
