@@ -63,7 +63,12 @@ from vdusd.errors import VdError
 from vdusd.eval.extent import points_bounds
 from vdusd.eval.normals import SHARED_TOLERANCE, BakeNormals
 from vdusd.progress import Progress
-from vdusd.schema.pose_variants import base_points, base_value, read_variant_values
+from vdusd.schema.pose_variants import (
+    base_points,
+    base_value,
+    read_base_normals,
+    read_variant_values,
+)
 from vdusd.schema.query import TargetQuery
 from vdusd.schema.query import authoring_layer as _file_of
 
@@ -235,6 +240,18 @@ def _moved(offsets: np.ndarray, tol: float) -> np.ndarray:
     slower, einsum and gemv too)."""
     a = np.abs(offsets)
     return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2]) > tol
+
+
+def _surely_dense(off: np.ndarray, noff: np.ndarray | None, tol: float) -> bool:
+    """True when a strided look at the offsets finds nearly every point moved (>= 95 %, far
+    above :data:`SPARSE_FRACTION`): the shape is written dense without its full mask."""
+    step = max(1, len(off) // 4096)
+    if len(off) < 4096:
+        return False
+    moved = _moved(off[::step], tol)
+    if noff is not None:
+        moved |= _moved(noff[::step], NORMAL_TOLERANCE)
+    return bool(np.count_nonzero(moved) >= 0.95 * len(moved))
 
 
 def _stored(moved: np.ndarray) -> int:
@@ -455,8 +472,6 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
         frame_normals = frame_spec = None
         if bn is not None:
             pn_all = _elements(_pose_normals(bn, used, len(data.pose_names)), bn)
-            from vdusd.schema.pose_variants import read_base_normals
-
             bvals = read_base_normals(t.prim, t.variant_set)
             b_layout = bvals.flat() if bn.block_indices else bvals.values
             b_elems = _elements(np.asarray(b_layout, np.float32), bn) if q is None else \
@@ -486,13 +501,15 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
             if q is not None and i == q:
                 continue
             off = poses[i] - base  # float32: the exact difference, rounded once
-            moved = rest_moved[i].copy() if rest_moved is not None else _moved(off, tol)
-            noff = None
-            if pose_n is not None:
-                noff = np.asarray(pose_n[i] - base_n, dtype=np.float32)
-                moved |= _moved(noff, NORMAL_TOLERANCE)
-            if not moved.any():
-                continue
+            noff = None if pose_n is None else np.asarray(pose_n[i] - base_n, dtype=np.float32)
+            if rest_moved is None and _surely_dense(off, noff, tol):
+                moved = None  # dense whatever the full mask says: no mask needed (exact)
+            else:
+                moved = rest_moved[i].copy() if rest_moved is not None else _moved(off, tol)
+                if noff is not None:
+                    moved |= _moved(noff, NORMAL_TOLERANCE)
+                if not moved.any():
+                    continue
             shape_name = ch
             k = 1
             while shape_name in taken and not _is_ours(t.prim, shape_name):
@@ -500,7 +517,7 @@ def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
             path = t.path.AppendChild(shape_name)
             bs = Sdf.CreatePrimInLayer(layer, path)
             bs.specifier, bs.typeName = Sdf.SpecifierDef, "BlendShape"
-            if moved.sum() < SPARSE_FRACTION * len(off):
+            if moved is not None and moved.sum() < SPARSE_FRACTION * len(off):
                 sel = np.flatnonzero(moved)
                 _attr(bs, "pointIndices", Sdf.ValueTypeNames.IntArray,
                       Vt.IntArray.FromNumpy(sel.astype(np.int32)), uniform=True)
