@@ -607,3 +607,36 @@ def test_primvar_normals_are_carried_in_normals_with_offsets(shot_dir, tmp_path)
     composed = _wrapper(tmp_path / "bs.usda", shot_dir / "shot.usda")
     pv = UsdGeom.PrimvarsAPI(composed.GetPrimAtPath("/Character/Body")).GetPrimvar("normals")
     assert pv.Get(4.0) is None  # blocked: UsdGeom consumers read `normals`
+
+
+def test_a_rig_of_given_poses_does_not_depend_on_the_frames(demo, tmp_path):
+    """author_rig(poses=...) for two plans over different frames writes the same rig (channels,
+    base, shapes), so separately planned parts can share it; each part's weights are the
+    plan's pose weights of those poses."""
+    from vdusd.eval.bake import plan_bake
+    from vdusd.eval.blendshapes import author_rig, write_weights
+
+    stage = Usd.Stage.Open(str(demo.files.shot))
+    vs, cam = find_view_spaces(stage)[0], stage.GetPrimAtPath("/ShotCamera")
+    layers = []
+    for k, frames in enumerate(([1.0, 2.0, 3.0], [9.0, 10.0, 11.0, 12.0])):
+        plan = plan_bake(vs, cam, tmp_path / f"part{k}.usda", frames=frames,
+                         mode="blendshapes", budget=False)
+        every = np.arange(plan.pose_weights.shape[1])
+        layer = Sdf.Layer.CreateAnonymous(".usda")
+        rig = author_rig(layer, plan, poses=every)
+        write_weights(layer, plan, rig, 0, plan.frame_count)
+        anim = "/Character/VdBlendSkeleton/VdBlendWeights.blendShapeWeights"
+        for i, t in enumerate(frames):
+            np.testing.assert_array_equal(np.asarray(layer.QueryTimeSample(anim, t)),
+                                          plan.pose_weights[i].astype(np.float32))
+        layers.append(layer)
+    a, b = layers
+    body = "/Character/Body"
+    assert _layer_mesh_shapes(a, body) == _layer_mesh_shapes(b, body)
+    assert len(_layer_mesh_shapes(a, body)) >= len(every) - 1
+    np.testing.assert_array_equal(np.asarray(a.QueryTimeSample(f"{body}.points", 1.0)),
+                                  np.asarray(b.QueryTimeSample(f"{body}.points", 9.0)))
+    for s in _layer_mesh_shapes(a, body):
+        np.testing.assert_array_equal(np.asarray(a.GetAttributeAtPath(f"{s}.offsets").default),
+                                      np.asarray(b.GetAttributeAtPath(f"{s}.offsets").default))

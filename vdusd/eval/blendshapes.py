@@ -397,19 +397,30 @@ def _author_skeleton(layer: Sdf.Layer, root: Usd.Prim, retype: bool, channels: l
     return skel_path, weights
 
 
-def author_rig(layer: Sdf.Layer, plan: BakePlan) -> RigSpecs:
+def author_rig(layer: Sdf.Layer, plan: BakePlan, *, poses: np.ndarray | None = None
+               ) -> RigSpecs:
     """Author the static blend-shape rig of `plan` into `layer` (see the module doc): per driven
     mesh its base points, extent, BlendShape prims, bindings and normals; per SkelRoot the
     bake's Skeleton and SkelAnimation (``blendShapes`` = the used poses' channels); and
     ``mode`` in the layer's ``customLayerData['vdusd']``. Returns the specs
     :func:`write_weights` writes the frames into. Points are in each mesh's local space, in the
-    stage's units."""
+    stage's units.
+
+    `poses` (indices into ``plan.query.data.pose_names``, ascending) rigs those poses instead
+    of the ones the plan's frames use, with a base chosen from the geometry alone (the rest
+    points, or the first of `poses` when that stores fewer offsets): the rig then does not
+    depend on the frames, so separately planned parts of one bake (farm tasks) get the same
+    rig and can be stitched."""
     query = plan.query
     data = query.data
-    used = used_poses(plan)
+    fixed = poses is not None
+    used = np.asarray(poses, dtype=np.int64) if fixed else used_poses(plan)
     names = [data.pose_names[i] for i in used]
     channels = channel_names(names)
     totals = np.asarray(plan.pose_weights)[:, used].sum(axis=0) if used.size else np.zeros(0)
+    if fixed:  # the first pose as the base candidate: nothing here depends on the frames
+        totals = np.zeros(len(used))
+        totals[:1] = 1.0
     bases = [base_points(t.prim, t.variant_set).astype(np.float32) for t in query.targets]
     lo_hi = [points_bounds(b) for b in bases if len(b)]
     size = float(np.linalg.norm(np.max([b[1] for b in lo_hi], axis=0)
