@@ -170,7 +170,7 @@ def test_random_channel_orders_two_roots_fk_matches_usdskel(tmp_path: Path) -> N
     assert info["meters_per_unit"] == 1.0 and info["up_axis"] == "Y"
     _assert_fk_equal(text, tmp_path / "r.usda")
     # the library FK agrees with the independent one too
-    names, ref = reference_fk(text)
+    _, ref = reference_fk(text)
     np.testing.assert_allclose(parse_bvh(text).world_transforms(), np.swapaxes(ref, -1, -2),
                                atol=1e-9)
 

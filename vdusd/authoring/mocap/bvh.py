@@ -307,7 +307,7 @@ def parse_bvh(text: str, *, file: str | os.PathLike[str] | None = None) -> Bvh:
         starts = np.cumsum([0] + [len(j.channels) for j in joints])
         j = int(np.searchsorted(starts, c, side="right") - 1)
         raise _fail(f"frame {f + 1}, channel {joints[j].channels[c - starts[j]]} of joint "
-                    f"{joints[j].name} is {motion[f, c]!r}, expected a finite number", fname,
+                    f"{joints[j].name} is {float(motion[f, c])}, expected a finite number", fname,
                     rows[f][0])
     return Bvh(joints, frame_time, motion, fname)
 
