@@ -19,6 +19,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _provenance(p) -> dict | None:
+    """A key view's VdProvenanceAPI values as JSON (None when it records none)."""
+    if p is None:
+        return None
+    return {"method": p.method, "source": p.source, "detail": p.detail,
+            "frameRange": list(p.frame_range) if p.frame_range is not None else None}
+
+
+def _provenance_text(p: dict | None) -> str:
+    if p is None:
+        return ""
+    text = f", made by {p['method']}"
+    if p["source"]:
+        text += f" from {p['source']}"
+    if p["frameRange"]:
+        a, b = p["frameRange"]
+        text += f" (frame {a:g})" if a == b else f" (frames {a:g}-{b:g})"
+    return text
+
+
 def describe(q: ViewSpaceQuery) -> dict:
     """A JSON-able description of one view space (every driven mesh under ``targets``, with its
     point count, pose variant set and ``skinning``: "skinned by SKELETON", "inert" (joint
@@ -35,6 +55,7 @@ def describe(q: ViewSpaceQuery) -> dict:
             "imageSize": list(kv.image_size) if kv.image_size else None,
             "cameraMatrix": kv.camera_matrix_values is not None,
             "sketch": kv.sketch,
+            "provenance": _provenance(kv.provenance),
             "samples": [{"distance": float(d.sample_distance[i]),
                          "focalLength": float(d.sample_focal[i]),
                          "samplingTime": float(d.sample_time[i]),
@@ -76,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
             dx, dy, dz = k["direction"]
             lines.append(f"  {k['name']}: v = ({dx:+.3f}, {dy:+.3f}, {dz:+.3f}), look-at "
                          f"{tuple(round(x, 3) for x in k['lookAt'])}, camera {k['camera']}"
-                         + (f", sketch {k['sketch']}" if k["sketch"] else ""))
+                         + (f", sketch {k['sketch']}" if k["sketch"] else "")
+                         + _provenance_text(k["provenance"]))
             for smp in k["samples"]:
                 lines.append(f"    d = {smp['distance']:.4g}  f = {smp['focalLength']:.4g}  "
                              f"t = {smp['samplingTime']:.4g}  pose {smp['pose']}")

@@ -17,6 +17,11 @@ view space frame, the character's frame, and moves with it):
   with l, R the view sphere of the nearest selected key view; ``CameraPath/Current``: a sphere
   at the camera centre and ``CameraPath/CurrentDirection`` the current view direction, both
   time-sampled (the green sphere and line of Fig. 4.9).
+* ``Provenance/<key>``: a translucent halo around each key view's first key viewpoint, coloured
+  by the method that made the key view (:data:`METHOD_COLORS`: sketch, video, mocap, ...;
+  VdProvenanceAPI), with the method, source file and frame range in its customData
+  ``vdusd:provenance`` and in the displayName of the key viewpoint spheres, so key views from
+  sketches, video and motion capture composed into one view space tell themselves apart.
 * ``Sketches/<key>``: where a key view has ``vd:sketch`` and a key camera, a textured card
   (UsdPreviewSurface + UsdUVTexture, 50 % opaque) filling the key camera's frustum just in
   front of the key pose, so looking through the key camera shows the sketch over the mesh.
@@ -48,6 +53,12 @@ ENVELOPE_PATH_COLOR = (0.95, 0.85, 0.1)
 ENVELOPE_COLOR = (0.55, 0.7, 0.95)
 ENVELOPE_OPACITY = 0.12
 CARD_OPACITY = 0.5
+METHOD_COLORS = {"manual": (0.9, 0.9, 0.9), "sketch": (1.0, 0.55, 0.1),
+                 "video": (0.15, 0.55, 1.0), "mocap": (0.85, 0.2, 0.85),
+                 "transplant": (0.2, 0.8, 0.7), "extend": (0.6, 0.8, 0.2),
+                 "seam": (0.8, 0.75, 0.3)}
+"""Halo colour per VdProvenanceAPI method (``Provenance/<key>`` guides)."""
+HALO_OPACITY = 0.35
 
 
 def key_colors(k: int) -> np.ndarray:
@@ -86,6 +97,8 @@ class ViewSpaceScene:
     # per key view with a sketch: its first sample's key pose, every driven mesh, in the view
     # space frame (where the sketch card goes just in front of it); None without a sketch
     sketch_poses: list[np.ndarray | None] = field(default_factory=list)
+    # per key view: what VdProvenanceAPI records (vdusd.schema.provenance.Provenance), or None
+    provenance: list = field(default_factory=list)
 
     @property
     def scale(self) -> float:
@@ -217,7 +230,8 @@ def build_scene(stage: Usd.Stage, view_space: Usd.Prim | str, *,
         sample_centres=centres, sphere_centres=sphere_c, sphere_radii=radii,
         key_sphere=key_sphere, key_cameras=list(query.key_cameras),
         sketches=sketches, settings=data.settings,
-        sketch_poses=_sketch_poses(query, sketches))
+        sketch_poses=_sketch_poses(query, sketches),
+        provenance=[kv.provenance for kv in query.key_views])
     cam = None
     if camera is not None:
         cam = camera if isinstance(camera, Usd.Prim) else resolve_camera(stage, str(camera))
@@ -420,6 +434,9 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
         name = f"{scene.key_names[ki]}_{scene.sample_names[s]}"
         sph = _sphere(stage, kp.AppendChild(name), c, glyph, scene.colors[ki])
         sph.GetPrim().SetCustomDataByKey("vdusd:keyView", scene.key_names[ki])
+        prov = scene.provenance[ki] if ki < len(scene.provenance) else None
+        if prov is not None:
+            sph.GetPrim().SetDisplayName(f"{scene.key_names[ki]} ({prov.method})")
         if sel is not None:
             col = sph.GetDisplayColorAttr()
             KeyViewWeightAPI.Apply(sph.GetPrim())  # declares primvars:vd:weight
@@ -470,6 +487,7 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
                 line.GetExtentAttr().Set(UsdGeom.Boundable.ComputeExtentFromPlugins(line, tc),
                                          tc)
 
+    halos = _provenance_halos(stage, root, scene, glyph)
     cards = 0
     if any(s for s in scene.sketches):
         sk_root = root.AppendChild("Sketches")
@@ -480,7 +498,37 @@ def author_scene(stage: Usd.Stage, scene: ViewSpaceScene, out_dir: Path) -> dict
                                   np.eye(4), warnings)
     return {"viewSpace": scene.path, "camera": scene.camera, "keyViews": len(scene.key_names),
             "samples": len(scene.sample_key), "viewSpheres": len(scene.sphere_radii),
-            "frames": n_frames, "sketchCards": cards, "root": str(root), "warnings": warnings}
+            "frames": n_frames, "sketchCards": cards, "provenanceHalos": halos,
+            "root": str(root), "warnings": warnings}
+
+
+def _provenance_halos(stage: Usd.Stage, root: Sdf.Path, scene: ViewSpaceScene,
+                      glyph: float) -> int:
+    """``Provenance/<key>`` halos (module doc) for the key views that record a provenance;
+    returns how many were authored."""
+    made = [k for k in range(len(scene.key_names))
+            if k < len(scene.provenance) and scene.provenance[k] is not None]
+    if not made:
+        return 0
+    top = root.AppendChild("Provenance")
+    _guide(UsdGeom.Scope.Define(stage, top))
+    for k in made:
+        prov = scene.provenance[k]
+        first = int(np.flatnonzero(scene.sample_key == k)[0]) if np.any(scene.sample_key == k) \
+            else None
+        centre = scene.sample_centres[first] if first is not None else scene.look_ats[k]
+        halo = _sphere(stage, top.AppendChild(scene.key_names[k]), centre, 2.2 * glyph,
+                       METHOD_COLORS.get(prov.method, UNSELECTED), HALO_OPACITY)
+        info = {"keyView": scene.key_names[k], "method": prov.method}
+        if prov.source:
+            info["source"] = prov.source
+        if prov.detail:
+            info["detail"] = prov.detail
+        if prov.frame_range is not None:
+            info["frameRange"] = Gf.Vec2d(*prov.frame_range)
+        halo.GetPrim().SetCustomDataByKey("vdusd:provenance", info)
+        halo.GetPrim().SetDisplayName(f"{scene.key_names[k]} ({prov.method})")
+    return len(made)
 
 
 def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,

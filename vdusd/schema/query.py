@@ -38,6 +38,7 @@ from vdusd.schema.pose_variants import (
     read_pose_variants,
     read_variant_values,
 )
+from vdusd.schema.provenance import Provenance, read_provenance
 from vdusd.schema.tokens import Tokens
 
 
@@ -319,6 +320,12 @@ class KeyViewQuery:
 
     def __repr__(self) -> str:
         return f"KeyViewQuery({self.path})"
+
+    @cached_property
+    def provenance(self) -> Provenance | None:
+        """What VdProvenanceAPI records on the key view (method, source file, detail, frame
+        range), or None when it is not applied (:func:`vdusd.schema.provenance.read_provenance`)."""
+        return read_provenance(self.prim)
 
     @cached_property
     def camera_matrix_values(self) -> tuple[float, ...] | None:

@@ -34,6 +34,7 @@ from vdusd.errors import VdError
 from vdusd.layer_metadata import TIME_RANGE, copy_stage_metadata
 from vdusd.layer_metadata import layer_stack_metadata as stack_metadata
 from vdusd.schema import ViewSpace
+from vdusd.schema.provenance import record_provenance
 
 __all__ = [
     "DEFAULT_VIEW_SPACE",
@@ -252,6 +253,9 @@ def write_key_view_layer(
     kv, cam = write_key_view(stage, vs_path, name, estimate, corr.image_size,
                              points3d=inliers, sketch=sketch, target=target, names=corr.names,
                              frame_xform=frame, clip_points=corners)
+    source = sketch or Path(os.path.relpath(corr.file, out_path.parent)).as_posix()
+    record_provenance(kv, "sketch", source, detail=f"recover-camera, {estimate.model.name} "
+                      f"model, RMS {estimate.rms_px:.3g} px")
     stage.SetDefaultPrim(stage.GetPrimAtPath(vs_path.GetPrefixes()[0]))
     stage.GetRootLayer().customLayerData = {
         "vdusd": {"correspondences": str(Path(corr.file).name), "model": estimate.model.name,
