@@ -121,6 +121,20 @@ def _random_bvh(rng: np.random.Generator, frames: int = 7) -> str:
     return "\n".join(text) + "\n"
 
 
+def _main(*args: str) -> dict:
+    """Run the CLI in this process (``--json``) and return its summary."""
+    import contextlib
+    import io
+
+    from vdusd.cli import main
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        status = main([*args, "--json"])
+    assert status == 0
+    return json.loads(buf.getvalue())
+
+
 def _cli(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "PXR_PLUGINPATH_NAME"}
     env["PYTHONPATH"] = str(REPO)
@@ -163,9 +177,8 @@ def _assert_fk_equal(text: str, usd: Path) -> float:
 def test_random_channel_orders_two_roots_fk_matches_usdskel(tmp_path: Path) -> None:
     text = _random_bvh(np.random.default_rng(7))
     (tmp_path / "r.bvh").write_text(text)
-    proc = _cli("import-bvh", str(tmp_path / "r.bvh"), "--units", "m", "-o",
-                str(tmp_path / "r.usda"), "--json")
-    info = json.loads(proc.stdout)
+    info = _main("import-bvh", str(tmp_path / "r.bvh"), "--units", "m", "-o",
+                 str(tmp_path / "r.usda"))
     assert info["roots"] == ["Hips", "Prop"] and info["frames"] == 7
     assert info["meters_per_unit"] == 1.0 and info["up_axis"] == "Y"
     _assert_fk_equal(text, tmp_path / "r.usda")
@@ -177,8 +190,7 @@ def test_random_channel_orders_two_roots_fk_matches_usdskel(tmp_path: Path) -> N
 
 def test_real_cmu_capture_units_rate_and_fk(tmp_path: Path) -> None:
     out = tmp_path / "cmu.usda"
-    proc = _cli("import-bvh", str(FIXTURE), "--units", str(CMU_UNIT), "-o", str(out), "--json")
-    info = json.loads(proc.stdout)
+    info = _main("import-bvh", str(FIXTURE), "--units", str(CMU_UNIT), "-o", str(out))
     assert info["joints"] == 38 and info["end_sites"] == 7 and info["frames"] == 23
     assert info["time_codes_per_second"] == pytest.approx(1 / 0.0083333)
     err = _assert_fk_equal(FIXTURE.read_text(), out)
@@ -205,7 +217,7 @@ def test_skelanimation_without_bvh_values_converts_back(tmp_path: Path) -> None:
     """A TD's SkelAnimation (no bvh:* values): converted to BVH channels, its FK matches."""
     text = _random_bvh(np.random.default_rng(3), frames=4)
     (tmp_path / "r.bvh").write_text(text)
-    _cli("import-bvh", str(tmp_path / "r.bvh"), "-o", str(tmp_path / "r.usda"))
+    _main("import-bvh", str(tmp_path / "r.bvh"), "-o", str(tmp_path / "r.usda"))
     layer = Sdf.Layer.FindOrOpen(str(tmp_path / "r.usda"))
     for path in ("/Capture/Animation.bvh:motion", "/Capture/Animation.bvh:frameTime",
                  "/Capture/Skeleton.bvh:channels"):

@@ -198,6 +198,8 @@ def test_ring_of_synchronised_cameras_bakes_back_the_key_pose(shot: Path, tmp_pa
                "--ring-start", "20", "--key-frames", "10", "-o", str(out))
     kvs = res["key_views"]
     assert [k["key_view"] for k in kvs] == [f"{VS}/Mocap_Ring{i}" for i in (1, 2, 3)]
+    assert main(["validate", str(out / "shot.usda")]) == 0, capsys.readouterr()
+    capsys.readouterr()
     assert {k["variant"] for k in kvs} == {"mocap_f0010"}  # three views of one pose
     stage = Usd.Stage.Open(str(out / "shot.usda"))
     # the key pose: the retargeted capture frame 10, written as a SkelAnimation
@@ -312,6 +314,8 @@ def _tree(folder: Path) -> dict[str, str]:
     ("rig", {"cameras": [{"image": {"width": 10, "height": 10}, "focal_px": 5,
                           "R": [[1, 0, 0], [0, 1, 0], [0, 0, 2]], "t": [0, 0, 0]}]},
      r"rig.json: cameras\[0\]: R is not a rotation matrix"),
+    ("folder", ["--ring", "2", "--height", "1", "--distance", "3"],
+     r"out: the output folder exists and is not empty"),
 ])
 def test_bad_mocap_input_one_line_exit_2(shot: Path, tmp_path: Path, capsys, case, extra,
                                          pattern) -> None:
@@ -334,6 +338,9 @@ def test_bad_mocap_input_one_line_exit_2(shot: Path, tmp_path: Path, capsys, cas
         argv += ["--ring", "2", "--height", "1", "--distance", "3", *extra]
     else:
         argv += extra
+    if case == "folder":
+        (ws / "out").mkdir()
+        (ws / "out/notes.txt").write_text("mine")
     before = _tree(ws)
     status = main(argv)
     err = capsys.readouterr().err

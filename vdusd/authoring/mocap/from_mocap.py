@@ -371,8 +371,9 @@ def from_mocap(capture_file: str | os.PathLike[str], stage_file: str | os.PathLi
         shot.defaultPrim = stage.GetDefaultPrim().GetName()
     shot.startTimeCode, shot.endTimeCode = 1.0, float(len(written))
     shot.timeCodesPerSecond = shot.framesPerSecond = fps
+    # no "camera" key: that names a bake layer's camera (vdusd.schema.validators)
     shot.customLayerData = {"vdusd": {"role": "shot", "mocap": source,
-                                      "camera": SHOT_CAMERA}}
+                                      "shotCamera": SHOT_CAMERA}}
     export_layer(shot, files["shot"], comment="vdusd from-mocap: composes the layers below")
     return MocapResult(out, files["shot"], files, str(vs_path), str(skel_path), written, rt,
                        cap, warnings)
