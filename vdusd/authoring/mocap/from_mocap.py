@@ -252,18 +252,20 @@ def from_mocap(capture_file: str | os.PathLike[str], stage_file: str | os.PathLi
     vs_world = np.asarray(xf.GetLocalToWorldTransform(vs_prim), dtype=np.float64)
     skel_to_vs = skel_world @ np.linalg.inv(vs_world)
     root_joint = next(t for t, _ in jmap.pairs)
-    if ring is not None:
+    to_skel_h = np.linalg.inv(skel_to_vs).T  # column-vector map: view space -> skeleton space
+    if ring is not None:  # built in the view space frame (the shot's units), P kept in skel space
         n, height, distance = int(ring[0]), float(ring[1]), float(ring[2])
         cams = []
         for i, f in enumerate(frames):
-            root = target.joint_positions(pose_of[f])[root_joint]
-            cams.append(ring_cameras(n, height, distance, root, up_axis=up,
-                                     focal_length_mm=focal_length, image_size=image_size,
-                                     start_deg=ring_start_deg)[i])
+            root = np.append(target.joint_positions(pose_of[f])[root_joint], 1.0) @ skel_to_vs
+            ring_cam = ring_cameras(n, height, distance, root[:3], up_axis=up,
+                                    focal_length_mm=focal_length, image_size=image_size,
+                                    start_deg=ring_start_deg)[i]
+            ring_cam.P = ring_cam.P @ np.linalg.inv(to_skel_h)
+            cams.append(ring_cam)
     else:
         cams = [CaptureCamera(c.name, to_target_frame(c.P, rt.scale, rt.rotation),
                               c.image_size, c.frame) for c in cameras]
-    to_skel_h = np.linalg.inv(skel_to_vs).T  # column-vector map: view space -> skeleton space
     names = [f"{prefix}{c.name}" for c in cams]
     for name in names:
         if not Sdf.Path.IsValidIdentifier(name):

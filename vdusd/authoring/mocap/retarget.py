@@ -14,7 +14,8 @@ similarity ``x_t = k · A · x_s``: ``A`` rotates the capture's up axis onto the
 (Y up to Z up is +90° about X, so the capture's +Z, its usual facing, becomes −Y), ``k`` is
 the scale: ``"auto"`` (default) the ratio of the top mapped joint's rest height above the
 lowest rest joint, character over capture (so legs of another length still reach the
-ground), ``"units"`` the ratio of metres per unit, or a number.
+ground; where that joint is the lowest, the ratio of the mapped joints' rest heights),
+``"units"`` the ratio of metres per unit, or a number.
 
 **Rest-pose alignment and bone directions.** For each mapped character joint ``j`` with
 capture joint ``s`` the world rotation is ``Q_j = W · D_s · O_j · T_j``: ``T_j`` the character's
@@ -285,10 +286,17 @@ def retarget(capture: Capture, frames: Sequence[int], target: Skeleton, *,
         t0 = tops[0]
         hs = _height(s_rest[:, 3, :3], tmap[t0], up_s)
         ht = _height(t_rest[:, 3, :3], t0, up_t)
+        if hs <= 1e-9 * max(float(np.ptp(s_rest[:, 3, :3])), 1e-300) or \
+                ht <= 1e-9 * max(float(np.ptp(t_rest[:, 3, :3])), 1e-300):
+            # the top mapped joint is at the bottom of a rest pose (legs as leaf joints at the
+            # hips): the ratio of the mapped joints' rest heights instead
+            ts = np.array([t for t, _ in jm.pairs])
+            ss = np.array([s for _, s in jm.pairs])
+            hs = float(np.ptp(s_rest[ss, 3, up_s]))
+            ht = float(np.ptp(t_rest[ts, 3, up_t]))
         if hs <= 1e-12 or ht <= 1e-12:
-            raise VdError(f"cannot scale by leg length: joint {target.joints[t0]!r} is at the "
-                          "bottom of a rest pose (give --scale units or a number)",
-                          file=capture.file)
+            raise VdError("cannot scale by height: the mapped joints lie level in a rest pose "
+                          "(give --scale units or a number)", file=capture.file)
         k = ht / hs
     elif isinstance(scale, str) and scale == "units":
         k = capture.meters_per_unit / float(target_meters_per_unit)
