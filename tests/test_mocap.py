@@ -349,3 +349,42 @@ def test_bad_mocap_input_one_line_exit_2(shot: Path, tmp_path: Path, capsys, cas
     assert len(lines) == 1 and lines[0].startswith("vdusd from-mocap: "), err
     assert re.search(pattern, lines[0]), lines[0]
     assert _tree(ws) == before  # inputs unchanged, no output folder or file left
+
+
+def test_real_character_z_up_with_a_joint_map(tmp_path: Path, capsys) -> None:
+    """The Minetest character of tests/fixtures/real (Z up, six joints, legs as leaf joints at
+    the hips): `init`, then from-mocap with a joint map; the CMU capture (Y up) stands up along
+    Z and the bake at each key camera gives back the key pose."""
+    _run(capsys, "init", str(REPO / "tests/fixtures/real/minetest_character.usdc"), "-o",
+         str(tmp_path / "shot"))
+    (tmp_path / "map.json").write_text(json.dumps({"joints": {
+        "Body": "Hips", "Head": "Head", "Arm_Left": "LeftArm", "Arm_Right": "RightArm",
+        "Leg_Left": "LeftUpLeg", "Leg_Right": "RightUpLeg"}}))
+    res = _run(capsys, "from-mocap", str(FIXTURE), "--units", CMU_UNIT, "--stage",
+               str(tmp_path / "shot/shot.usda"), "--map", str(tmp_path / "map.json"),
+               "--ring", "2", "--height", "8", "--distance", "30", "--key-frames", "6,18",
+               "-o", str(tmp_path / "mocap"))
+    assert res["joint_map"].endswith("map.json") and res["mapped_joints"] == 6
+    stage = Usd.Stage.Open(str(tmp_path / "mocap/shot.usda"))
+    assert UsdGeom.GetStageUpAxis(stage) == "Z"
+    skel = read_skeleton(stage, res["skeleton"])
+    for k in res["key_views"]:
+        anim = stage.GetPrimAtPath(str(Sdf.Path(res["skeleton"]).GetParentPath()
+                                       .AppendPath(Sdf.Path(f"VdPoses/{k['variant']}"))))
+        local = np.array(UsdSkel.Cache().GetAnimQuery(UsdSkel.Animation(anim))
+                         .ComputeJointLocalTransforms(Usd.TimeCode.Default()))
+        pos = skel.joint_positions(local)
+        body, head = pos[0], pos[1]
+        assert _angle(head - body, np.array([0.0, 0.0, 1.0])) < np.radians(30)  # upright
+        assert read_provenance(stage.GetPrimAtPath(k["key_view"])).method == "mocap"
+    bake = tmp_path / "bake.usdc"
+    _run(capsys, "bake", str(tmp_path / "mocap/shot.usda"), "--camera", "/MocapCamera",
+         "--frames", "1:2", "-o", str(bake))
+    mesh = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    layer = Sdf.Layer.FindOrOpen(str(bake))
+    for t, k in ((1.0, res["key_views"][0]), (2.0, res["key_views"][1])):
+        with Usd.EditContext(stage, stage.GetSessionLayer()):
+            mesh.GetVariantSets().GetVariantSet("vdPose").SetVariantSelection(k["variant"])
+        want = np.asarray(mesh.GetAttribute("points").Get(), dtype=np.float64)
+        got = np.asarray(layer.QueryTimeSample(mesh.GetPath().AppendProperty("points"), t))
+        np.testing.assert_allclose(got, want, atol=1e-5)
