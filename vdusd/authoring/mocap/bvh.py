@@ -169,8 +169,11 @@ def parse_bvh(text: str, *, file: str | os.PathLike[str] | None = None) -> Bvh:
     count or row lengths that do not match the data, a frame time that is not > 0, and NaN or
     infinite values."""
     fname = None if file is None else str(file)
-    tokens = [(m.group(0), text.count("\n", 0, m.start()) + 1)
-              for m in _TOKEN.finditer(text.split("MOTION", 1)[0])]
+    head = text.split("MOTION", 1)[0]
+    newlines = np.flatnonzero(np.frombuffer(head.encode("utf-32-le"), dtype=np.uint32) == 10)
+    matches = list(_TOKEN.finditer(head))
+    lines_of = np.searchsorted(newlines, [m.start() for m in matches]) + 1
+    tokens = [(m.group(0), int(n)) for m, n in zip(matches, lines_of, strict=True)]
     if not tokens or tokens[0][0] != "HIERARCHY":
         raise _fail("bad hierarchy: expected the file to start with HIERARCHY", fname,
                     tokens[0][1] if tokens else 1)
