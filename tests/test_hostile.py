@@ -505,6 +505,20 @@ CASES = [
     Case("add-sample-zero-focal-names-the-file",
          [*ADD[:6], "--distance", "3", "--focal-length", "0", "-o", "{ws}/a.usda"],
          r"^vdusd add-sample: error: \S*/shot/shot\.usda: /Character/ViewSpace/Front: focal"),
+    # --- motion capture (issue 14): bad BVH, joint maps naming unknown joints, output folder -
+    Case("import-bvh-unknown-channel", ["import-bvh", "{ws}/bad.bvh", "-o", "{ws}/c.usda"],
+         r"bad\.bvh: line 5: unknown channel 'Wrotation' of joint Hips",
+         _write("bad.bvh", "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 1 Wrotation\n}"
+                "\nMOTION\nFrames: 1\nFrame Time: 0.1\n0\n")),
+    Case("from-mocap-map-names-unknown-joint",
+         ["from-mocap", str(REPO / "tests/fixtures/mocap/cmu_01_04_trim.bvh"), "--stage", S,
+          "--map", "{ws}/map.json", "--ring", "2", "--height", "1", "--distance", "3", "-o",
+          "{ws}/mocap"], r"map\.json: joint map names capture joint 'Tail'",
+         _write("map.json", '{"joints": {"Hips": "Tail"}}')),
+    Case("from-mocap-o-the-shot-folder",
+         ["from-mocap", str(REPO / "tests/fixtures/mocap/cmu_01_04_trim.bvh"), "--stage", S,
+          "--ring", "2", "--height", "1", "--distance", "3", "-o", "{shot}"],
+         r"the output folder exists and is not empty"),
 ]
 
 

@@ -222,8 +222,7 @@ def parse_bvh(text: str, *, file: str | os.PathLike[str] | None = None) -> Bvh:
                 for c, (t, cl) in enumerate(tokens[i + 2:i + 2 + count]):
                     if t not in CHANNELS:
                         raise _fail(f"unknown channel {t!r} of joint {name} (expected one of "
-                                    f"{' '.join(CHANNELS)}; CHANNELS {count} lists {count} "
-                                    "names)", fname, cl)
+                                    f"{' '.join(CHANNELS)})", fname, cl)
                     if t in channels[:c]:
                         raise _fail(f"channel {t} of joint {name} is repeated", fname, cl)
                 i += 2 + count
