@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import REPO
-from pxr import Sdf, Usd, UsdGeom, UsdSkel
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 from test_bvh import reference_fk
 
 from vdusd.authoring.mocap.bvh import parse_bvh
@@ -388,3 +388,30 @@ def test_real_character_z_up_with_a_joint_map(tmp_path: Path, capsys) -> None:
         want = np.asarray(mesh.GetAttribute("points").Get(), dtype=np.float64)
         got = np.asarray(layer.QueryTimeSample(mesh.GetPath().AppendProperty("points"), t))
         np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_usd_capture_under_a_rotated_scaled_armature(tmp_path: Path, capsys) -> None:
+    """A TD's mocap in USD: the capture's Skeleton under an Xform that turns its Y-up
+    centimetres into a Z-up metre stage (as exporters write an armature). Retargeted from its
+    world, the poses are those of the BVH itself."""
+    from vdusd.authoring.mocap.capture import read_capture
+
+    _run(capsys, "import-bvh", str(FIXTURE), "--units", "cm", "-o", str(tmp_path / "c.usda"))
+    stage = Usd.Stage.CreateNew(str(tmp_path / "rig.usda"))
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    rig = UsdGeom.Xform.Define(stage, "/Rig")
+    M = np.eye(4)
+    M[:3, :3] = 0.01 * Y_TO_Z.T  # row-vector: p_world = p @ M
+    rig.MakeMatrixXform().Set(Gf.Matrix4d(M.tolist()))
+    stage.DefinePrim("/Rig/Capture").GetReferences().AddReference("./c.usda")
+    stage.GetRootLayer().Save()
+    cap = read_capture(tmp_path / "rig.usda")
+    assert cap.up_axis == "Z" and cap.to_world is not None
+    direct = capture_from_bvh(parse_bvh(FIXTURE.read_text()), meters_per_unit=0.01)
+    sk = figure_skeleton()
+    a = retarget(cap, [4, 17], sk, target_up="Y")
+    b = retarget(direct, [4, 17], sk, target_up="Y")
+    np.testing.assert_allclose(sk.joint_positions(a.local), sk.joint_positions(b.local),
+                               atol=1e-6)
+    assert a.scale == pytest.approx(b.scale * 100.0, rel=1e-6)

@@ -83,6 +83,10 @@ class Capture:
     bvh: Bvh | None = None
     _stage: Usd.Stage | None = None
     _anim: str | None = None
+    to_world: np.ndarray | None = None
+    """Row-vector 4×4 from skeleton space to the capture's world (the Skeleton prim's
+    local-to-world transform in a USD capture, e.g. an exporter's armature rotation); None:
+    identity (a BVH)."""
 
     @property
     def num_frames(self) -> int:
@@ -125,7 +129,7 @@ class Capture:
         for j, p in enumerate(self.parents):
             world[..., j, :, :] = local[..., j, :, :] if p < 0 else \
                 local[..., j, :, :] @ world[..., p, :, :]
-        return world
+        return world if self.to_world is None else world @ self.to_world
 
 
 def _joint_paths(bvh: Bvh) -> tuple[str, ...]:
@@ -267,6 +271,9 @@ def read_capture(path: str | os.PathLike[str]) -> Capture:
                   np.array(times, dtype=np.float64), up, mpu, file, None, stage,
                   str(anim_prim.GetPath()))
     cap.bvh = _lossless_bvh(cap, skel_prim, anim_prim)
+    to_world = np.asarray(UsdGeom.XformCache().GetLocalToWorldTransform(skel_prim),
+                          dtype=np.float64)
+    cap.to_world = None if np.allclose(to_world, np.eye(4), atol=1e-12) else to_world
     return cap
 
 

@@ -305,8 +305,14 @@ def retarget(capture: Capture, frames: Sequence[int], target: Skeleton, *,
         if not np.isfinite(k) or k <= 0:
             raise VdError(f"scale {scale!r} must be auto, units or a number > 0")
     # column-vector rotations and positions, everything in the character's skeleton space
-    Rs_rest = A @ np.swapaxes(s_rest[:, :3, :3], -1, -2) @ A.T          # (J, 3, 3)
-    Rs_pose = A @ np.swapaxes(s_pose[..., :3, :3], -1, -2) @ A.T        # (K, J, 3, 3)
+    def rotations(world: np.ndarray) -> np.ndarray:
+        """Column-vector world rotations, a uniform scale (a USD capture's world transform)
+        divided out."""
+        R = np.swapaxes(world[..., :3, :3], -1, -2)
+        return R / np.cbrt(np.linalg.det(R))[..., None, None]
+
+    Rs_rest = A @ rotations(s_rest) @ A.T                              # (J, 3, 3)
+    Rs_pose = A @ rotations(s_pose) @ A.T                              # (K, J, 3, 3)
     Ps_rest = k * s_rest[:, 3, :3] @ A.T
     Ps_pose = k * s_pose[..., 3, :3] @ A.T
     Tr = np.swapaxes(t_rest[:, :3, :3], -1, -2)
