@@ -176,6 +176,23 @@ def test_retarget_cmu_capture_onto_the_demo_figure() -> None:
 # -- from-mocap: key views, provenance, bake ------------------------------------------------
 
 
+def _skin_centroid(stage: Usd.Stage, mesh: str, joint: str) -> np.ndarray:
+    """The weighted centroid of the mesh points `joint` influences (rest = bind here), read
+    through UsdSkel's SkinningQuery."""
+    prim = stage.GetPrimAtPath(mesh)
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root.Find(prim), Usd.PrimDefaultPredicate)
+    query = cache.GetSkinningQuery(prim)
+    idx, w = (np.asarray(a) for a in query.ComputeJointInfluences())
+    k = query.GetNumInfluencesPerComponent()
+    order = [str(j) for j in (query.GetJointOrder() or
+                              UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
+                              .GetJointsAttr().Get())]
+    pts = np.asarray(prim.GetAttribute("points").Get(), dtype=np.float64)
+    weight = np.where(idx.reshape(-1, k) == order.index(joint), w.reshape(-1, k), 0).sum(1)
+    return (weight[:, None] * pts).sum(0) / weight.sum()
+
+
 def _pose_points(shot_file: Path, variant: str) -> np.ndarray:
     stage = Usd.Stage.Open(str(shot_file))
     body = stage.GetPrimAtPath("/Character/Body")
@@ -217,6 +234,17 @@ def test_ring_of_synchronised_cameras_bakes_back_the_key_pose(shot: Path, tmp_pa
         got = pos[leaf.index(tc)] - pos[leaf.index(tp)]
         want = src[fk_names.index(sc)] - src[fk_names.index(sp)]
         assert _angle(got, want) < 1e-6  # float32 SkelAnimation values
+    # the hand, a leaf of the character: the centroid of the skin it moves turns with the
+    # capture's hand (toward the mean of the capture hand's descendants)
+    world = skel.world_transforms(local)
+    hand = leaf.index("LeftHand")
+    c_rest = _skin_centroid(stage, "/Character/Body", skel.joints[hand])
+    c_pose = np.append(c_rest, 1.0) @ np.linalg.inv(skel.rest_world()[hand]) @ world[hand]
+    desc = [i for i, n in enumerate(fk_names) if n in ("LeftFingerBase", "LeftHandIndex1",
+                                                        "LeftHandIndex1_end", "LThumb",
+                                                        "LThumb_end")]
+    want = src[desc].mean(0) - src[fk_names.index("LeftHand")]
+    assert _angle(c_pose[:3] - pos[hand], want) < 1e-5
     hips = pos[leaf.index("Hips")]  # float32 in the SkelAnimation: compare to 1e-6
     for k in kvs:
         prim = stage.GetPrimAtPath(k["key_view"])
@@ -368,6 +396,10 @@ def test_real_character_z_up_with_a_joint_map(tmp_path: Path, capsys) -> None:
     stage = Usd.Stage.Open(str(tmp_path / "mocap/shot.usda"))
     assert UsdGeom.GetStageUpAxis(stage) == "Z"
     skel = read_skeleton(stage, res["skeleton"])
+    mesh_path = str(next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)).GetPath())
+    fk_names, ref = reference_fk(FIXTURE.read_text())
+    arm_chain = ("LeftForeArm", "LeftHand", "LeftFingerBase", "LeftHandIndex1",
+                 "LeftHandIndex1_end", "LThumb", "LThumb_end")
     for k in res["key_views"]:
         anim = stage.GetPrimAtPath(str(Sdf.Path(res["skeleton"]).GetParentPath()
                                        .AppendPath(Sdf.Path(f"VdPoses/{k['variant']}"))))
@@ -376,6 +408,15 @@ def test_real_character_z_up_with_a_joint_map(tmp_path: Path, capsys) -> None:
         pos = skel.joint_positions(local)
         body, head = pos[0], pos[1]
         assert _angle(head - body, np.array([0.0, 0.0, 1.0])) < np.radians(30)  # upright
+        # the arm is a leaf joint: its skin's centroid hangs as the capture's arm does
+        arm = list(skel.joints).index("Body/Arm_Left")
+        c_rest = _skin_centroid(stage, mesh_path, skel.joints[arm])
+        c_pose = np.append(c_rest, 1.0) @ np.linalg.inv(skel.rest_world()[arm]) \
+            @ skel.world_transforms(local)[arm]
+        src = ref[k["frame"] - 1, :, :3, 3] @ Y_TO_Z.T  # the capture, Z up
+        below = [i for i, n in enumerate(fk_names) if n in arm_chain]
+        want = src[below].mean(0) - src[fk_names.index("LeftArm")]
+        assert _angle(c_pose[:3] - pos[arm], want) < 1e-5
         assert read_provenance(stage.GetPrimAtPath(k["key_view"])).method == "mocap"
     bake = tmp_path / "bake.usdc"
     _run(capsys, "bake", str(tmp_path / "mocap/shot.usda"), "--camera", "/MocapCamera",

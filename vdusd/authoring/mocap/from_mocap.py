@@ -48,10 +48,11 @@ from vdusd.authoring.mocap.retarget import (
     load_joint_map,
     resolve_joint_map,
     retarget,
+    skin_centroids,
 )
 from vdusd.authoring.pose_switch import author_pose_switch
 from vdusd.authoring.posing.key_pose import find_skeleton
-from vdusd.authoring.posing.skeleton import read_skeleton
+from vdusd.authoring.posing.skeleton import read_skeleton, read_skin_binding
 from vdusd.authoring.posing.view_pose import bound_meshes, write_pose
 from vdusd.authoring.viewspace import KEY_CAMERAS, add_pose_sample, define_key_view
 from vdusd.camera.camera_matrix import CameraMatrix
@@ -59,7 +60,7 @@ from vdusd.camera.matrix import define_usd_camera_from_matrix
 from vdusd.errors import VdError
 from vdusd.eval.query import resolve_view_space
 from vdusd.layer_metadata import copy_stage_metadata
-from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET
+from vdusd.schema.pose_variants import DEFAULT_VARIANT_SET, base_points
 from vdusd.schema.provenance import record_provenance
 from vdusd.schema.skinning import bindings_restored
 from vdusd.schema.validators import bake_provenance
@@ -223,9 +224,16 @@ def from_mocap(capture_file: str | os.PathLike[str], stage_file: str | os.PathLi
         skel_path = skel_prim.GetPath()
         target = read_skeleton(stage, skel_path)
         meshes = bound_meshes(stage, skel_path)
-    if not meshes:
-        raise VdError("no mesh is bound to the skeleton (expected a skinned character)",
-                      file=sfile, prim=str(skel_path))
+        if not meshes:
+            raise VdError("no mesh is bound to the skeleton (expected a skinned character)",
+                          file=sfile, prim=str(skel_path))
+        skins = []
+        for mp in meshes:
+            binding = read_skin_binding(stage, mp)
+            pts = base_points(stage.GetPrimAtPath(mp), DEFAULT_VARIANT_SET)
+            idx, w = binding.expanded(len(pts))
+            skins.append(((np.c_[pts, np.ones(len(pts))] @ binding.geom_bind)[:, :3], idx, w))
+        centroids = skin_centroids(target, skins)
     up = str(UsdGeom.GetStageUpAxis(stage))
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
     jmap = resolve_joint_map(target, cap, load_joint_map(joint_map) if joint_map else None,
@@ -243,7 +251,7 @@ def from_mocap(capture_file: str | os.PathLike[str], stage_file: str | os.PathLi
     cap.check_frames(frames)
     unique = sorted(set(frames))
     rt = retarget(cap, unique, target, target_up=up, target_meters_per_unit=mpu,
-                  joint_map=jmap, scale=scale)
+                  joint_map=jmap, scale=scale, leaf_targets=centroids)
     warnings += rt.warnings
     pose_of = {f: rt.local[i] for i, f in enumerate(unique)}
     # frames: skeleton space -> view space frame (row-vector 4x4)

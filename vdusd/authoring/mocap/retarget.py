@@ -26,8 +26,10 @@ the capture joint's world rotation change from its rest pose (``A``-conjugated),
 rotation that turns the result onto the capture's posed bone directions (minimal for one bone,
 least squares for several). So every mapped bone whose capture bone is not of zero length keeps
 the capture's world direction exactly when it is its joint's only such bone (and when several
-agree, as they do between skeletons of one shape); the twist about it is the capture's. Bone
-lengths stay the character's; unmapped joints keep their rest local rotation. The topmost
+agree, as they do between skeletons of one shape); the twist about it is the capture's. A
+mapped joint without mapped children gets a bone to its skin centroid when ``leaf_targets``
+gives one (:func:`retarget`). Bone lengths stay the character's; unmapped joints keep their
+rest local rotation. The topmost
 mapped joint follows the capture's root motion (``k · A`` times its position).
 
 Everything is vectorised over frames (one loop over joints).
@@ -46,7 +48,7 @@ from vdusd.authoring.posing.skeleton import Skeleton
 from vdusd.errors import VdError
 
 __all__ = ["SCHEMES", "JointMap", "RetargetResult", "load_joint_map", "resolve_joint_map",
-           "retarget", "up_alignment"]
+           "retarget", "skin_centroids", "up_alignment"]
 
 _CANON = ("Hips", "Spine", "Chest", "Neck", "Head", "LeftClavicle", "LeftUpperArm",
           "LeftLowerArm", "LeftHand", "RightClavicle", "RightUpperArm", "RightLowerArm",
@@ -252,16 +254,52 @@ class RetargetResult:
         return self.scale * np.asarray(points, dtype=np.float64) @ self.rotation.T
 
 
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def skin_centroids(skeleton: Skeleton, bindings: Sequence[tuple[np.ndarray, np.ndarray,
+                                                                   np.ndarray]]
+                   ) -> dict[int, np.ndarray]:
+    """Per joint, the skin-weighted centroid of the points it moves, in the rest pose's
+    skeleton space: `bindings` holds (points (N, 3) in skeleton space at the bind pose, joint
+    indices (N, k), joint weights (N, k)) per mesh; each joint's centroid is carried from the
+    bind pose to the rest pose rigidly with that joint. Joints moving no point are left out."""
+    J = skeleton.num_joints
+    acc = np.zeros((J, 3))
+    wsum = np.zeros(J)
+    for pts, idx, w in bindings:
+        pts = np.asarray(pts, dtype=np.float64)
+        idx = np.asarray(idx, dtype=np.int64)
+        w = np.asarray(w, dtype=np.float64)
+        ok = (idx >= 0) & (idx < J) & (w > 0)
+        rows = np.broadcast_to(np.arange(len(pts))[:, None], idx.shape)[ok]
+        np.add.at(acc, idx[ok], w[ok][:, None] * pts[rows])
+        np.add.at(wsum, idx[ok], w[ok])
+    rest_world = skeleton.rest_world()
+    out = {}
+    for j in np.flatnonzero(wsum > 0):
+        c = np.append(acc[j] / wsum[j], 1.0) @ np.linalg.inv(skeleton.bind_world[j]) \
+            @ rest_world[j]
+        out[int(j)] = c[:3]
+    return out
+
+
 def _height(world_pos: np.ndarray, joint: int, up: int) -> float:
     return float(world_pos[joint, up] - world_pos[:, up].min())
 
 
 def retarget(capture: Capture, frames: Sequence[int], target: Skeleton, *,
              target_up: str = "Y", target_meters_per_unit: float = 1.0,
-             joint_map: JointMap | None = None, scale: str | float = "auto") -> RetargetResult:
+             joint_map: JointMap | None = None, scale: str | float = "auto",
+             leaf_targets: Mapping[int, np.ndarray] | None = None) -> RetargetResult:
     """Retarget capture frames `frames` (counted from 1) onto `target` (module doc): local
-    transforms (K, J, 4, 4) of the character's joints. VdError for frames outside the
-    capture, an unusable joint map or scale."""
+    transforms (K, J, 4, 4) of the character's joints. `leaf_targets` (character joint index ->
+    a rest skeleton-space point, e.g. :func:`skin_centroids` of the points it moves) gives mapped
+    joints without mapped children a bone too: from the joint to that point, turned onto the
+    capture joint's direction to the centroid of its own descendants (a hand follows the
+    capture's hand, an arm whose joint is a leaf hangs as the capture's arm does). VdError for
+    frames outside the capture, an unusable joint map or scale."""
     jm = joint_map or resolve_joint_map(target, capture)
     A = up_alignment(capture.up_axis, target_up)
     up_t = 1 if target_up == "Y" else 2
@@ -320,6 +358,24 @@ def retarget(capture: Capture, frames: Sequence[int], target: Skeleton, *,
     K, J = s_pose.shape[0], target.num_joints
     children = {j: [int(c) for c in np.flatnonzero(parents == j) if int(c) in tmap]
                 for j in range(J)}
+    s_desc: dict[int, list[int]] = {}
+    for sj in range(len(capture.parents)):
+        anc = int(capture.parents[sj])
+        while anc >= 0:
+            s_desc.setdefault(anc, []).append(sj)
+            anc = int(capture.parents[anc])
+
+    def leaf_bone(j: int, s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(character rest bone, capture rest bone, capture posed bones (K, 3)) of a mapped
+        joint without mapped children, or None."""
+        if children[j] or not leaf_targets or j not in leaf_targets or s not in s_desc:
+            return None
+        d = s_desc[s]
+        bt = np.asarray(leaf_targets[j], dtype=np.float64) - Pt[j]
+        bs = Ps_rest[d].mean(0) - Ps_rest[s]
+        if np.linalg.norm(bt) < 1e-12 or np.linalg.norm(bs) < 1e-9 * max(k, 1e-12):
+            return None
+        return bt, bs, Ps_pose[:, d].mean(1) - Ps_pose[:, s]
     Q = np.empty((K, J, 3, 3))
     P = np.empty((K, J, 3))
     bones: list[tuple[int, int]] = []
@@ -338,17 +394,20 @@ def retarget(capture: Capture, frames: Sequence[int], target: Skeleton, *,
                     used.append(c)
             bt = np.array([Pt[c] - Pt[j] for c in used]).reshape(-1, 3)
             bs = np.array([Ps_rest[tmap[c]] - Ps_rest[s] for c in used]).reshape(-1, 3)
-            bt_u = bt / np.linalg.norm(bt, axis=-1, keepdims=True) if used else bt
-            bs_u = bs / np.linalg.norm(bs, axis=-1, keepdims=True) if used else bs
+            want = np.stack([Ps_pose[:, tmap[c]] - Ps_pose[:, s] for c in used], axis=1) \
+                if used else np.zeros((K, 0, 3))
+            leaf = leaf_bone(j, s)
+            if leaf is not None:
+                bt, bs, want = leaf[0][None], leaf[1][None], leaf[2][:, None, :]
+            bt_u = _unit_rows(bt) if len(bt) else bt
+            bs_u = _unit_rows(bs) if len(bs) else bs
             Orest = _fit_rotation(bt_u, bs_u)
             D = Rs_pose[:, s] @ Rs_rest[s].T
             base = D @ Orest @ Tr[j]                                       # (K, 3, 3)
-            if used:
+            if len(bt):
                 cur = np.einsum("kab,nb->kna", D @ Orest, bt_u)
-                want = np.stack([Ps_pose[:, tmap[c]] - Ps_pose[:, s] for c in used], axis=1)
-                want /= np.maximum(np.linalg.norm(want, axis=-1, keepdims=True), 1e-300)
-                W = _fit_rotation(cur, want)
-                base = W @ base
+                want = want / np.maximum(np.linalg.norm(want, axis=-1, keepdims=True), 1e-300)
+                base = _fit_rotation(cur, want) @ base
                 if len(used) == 1:
                     bones.append((j, used[0]))
             Q[:, j] = base
