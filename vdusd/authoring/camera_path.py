@@ -32,7 +32,7 @@ def camera_path_from_camera(stage: Usd.Stage, camera: str | Sdf.Path,
                             times: Iterable[float]) -> CameraPath:
     """Define a VdCameraPath at `path` sampling `camera` at `times` relative to `view_space`."""
     cam_prim = resolve_camera(stage, camera)
-    q = ViewSpaceQuery(stage.GetPrimAtPath(Sdf.Path(str(view_space))))
+    q = ViewSpaceQuery(stage.GetPrimAtPath(Sdf.Path(str(view_space))), mesh_descendants=True)
     tlist = [float(t) for t in times]
     s = sample_camera(cam_prim, q.prim, tlist)
     d = np.linalg.norm(q.data.reference_look_at - s.centers, axis=1)

@@ -49,5 +49,8 @@ def run(args: argparse.Namespace) -> int:
         lines.append(f"  {s['viewSpace']}: {s['keyViews']} key view(s), {s['samples']} "
                      f"sample(s), {s['viewSpheres']} view sphere(s){cam}, "
                      f"{s['sketchCards']} sketch card(s)")
+        drawn = s.get("provenancePaths") or []
+        if drawn:  # the transplanted, extended and seamed paths (issue 15)
+            lines.append(f"    {len(drawn)} provenance path(s) drawn: {', '.join(drawn)}")
     emit(args, {"output": str(path), "viewSpaces": summaries, "into": args.into}, lines)
     return 0

@@ -75,17 +75,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the shot with the view space")
     p.add_argument("--viewspace", metavar="PRIM", help="VdViewSpace (default: the only one)")
     p.add_argument("--known-dimension", metavar="SOURCE_LENGTH=CHARACTER_LENGTH",
-                   help="one length in source units and the same in the character's units")
+                   help="one length in source units and the same in the shot's units "
+                   "(e.g. 1.8=180 for a centimetre shot)")
     p.add_argument("--known-points", nargs=2, metavar="X,Y,Z",
                    help="two source points whose true distance is --known-length")
     p.add_argument("--known-length", type=float, metavar="LENGTH",
-                   help="the true distance of --known-points in the character's units")
+                   help="the true distance of --known-points in the shot's units")
     p.add_argument("--ground-point", metavar="X,Y,Z",
                    help="the character's average ground position in the source (A)")
     p.add_argument("--ground-points", metavar="FILE",
                    help="JSON of tracked ground points in the source; A is their mean")
     p.add_argument("--offset", metavar="X,Y,Z", default="0,0,0",
-                   help="move the placed path by this (view space frame units)")
+                   help="move the placed path by this (the shot's world axes and units)")
     p.add_argument("--rotate-about-up", type=float, default=0.0, metavar="DEG",
                    help="turn the placed path about the up axis through A' (degrees)")
     p.add_argument("--name", default="/TransplantedCamera", metavar="PRIM",

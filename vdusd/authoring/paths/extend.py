@@ -34,6 +34,7 @@ from vdusd.authoring.paths.track import (
     editing_stage,
     finish_layer,
     frame_up,
+    read_sampling_times,
     read_track,
     require_animated,
     write_track,
@@ -186,6 +187,26 @@ def sample_pieces(pieces: list[Piece], times: np.ndarray, like: CameraTrack) -> 
                        like.clipping)
 
 
+def continue_sampling_times(path_st: np.ndarray | None, path_times: np.ndarray,
+                            new_times: np.ndarray, *, tail: CameraTrack | None = None,
+                            other: np.ndarray | None = None) -> np.ndarray | None:
+    """The sampling times (book 2.4) of the extended path: the path's own `path_st` at
+    `path_times`, then continued over `new_times` at the rate of its last step (sampling time
+    per time code), C1 at the join; an appended camera (`tail`, its shifted track) that authors
+    its own sampling times (`other`, at its samples) keeps their course from where the
+    continuation reaches its first sample. None when the path authors none (the time code
+    stays the sampling time)."""
+    if path_st is None:
+        return None
+    t = np.asarray(path_times, np.float64)
+    rate = float((path_st[-1] - path_st[-2]) / (t[-1] - t[-2])) if len(t) >= 2 else 1.0
+    new = path_st[-1] + rate * (np.asarray(new_times, np.float64) - t[-1])
+    if tail is not None and other is not None and len(tail.times):
+        k = len(new) - len(tail.times)  # the tail is the last part of the new segment
+        new[k:] = other - other[0] + new[k]
+    return np.concatenate([path_st, new])
+
+
 def _relative(path: str, out_dir: Path) -> str:
     try:
         rel = os.path.relpath(path, out_dir)
@@ -232,6 +253,7 @@ def extend_path(shot: Usd.Stage, camera: str | Sdf.Path, out: str | os.PathLike[
     T = n0.t
     warnings: list[str] = []
     tail: CameraTrack | None = None
+    other_st: np.ndarray | None = None
     if with_camera is not None:
         other = resolve_camera(shot, with_camera)
         if other.GetPath() == cam_prim.GetPath():
@@ -244,6 +266,7 @@ def extend_path(shot: Usd.Stage, camera: str | Sdf.Path, out: str | os.PathLike[
         if not (np.isfinite(g) and g > 0):
             raise VdError(f"--gap {g!r} must be > 0 frames")
         o_track = read_track(other, vs, o_times)
+        other_st = read_sampling_times(other, o_times)
         shift = T + g - o_track.times[0]
         tail = replace(o_track, times=o_track.times + shift)
         n1 = end_node(tail.times, tail.centers, tail.rotations, tail.focals, at="start",
@@ -262,12 +285,14 @@ def extend_path(shot: Usd.Stage, camera: str | Sdf.Path, out: str | os.PathLike[
         source = {"keys": keys_file or f"{len(keys)} key(s)"}
     full = CameraTrack.concatenate([track, new])
     end = float(full.times[-1])
+    sampling = continue_sampling_times(read_sampling_times(cam_prim, track.times), track.times,
+                                       new.times, tail=tail, other=other_st)
 
     work, layer = editing_stage(shot)
     vs_work = work.GetPrimAtPath(vs.GetPath())
     cam_path = str(Sdf.Path(name)) if name else str(cam_prim.GetPath()) + "_extended"
     path_path = cam_path + "_path"
-    cam = write_track(work, cam_path, full, vs_work)
+    cam = write_track(work, cam_path, full, vs_work, sampling_times=sampling)
     cp = camera_path_from_camera(work, cam_path, vs_work.GetPath(), path_path, full.times)
     detail = json.dumps({"camera": str(cam_prim.GetPath()), **source, "join": T,
                          "continuity": continuity, "pathFrames": [float(track.times[0]), T]})

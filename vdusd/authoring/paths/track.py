@@ -184,14 +184,31 @@ def read_track(camera: Usd.Prim, frame_prim: Usd.Prim, times: list[float]) -> Ca
                        (float(near), float(far)))
 
 
+def read_sampling_times(camera: Usd.Prim, times) -> np.ndarray | None:
+    """(F,) the camera's ``vd:samplingTime`` (VdSamplingTimeAPI on a Camera, the attribute of a
+    VdCameraPath) at `times`, None when it is not authored (the time code is then the sampling
+    time, book 2.4). VdError naming the prim when a value is not finite."""
+    attr = camera.GetAttribute(SAMPLING_TIME_ATTR)
+    if not attr or not attr.HasAuthoredValue():
+        return None
+    out = np.array([attr.Get(Usd.TimeCode(float(t))) for t in times], dtype=np.float64)
+    if not np.isfinite(out).all():
+        i = int(np.argmin(np.isfinite(out)))
+        raise VdError(f"vd:samplingTime {out[i]!r} at time {float(times[i]):g} is not finite",
+                      prim=str(camera.GetPath()))
+    return out
+
+
 def write_track(stage: Usd.Stage, path: str | Sdf.Path, track: CameraTrack,
                 frame_prim: Usd.Prim, *, sampling_times: np.ndarray | None = None
                 ) -> UsdGeom.Camera:
     """Define an animated UsdGeom.Camera at `path` (in the stage's edit target) that shows
     `track`, whose states are in the frame of `frame_prim`: one ``xformOp:transform`` sample per
     time code (the frame's and the new camera's parent's world transforms at that time
-    accounted for), focal length and apertures time-sampled where they change, the track's
-    clipping range; `sampling_times` (F,) go to ``vd:samplingTime`` when given."""
+    accounted for; the camera's world rotation without the frame's scale, so a view space
+    under a scaled root gives an unscaled camera whose clipping range is in world units), focal
+    length and apertures time-sampled where they change, the track's clipping range;
+    `sampling_times` (F,) go to ``vd:samplingTime`` (VdSamplingTimeAPI) when given."""
     cam = UsdGeom.Camera.Define(stage, Sdf.Path(str(path)))
     op = cam.MakeMatrixXform()
     parent = cam.GetPrim().GetParent()
@@ -206,15 +223,18 @@ def write_track(stage: Usd.Stage, path: str | Sdf.Path, track: CameraTrack,
     cam.CreateClippingRangeAttr(Gf.Vec2f(*track.clipping))
     st_attr = None
     if sampling_times is not None:
-        st_attr = cam.GetPrim().CreateAttribute(SAMPLING_TIME_ATTR, Sdf.ValueTypeNames.Double,
-                                                custom=True)
+        from vdusd.schema import SamplingTimeAPI
+
+        st_attr = SamplingTimeAPI.Apply(cam.GetPrim()).CreateSamplingTimeAttr()
     for i, t in enumerate(track.times):
         tc = Usd.TimeCode(float(t))
         cache.SetTime(tc)
         M = np.eye(4)
         M[:3, :3] = track.rotations[i].T
         M[3, :3] = track.centers[i]
-        m = M @ _world(cache, frame_prim) @ np.linalg.inv(_world(cache, parent))
+        m = M @ _world(cache, frame_prim)
+        m[:3, :3] = orthonormal(m[:3, :3])  # a scaled frame (a cm root) scales no camera
+        m = m @ np.linalg.inv(_world(cache, parent))
         op.Set(Gf.Matrix4d(m.tolist()), tc)
         for attr, values, moves in zip((focal, hap, vap), (track.focals, track.h_apertures,
                                                             track.v_apertures), animated,

@@ -3,9 +3,12 @@
 Registration (all of it one similarity X ↦ s·R·(X − A) + A′ + offset, with R a rotation):
 
 * **Scale** s, isotropic, from a known true dimension: a length in the source's units and the
-  same length in the view space frame's units (``known_dimension=(source, character)``), or two
-  source points and their true distance. Without one, the ratio of the stages' metersPerUnit
-  (divided by the view space prim's own scale) is used and said so in the warnings.
+  same length in the shot's units (its stage units, what a TD measures in the shot: 181 for a
+  1.81 m character in a centimetre stage; ``known_dimension=(source, character)``), or two
+  source points and their true distance in the shot's units. Without one, the ratio of the
+  stages' metersPerUnit is used and said so in the warnings. In the view space frame the scale
+  is divided by the frame's own isotropic scale (a view space under the character's root,
+  which a centimetre export scales by 100, has metre-sized frame units).
 * **Source frame.** O is the source's origin, A the character's average ground position there
   (a point, or the mean of tracked ground points), B the average camera centre over the path.
 * **Character frame.** A′ is the character's average ground position: the centroid of the rest
@@ -18,10 +21,12 @@ Registration (all of it one similarity X ↦ s·R·(X − A) + A′ + offset, wi
   (B − A along up) is no special case: nothing is derived from the horizontal part of AB.
 * **Animator override** (the book: "the animator can choose to place the path interactively"):
   a rotation by ``rotate_about_up`` degrees about the up axis through A′ and then ``offset``
-  (view space frame units) compose on top.
+  (a vector in the shot's world axes and units, carried into the view space frame) compose on
+  top.
 
 The output layer holds an animated UsdGeomCamera (the source's time codes, roll and focal-length
-animation kept, clipping range scaled) and its VdCameraPath in the view space's frame, both with
+animation kept, clipping range scaled, the source's ``vd:samplingTime`` carried over where it is
+authored) and its VdCameraPath in the view space's frame, both with
 VdProvenanceAPI (method ``transplant``, the source file, the source camera's frame range and the
 registration as JSON in the detail).
 """
@@ -45,6 +50,7 @@ from vdusd.authoring.paths.track import (
     finish_layer,
     frame_up,
     orthonormal,
+    read_sampling_times,
     read_track,
     require_animated,
     stage_up,
@@ -63,7 +69,9 @@ DEFAULT_CAMERA = "/TransplantedCamera"
 class Registration:
     """The similarity taking source coordinates to the view space frame:
     X′ = scale · rotation @ (X − A) + A′ + offset (rotation column-vector, the animator's
-    rotation about up included). A, B in source units; A′, B′ in view space frame units."""
+    rotation about up included). A, B in source units; A′, B′, offset in view space frame
+    units; `frame` the view space frame's row-vector local-to-world matrix (default time), so
+    the shot's world units are ``stage_scale`` per source unit."""
 
     scale: float
     A: np.ndarray
@@ -75,6 +83,21 @@ class Registration:
     rotate_about_up: float
     up: np.ndarray
     scale_from: str = "known dimension"
+    frame: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def frame_scale(self) -> float:
+        """The view space frame's isotropic scale (shot world units per frame unit)."""
+        return float(abs(np.linalg.det(self.frame[:3, :3]))) ** (1.0 / 3.0)
+
+    @property
+    def stage_scale(self) -> float:
+        """The registration's scale in the shot's world units per source unit."""
+        return self.scale * self.frame_scale
+
+    def to_world(self, X: np.ndarray) -> np.ndarray:
+        """View space frame points (..., 3) in the shot's world coordinates."""
+        return np.asarray(X, np.float64) @ self.frame[:3, :3] + self.frame[3, :3]
 
     def apply(self, X: np.ndarray) -> np.ndarray:
         """Source points (..., 3) in the view space frame."""
@@ -95,7 +118,10 @@ class Registration:
                 "B'": self.B_prime.tolist(), "scale": self.scale, "scaleFrom": self.scale_from,
                 "rotation": self.rotation.tolist(), "offset": self.offset.tolist(),
                 "rotateAboutUp": self.rotate_about_up, "up": self.up.tolist(),
-                "matrix": self.matrix.tolist()}
+                "matrix": self.matrix.tolist(), "stageScale": self.stage_scale,
+                "A'World": self.to_world(self.A_prime).tolist(),
+                "B'World": self.to_world(self.B_prime).tolist(),
+                "worldMatrix": (self.matrix @ self.frame).tolist()}
 
 
 @dataclass
@@ -172,8 +198,8 @@ def scale_from_dimension(source_length: float, character_length: float) -> float
 
 def register(track: CameraTrack, *, A, scale: float, A_prime: np.ndarray,
              base_rotation: np.ndarray, up: np.ndarray, offset=(0.0, 0.0, 0.0),
-             rotate_about_up: float = 0.0, scale_from: str = "known dimension"
-             ) -> Registration:
+             rotate_about_up: float = 0.0, scale_from: str = "known dimension",
+             frame: np.ndarray | None = None) -> Registration:
     """The Registration of Algorithm 4.2 for a source `track` (source coordinates): B is the mean
     of its centres; `base_rotation` takes source axes to the view space frame's (up aligned);
     the animator's rotation (degrees, about `up` through A′) and `offset` compose on top."""
@@ -187,17 +213,18 @@ def register(track: CameraTrack, *, A, scale: float, A_prime: np.ndarray,
     B = track.centers.mean(axis=0)
     B_prime = A_prime + scale * R @ (B - A) + off
     return Registration(float(scale), A, B, A_prime, B_prime, R, off, float(rotate_about_up),
-                        up, scale_from)
+                        up, scale_from, np.eye(4) if frame is None else np.asarray(frame, float))
 
 
 def apply_registration(track: CameraTrack, reg: Registration) -> CameraTrack:
     """The track moved by the registration: centres mapped, rotations turned by R (roll kept),
-    focal lengths and film backs unchanged, clipping range scaled."""
+    focal lengths and film backs unchanged, clipping range scaled into the shot's world units
+    (the written camera carries no scale)."""
     return CameraTrack(track.camera, track.times.copy(),
                        orthonormal(reg.rotation @ track.rotations), reg.apply(track.centers),
                        track.focals.copy(), track.h_apertures.copy(),
                        track.v_apertures.copy(),
-                       (track.clipping[0] * reg.scale, track.clipping[1] * reg.scale))
+                       (track.clipping[0] * reg.stage_scale, track.clipping[1] * reg.stage_scale))
 
 
 def mean_ground_point(points) -> np.ndarray:
@@ -228,8 +255,9 @@ def transplant(source: Usd.Stage, camera: str | Sdf.Path, shot: Usd.Stage,
     """Transplant `camera` of the `source` stage onto the view space of `shot` (module doc) and
     write the layer `out` holding the transplanted Camera at `name` and its VdCameraPath at
     ``name + "_path"``. A is `ground_point` or the mean of `ground_points` (source units); the
-    scale comes from `known_dimension` (SOURCE_LENGTH, CHARACTER_LENGTH), `known_points`
-    (P1, P2, LENGTH) or the stages' metersPerUnit. `frames` default to the camera's own time
+    scale comes from `known_dimension` (SOURCE_LENGTH, CHARACTER_LENGTH in the shot's units),
+    `known_points` (P1, P2, LENGTH in the shot's units) or the stages' metersPerUnit; `offset`
+    is in the shot's world axes and units. `frames` default to the camera's own time
     samples (at least two)."""
     src_file = source.GetRootLayer().realPath or source.GetRootLayer().identifier
     shot_file = shot.GetRootLayer().realPath or shot.GetRootLayer().identifier
@@ -267,10 +295,13 @@ def transplant(source: Usd.Stage, camera: str | Sdf.Path, shot: Usd.Stage,
     warnings: list[str] = []
     vs_world = np.asarray(UsdGeom.XformCache().GetLocalToWorldTransform(vs_prim), np.float64)
     frame_scale = float(abs(np.linalg.det(vs_world[:3, :3]))) ** (1.0 / 3.0)
+    if abs(np.linalg.det(vs_world[:3, :3])) < 1e-300:
+        raise VdError("the view space's world transform is singular", file=shot_file,
+                      prim=str(vs_prim.GetPath()))
     if known_dimension is not None:
-        s, how = scale_from_dimension(*known_dimension), "known dimension"
+        s, how = scale_from_dimension(*known_dimension) / frame_scale, "known dimension"
     elif known_points is not None:
-        s, how = scale_from_points(*known_points), "known points"
+        s, how = scale_from_points(*known_points) / frame_scale, "known points"
     else:
         from vdusd.layer_metadata import stage_meters_per_unit
 
@@ -284,16 +315,18 @@ def transplant(source: Usd.Stage, camera: str | Sdf.Path, shot: Usd.Stage,
     up = frame_up(shot, vs_prim)
     to_frame = orthonormal(np.linalg.inv(vs_world[:3, :3]).T)
     base = to_frame @ up_alignment(stage_up(source), stage_up(shot))
+    off_frame = np.linalg.solve(vs_world[:3, :3].T, np.asarray(offset, np.float64).reshape(3))
     reg = register(track, A=A, scale=s, A_prime=character_ground_point(query, up),
-                   base_rotation=base, up=up, offset=offset, rotate_about_up=rotate_about_up,
-                   scale_from=how)
+                   base_rotation=base, up=up, offset=off_frame,
+                   rotate_about_up=rotate_about_up, scale_from=how, frame=vs_world)
     moved = apply_registration(track, reg)
 
     work, layer = editing_stage(shot)
     vs_work = work.GetPrimAtPath(vs_prim.GetPath())
     cam_path = str(Sdf.Path(name))
     path_path = cam_path + "_path"
-    cam = write_track(work, cam_path, moved, vs_work)
+    cam = write_track(work, cam_path, moved, vs_work,
+                      sampling_times=read_sampling_times(cam_prim, moved.times))
     cp = camera_path_from_camera(work, cam_path, vs_work.GetPath(), path_path, moved.times)
     detail = json.dumps({"camera": str(cam_prim.GetPath()), **reg.as_dict()})
     rng = (float(times[0]), float(times[-1]))
