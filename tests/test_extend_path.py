@@ -266,3 +266,36 @@ def test_piece_meets_both_nodes(data, continuity):
             e = 1e-3
             alpha = (_omega(piece, n.t + e) - _omega(piece, n.t - e)) / (2 * e)
             assert np.abs(alpha - n.alpha).max() <= 1e-4
+
+
+def test_into_and_sampling_time_with_another_camera(cubic_shot, tmp_path, capsys):
+    """--into adds the extension to a shot's subLayers; the path's vd:samplingTime (here 3·t)
+    continues at its last rate over the join, and the appended camera's own sampling times
+    (t²/4) keep their course from there."""
+    from vdusd.cli import main
+    from vdusd.schema import SamplingTimeAPI
+
+    shot = tmp_path / "shot.usda"
+    stage = Usd.Stage.CreateNew(str(shot))
+    stage.GetRootLayer().subLayerPaths.append(str(cubic_shot))
+    t_o = np.arange(1.0, 11.0)
+    for name, times, st_of in (("/Cubic", T_PATH, lambda t: 3.0 * t),
+                               ("/Other", t_o, lambda t: t * t / 4.0)):
+        attr = SamplingTimeAPI.Apply(stage.OverridePrim(name)).CreateSamplingTimeAttr()
+        for t in times:
+            attr.Set(float(st_of(t)), float(t))
+    stage.GetRootLayer().Save()
+    capsys.readouterr()
+    assert main(["extend-path", str(shot), "--camera", "/Cubic", "--with", "/Other", "--gap",
+                 "6", "--into", str(shot), "-o", str(tmp_path / "ext.usda"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["into"] == str(shot)
+    assert Sdf.Layer.FindOrOpen(str(shot)).subLayerPaths[0] == "./ext.usda"
+    fresh = Usd.Stage.Open(str(shot))
+    cam = fresh.GetPrimAtPath("/Cubic_extended")
+    assert cam.HasAPI("VdSamplingTimeAPI")
+    st_attr = cam.GetAttribute("vd:samplingTime")
+    times = np.arange(1.0, 32.0)  # the path 1..16, the join 16..22, /Other shifted to 22..31
+    got = np.array([st_attr.Get(float(t)) for t in times])
+    want = np.concatenate([3.0 * T_PATH, 48.0 + 3.0 * np.arange(1.0, 6.0),
+                           48.0 + 3.0 * 6.0 + (t_o * t_o - 1.0) / 4.0])
+    assert np.abs(got - want).max() <= 1e-9, (got, want)

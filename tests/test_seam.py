@@ -248,3 +248,37 @@ def test_cli_and_inspect(demo, points_shot, tmp_path, capsys):
     assert ("camera path /SeamCamera_path (VdCameraPath): seam from " in text
             and "hugo_points.usda keyframed /RunUpCamera -> view-dependent /ShotCamera, seam "
             "12..18, frames 1..48" in text), text
+
+
+def test_into_and_a_second_seam_refused(demo, points_shot, tmp_path, capsys):
+    """--into adds the seam layer as the shot's strongest sublayer (it holds the points, as a
+    bake); a shot whose own layer authors the keyframed points is refused (no sublayer could
+    override them); a second seam on the shot is refused: its points are a seam's, not a
+    keyframed animation."""
+    import shutil
+
+    from vdusd.cli import main
+
+    folder = tmp_path / "d"
+    shutil.copytree(demo, folder)
+    args = ["--vd-camera", "/ShotCamera", "--keyframed-camera", "/RunUpCamera", "--at", "12",
+            "--length", "6"]
+    inner = folder / "hugo_points.usda"  # the run-up's points in its own root layer
+    assert_bad_input(["seam", str(inner), *args, "--into", str(inner), "-o",
+                      str(folder / "s.usda")], folder, capsys,
+                     r"hugo_points\.usda: /Character/Body: points is authored in the --into "
+                     r"layer itself")
+    shot = folder / "hugo.usda"
+    shot.write_text("#usda 1.0\n(\n    subLayers = [@./hugo_points.usda@]\n)\n")
+    capsys.readouterr()
+    assert main(["seam", str(shot), *args, "--into", str(shot), "-o", str(folder / "s.usda"),
+                 "--quiet"]) == 0
+    assert list(Sdf.Layer.FindOrOpen(str(shot)).subLayerPaths) == ["./s.usda",
+                                                                   "./hugo_points.usda"]
+    fresh = Usd.Stage.Open(str(shot))
+    vd_frames = np.arange(18.0, 49.0)  # the view-dependent part's own bake, untouched
+    assert np.abs(points_at(fresh, vd_frames) - reference_vd(demo, tmp_path, vd_frames)).max() \
+        <= 1e-6
+    assert_bad_input(["seam", str(shot), *args, "--into", str(shot), "-o",
+                      str(folder / "s2.usda")], folder, capsys,
+                     r"/Character/Body.*seam layer .*s\.usda.*without that seam")

@@ -315,3 +315,32 @@ def test_bake_along_the_transplanted_camera_and_its_path(shot, tmp_path):
     assert list(a.frames) == list(TIMES) == list(b.frames)
     assert np.abs(a.pose_weights - b.pose_weights).max() <= 1e-6
     assert np.ptp(a.pose_weights, axis=0).max() > 0.1  # the path moves through the view space
+
+
+def test_into_adds_the_transplant_to_the_shot(shot, tmp_path, capsys):
+    """--into SHOT.usda: the layer goes into the shot's subLayers (strongest here, the demo's
+    keyposes.usda has no bake) and the shot gets the path's time range when it has none."""
+    import shutil
+
+    from vdusd.cli import main
+
+    folder = tmp_path / "z"
+    shutil.copytree(shot.parent, folder)
+    target = folder / "keyposes.usda"
+    a_true = ground_truth_a_prime(target)
+    C, R, f = known_path(a_true)
+    write_source(tmp_path / "tracked.usda", *foreign(C, R, a_true), f)
+    held = Sdf.Layer.FindOrOpen(str(target))
+    before = list(held.subLayerPaths)
+    del held
+    capsys.readouterr()
+    assert main(["transplant", str(tmp_path / "tracked.usda"), "--camera", "/Rig/Tracked",
+                 "--onto", str(target), "--ground-point", ",".join(map(str, A_SRC)),
+                 "--known-dimension", f"{S_F}=1", "--into", str(target),
+                 "-o", str(folder / "tp.usda"), "--quiet"]) == 0
+    layer = Sdf.Layer.FindOrOpen(str(target))
+    assert list(layer.subLayerPaths) == ["./tp.usda", *before]
+    fresh = Usd.Stage.Open(str(target))
+    M = world_matrices(fresh, "/TransplantedCamera", TIMES)
+    assert np.abs(M[:, 3, :3] - (a_true + (C - a_true) @ rotation([0, 0, 1], THETA).T)).max() \
+        <= 1e-9 * 600

@@ -32,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", metavar="PRIM",
                    help="the new camera's prim path (default PRIM_extended; its VdCameraPath "
                    "gets NAME_path)")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="add OUT to this shot's subLayers (below any bake; rewritten "
+                   "atomically)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
     add_common(p)
     p.set_defaults(func=run)
@@ -39,6 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
+    from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.authoring.paths.extend import extend_path, parse_keys
     from vdusd.authoring.paths.track import frame_up
     from vdusd.eval.query import resolve_view_space
@@ -46,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from vdusd.stage_io import open_stage
 
     check_output_path(args.output)
+    check_into(args.into, output=args.output)
     if args.gap is not None and args.keys is not None:
         raise VdError("--gap goes with --with (keys carry their own time codes)")
     doc = load_json(args.keys, what="a JSON file of camera keys") if args.keys else None
@@ -57,11 +62,14 @@ def run(args: argparse.Namespace) -> int:
     result = extend_path(stage, args.camera, args.output, with_camera=args.with_camera,
                          keys=keys, continuity=args.continuity, gap=args.gap,
                          view_space=args.viewspace, name=args.name, keys_file=args.keys or "")
+    if args.into:
+        add_to_shot(args.into, result.path,
+                    time_range=(float(result.track.times[0]), float(result.end)))
     warn_all(result.warnings)
     summary = {"output": str(result.path), "camera": result.camera,
                "cameraPath": result.camera_path, "join": result.join, "end": result.end,
                "continuity": result.continuity, "frames": len(result.track),
-               "warnings": result.warnings}
+               "warnings": result.warnings, "into": args.into}
     emit(args, summary, [f"wrote {result.path}: {result.camera} and {result.camera_path}, "
                          f"C{result.continuity} join at {result.join:g}, new segment to "
                          f"{result.end:g}"])

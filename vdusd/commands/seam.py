@@ -32,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--viewspace", metavar="PRIM", help="VdViewSpace (default: the only one)")
     p.add_argument("--name", default="/SeamCamera", metavar="PRIM",
                    help="the shot camera written (its VdCameraPath gets NAME_path)")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="add OUT to this shot's subLayers (the strongest entry, as a bake: it "
+                   "holds the points; rewritten atomically)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
     add_common(p)
     p.set_defaults(func=run)
@@ -39,13 +42,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
+    from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.authoring.paths.seam import seam
     from vdusd.stage_io import open_stage
 
     check_output_path(args.output)
+    check_into(args.into, output=args.output)
     stage = open_stage(args.stage)
     result = seam(stage, args.vd_camera, args.keyframed_camera, args.at, args.length,
-                  args.output, first=args.first, view_space=args.viewspace, name=args.name)
+                  args.output, first=args.first, view_space=args.viewspace, name=args.name,
+                  into=args.into)
+    if args.into:
+        add_to_shot(args.into, result.path, strongest=True,
+                    time_range=(float(result.frames[0]), float(result.frames[-1])))
     warn_all(result.warnings)
     summary = {"output": str(result.path), "camera": result.camera,
                "cameraPath": result.camera_path, "seam": [result.start, result.end],
@@ -53,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
                "viewDependent": list(result.vd_range), "bake": list(result.bake_range),
                "animations": [{"mesh": a.mesh, "kind": a.kind, "source": a.source}
                               for a in result.animations],
-               "warnings": result.warnings}
+               "warnings": result.warnings, "into": args.into}
     emit(args, summary, [
         f"wrote {result.path}: {result.camera}, seam {result.start:g}..{result.end:g} "
         f"({result.first} part first), view-dependent bake {result.bake_range[0]:g}.."

@@ -91,6 +91,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="turn the placed path about the up axis through A' (degrees)")
     p.add_argument("--name", default="/TransplantedCamera", metavar="PRIM",
                    help="the new camera's prim path (its VdCameraPath gets NAME_path)")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="add OUT to this shot's subLayers (below any bake; rewritten "
+                   "atomically)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
     add_common(p)
     p.set_defaults(func=run)
@@ -98,10 +101,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
+    from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.authoring.paths.transplant import transplant
     from vdusd.stage_io import open_stage
 
     check_output_path(args.output)
+    check_into(args.into, output=args.output)
     known_dim = parse_dimension(args.known_dimension) if args.known_dimension else None
     known_pts = None
     if args.known_points or args.known_length is not None:
@@ -124,12 +129,16 @@ def run(args: argparse.Namespace) -> int:
                         ground_point=gp, ground_points=gps, known_dimension=known_dim,
                         known_points=known_pts, offset=offset,
                         rotate_about_up=args.rotate_about_up, name=args.name)
+    if args.into:
+        add_to_shot(args.into, result.path,
+                    time_range=(float(result.frames[0]), float(result.frames[-1])))
     warn_all(result.warnings)
     reg = result.registration
     summary = {"output": str(result.path), "camera": result.camera,
                "cameraPath": result.camera_path, "frames": len(result.frames),
                "first": float(result.frames[0]), "last": float(result.frames[-1]),
-               **reg.as_dict(), "transform": reg.matrix.tolist(), "warnings": result.warnings}
+               **reg.as_dict(), "transform": reg.matrix.tolist(), "warnings": result.warnings,
+               "into": args.into}
     emit(args, summary, [
         f"wrote {result.path}: {result.camera} and {result.camera_path}, "
         f"{len(result.frames)} frame(s) {result.frames[0]:g}..{result.frames[-1]:g}",

@@ -92,6 +92,16 @@ def _is_bake_layer(layer: Sdf.Layer) -> bool:
     return isinstance(data, dict) and "viewSpace" in data
 
 
+SEAM_ROLE = "seam"
+"""customLayerData ``vdusd.role`` of a seam layer: its points are a seam's, never a keyframed
+animation (a second seam on a shot that holds one is refused, not seamed into the first)."""
+
+
+def _is_seam_layer(layer: Sdf.Layer) -> bool:
+    data = layer.customLayerData.get("vdusd") if layer.customLayerData else None
+    return isinstance(data, dict) and data.get("role") == SEAM_ROLE
+
+
 def _anim_source(prim: Usd.Prim) -> tuple[UsdSkel.Skeleton | None, Usd.Prim | None]:
     """The Skeleton skinning `prim` and the SkelAnimation bound to that skeleton, if any."""
     skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton() if prim.HasAPI(UsdSkel.BindingAPI) \
@@ -121,6 +131,11 @@ def find_keyframed(stage: Usd.Stage, target, file: str) -> KeyframedAnimation:
             raise VdError(f"the points' time samples come from the bake layer "
                           f"{spec.layer.realPath or spec.layer.identifier}; give the shot "
                           "without a bake (the seam bakes its own part)", file=file, prim=path)
+        if spec is not None and _is_seam_layer(spec.layer):
+            raise VdError(f"the points' time samples come from the seam layer "
+                          f"{spec.layer.realPath or spec.layer.identifier}; give the shot "
+                          "without that seam (a seam is made from the keyframed animation "
+                          "itself)", file=file, prim=path)
         for t in samples:
             value = attr.Get(t)
             if value is None or len(value) != n:
@@ -143,6 +158,23 @@ def find_keyframed(stage: Usd.Stage, target, file: str) -> KeyframedAnimation:
     for t in sorted(times) or [None]:
         read_skel_animation(stage, anim.GetPath(), sk, t)  # VdError: counts, unknown joints
     return KeyframedAnimation(path, "skel", str(anim.GetPath()), sorted(float(t) for t in times))
+
+
+def check_into_composes(into: str | os.PathLike[str], meshes: list[str]) -> None:
+    """VdError naming the file and mesh when the layer of `into` itself authors the points,
+    normals or ``skel:skeleton`` of one of `meshes`: a sublayer added to it (the seam) could
+    not override those opinions."""
+    layer = Sdf.Layer.FindOrOpen(str(into))
+    if layer is None:
+        return
+    for m in meshes:
+        for prop in (UsdGeom.Tokens.points, "normals", "primvars:normals", "skel:skeleton"):
+            if layer.GetPropertyAtPath(Sdf.Path(m).AppendProperty(prop)) is not None:
+                raise VdError(f"{prop} is authored in the --into layer itself, which is "
+                              "stronger than any of its sublayers, so the seam could not "
+                              "override it (move the keyframed animation into a sublayer, or "
+                              "compose the seam layer over the shot instead of --into)",
+                              file=layer.realPath or str(into), prim=m)
 
 
 def _layer_file(attr: Usd.Attribute, t: float, default: str) -> str:
@@ -219,11 +251,15 @@ def _relative(path: str, out_dir: Path) -> str:
 def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf.Path,
          at: float, length: float, out: str | os.PathLike[str], *,
          first: str | None = None, view_space: str | None = None,
-         name: str = DEFAULT_CAMERA, continuity: int = 1) -> SeamResult:
+         name: str = DEFAULT_CAMERA, continuity: int = 1,
+         into: str | os.PathLike[str] | None = None) -> SeamResult:
     """Write the seam layer `out` (module doc) for the seam from frame `at` to `at + length`
     between the keyframed part (`keyframed_camera` and the animation on the character) and the
     view-dependent part (`vd_camera`). `first` ("keyframed" or "vd") says which part comes
-    first; by default the one that starts earlier (the keyframed one on a tie)."""
+    first; by default the one that starts earlier (the keyframed one on a tie). `into`: the
+    shot file the layer will be added to as a sublayer (``--into``); VdError before anything is
+    written when that file's own layer authors a driven mesh's points or skinning, which would
+    be stronger than the seam."""
     file = shot.GetRootLayer().realPath or shot.GetRootLayer().identifier
     out_path = check_output_path(out, stage=shot)
     if out_path.suffix not in (".usd", ".usda", ".usdc"):
@@ -242,6 +278,8 @@ def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf
     kf_times = require_animated(kf_cam, file, role="keyframed camera")
     vd_times = require_animated(vd_cam, file, role="view-dependent camera")
     anims = [find_keyframed(shot, t, file) for t in query.targets]
+    if into is not None:
+        check_into_composes(into, [str(t.path) for t in query.targets])
     kf_lo, kf_hi = kf_times[0], kf_times[-1]
     anim_times = sorted({t for a in anims for t in a.times})
     if len(anim_times) >= 2:
@@ -333,6 +371,7 @@ def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf
                  f"seam {s0:g}..{s1:g} from the "
                  f"{'keyframed' if first == 'keyframed' else 'view-dependent'} part to the "
                  f"other; compose over {Path(file).name}")
+    layer.customLayerData = {"vdusd": {"role": SEAM_ROLE, "seam": Vt.DoubleArray([s0, s1])}}
     export_layer(layer, out_path, comment="written by vdusd seam", stage=shot)
     bake_rng = (s0, float(vd_frames[-1])) if first == "keyframed" else (float(vd_frames[0]), s1)
     return SeamResult(out_path, name, name + "_path", s0, s1, first, (kf_lo, kf_hi),
