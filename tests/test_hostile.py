@@ -242,6 +242,29 @@ RECOVER = ["recover-camera", "{ws}/corr.json", "--stage", KP]
 OVERWRITE = r"refusing to overwrite an input"
 BROKEN = r"does not compose|could not open|no such file|is a folder|not a valid"
 
+# issue 15: a keyframed run-up over keyposes.usda (no bake): a camera and a SkelAnimation on the
+# demo's skeleton, frames 1..6, for the seam; the path commands' bad inputs use them
+HUGO_BODY = ('def Camera "RunUp" {{\n double3 xformOp:translate.timeSamples = {{ 1: (0, 1, 5), '
+             '6: (1, 1, 5) }}\n uniform token[] xformOpOrder = ["xformOp:translate"]\n}}\n'
+             'over "Character" {{\n over "Skel" (prepend apiSchemas = ["SkelBindingAPI"]) {{\n'
+             '  rel skel:animationSource = </Character/RunUpAnim>\n }}\n'
+             ' def SkelAnimation "RunUpAnim" {{\n  uniform token[] joints = ["{joint}"]\n'
+             '  float3[] translations.timeSamples = {{ 1: [(0, 0.9, 0)], 6: [(0, 1, 0)] }}\n'
+             '  quatf[] rotations.timeSamples = {{ 1: [(1, 0, 0, 0)], 6: [(1, 0, 0, 0)] }}\n'
+             '  half3[] scales = [(1, 1, 1)]\n }}\n{extra}}}\n')
+
+
+def _hugo(joint: str = "Hips", extra: str = "") -> Callable[[Path], None]:
+    return _write("shot/hugo.usda", '#usda 1.0\n(\n    subLayers = [@./keyposes.usda@]\n)\n'
+                  + HUGO_BODY.format(joint=joint, extra=extra))
+
+
+HUGO = "{shot}/hugo.usda"
+SEAM = ["seam", HUGO, "--vd-camera", "/ShotCamera", "--keyframed-camera", "/RunUp"]
+STILL = "/Character/ViewSpace/KeyCameras/Front"  # a key camera: no time samples
+TRANSPLANT = ["transplant", S, "--camera", "/ShotCamera", "--onto", KP, "--ground-point",
+              "0,0,0"]
+
 CASES = [
     # --- 1. inputs overwritten: every command, by any path that names an input -------------
     Case("pose-o-character", [*POSE, "-o", "{shot}/character.usdc"], OVERWRITE),
@@ -505,6 +528,32 @@ CASES = [
     Case("add-sample-zero-focal-names-the-file",
          [*ADD[:6], "--distance", "3", "--focal-length", "0", "-o", "{ws}/a.usda"],
          r"^vdusd add-sample: error: \S*/shot/shot\.usda: /Character/ViewSpace/Front: focal"),
+    # --- issue 15: transplant, extend-path, seam ------------------------------------------
+    Case("transplant-still-camera", [*TRANSPLANT[:2], "--camera", STILL, *TRANSPLANT[4:], "-o",
+                                     "{ws}/t.usda"], r"shot\.usda.*KeyCameras/Front.*0 time "
+         r"sample.*at least 2"),
+    Case("transplant-zero-dimension", [*TRANSPLANT, "--known-dimension", "0=1.8", "-o",
+                                       "{ws}/t.usda"], r"0=1\.8.*> 0"),
+    Case("transplant-into-missing-shot", [*TRANSPLANT, "--into", "{ws}/nope.usda", "-o",
+                                          "{ws}/t.usda"], r"nope\.usda.*--into must name"),
+    Case("transplant-onto-no-viewspace", [*TRANSPLANT[:4], "--onto", "{shot}/camera.usdc",
+                                          *TRANSPLANT[6:], "-o", "{ws}/t.usda"],
+         r"camera\.usdc.*no VdViewSpace"),
+    Case("extend-path-still-camera", ["extend-path", KP, "--camera", STILL, "--with",
+                                      "/ShotCamera", "-o", "{ws}/e.usda"],
+         r"keyposes\.usda.*KeyCameras/Front.*0 time sample"),
+    Case("seam-outside-the-keyframed-part", [*SEAM, "--at", "5", "--length", "3", "-o",
+                                             "{ws}/s.usda"],
+         r"hugo\.usda.*seam 5\.\.8 is outside the keyframed part's frame range 1\.\.6", _hugo()),
+    Case("seam-longer-than-a-part", [*SEAM, "--at", "1", "--length", "7", "-o", "{ws}/s.usda"],
+         r"longer than the keyframed part \(1\.\.6", _hugo()),
+    Case("seam-animation-not-the-skeleton", [*SEAM, "--at", "2", "--length", "3", "-o",
+                                             "{ws}/s.usda"], r"RunUpAnim.*Tail", _hugo("Tail")),
+    Case("seam-points-not-the-topology", [*SEAM, "--at", "2", "--length", "3", "-o",
+                                          "{ws}/s.usda"],
+         r"hugo\.usda.*/Character/Body.*2 points, expected \d+",
+         _hugo(extra=' over "Body" {\n  point3f[] points.timeSamples = { 1: [(0, 0, 0), '
+               '(1, 1, 1)] }\n }\n')),
 ]
 
 
