@@ -201,6 +201,11 @@ def test_extend_on_the_cm_export_bakes_without_a_jump(cm_shot, tmp_path):
     times = np.arange(1.0, res.end + 1.0)
     assert [st.Get(float(t)) for t in times] == pytest.approx(2.0 * times, abs=1e-9)
     assert ext.HasAPI("VdSamplingTimeAPI")
+    # the keys land where they were put (frame metres = world cm / 100), on an unscaled camera
+    M = world_matrices(stage, "/TransplantedCamera_extended", [k.time for k in keys])
+    assert np.abs(M[:, 3, :3] - 100.0 * np.stack([k.position for k in keys])).max() <= 1e-7
+    assert np.allclose(np.linalg.det(M[:, :3, :3]), 1.0, atol=1e-9)
+    assert np.allclose(-M[:, 2, :3], np.stack([k.direction for k in keys]), atol=1e-9)
     from vdusd.eval.bake import bake
 
     bake(stage.GetPrimAtPath(BCN_VS), ext, tmp_path / "bake.usdc")
@@ -237,7 +242,12 @@ def anim_shot(tmp_path_factory):
     stage.GetRootLayer().subLayerPaths.append("./shot.usda")
     centre = np.array([0.0, 0.1, -0.1])
     C, R = arc(centre, 4.0, 0.3, -np.pi / 2, 0.0, len(VD_TIMES))
-    write_camera(stage, "/VdCam", VD_TIMES, C, R)
+    vd = write_camera(stage, "/VdCam", VD_TIMES, C, R)
+    from vdusd.schema import SamplingTimeAPI
+
+    st = SamplingTimeAPI.Apply(vd.GetPrim()).CreateSamplingTimeAttr()
+    for t in VD_TIMES:
+        st.Set(2.0 * float(t) + 5.0, float(t))  # the jump's own sampling order
     Ck, Rk = arc(centre, 4.4, 0.5, -np.pi / 2 - 0.15, -np.pi / 2 + 0.15, len(KF_TIMES))
     write_camera(stage, "/RunUpCam", KF_TIMES, Ck, Rk)
     stage.GetRootLayer().Save()
@@ -318,6 +328,12 @@ def test_seam_from_the_skel_animation_into_the_bake(anim_shot, tmp_path):
                   - world_matrices(stage, "/RunUpCam", kf_frames)).max() <= 1e-9
     assert np.abs(world_matrices(stage, "/SeamCamera", vd_frames)
                   - world_matrices(stage, "/VdCam", vd_frames)).max() <= 1e-9
+    # the sampling time: the run-up's time codes, then /VdCam's own, C1 across the seam
+    st = stage.GetPrimAtPath("/SeamCamera").GetAttribute("vd:samplingTime")
+    got = np.array([st.Get(float(t)) for t in times])
+    assert np.array_equal(got[:len(kf_frames)], kf_frames)
+    assert np.array_equal(got[int(AT + LENGTH) - 1:], 2.0 * vd_frames + 5.0)
+    assert np.all(np.diff(got) > 0)  # the blend of the two continuations keeps the order
 
 
 def test_minetest_transplant_metres_per_unit(tmp_path):

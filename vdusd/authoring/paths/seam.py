@@ -18,11 +18,12 @@ Outside the seam each part is authoritative and untouched: the keyframed frames 
 keyframed animation's own values (skinned by UsdSkel for a SkelAnimation), the view-dependent
 frames are the bake along the view-dependent camera over that part's frames only. The layer
 written, composed over the shot, holds the seam camera (and its VdCameraPath) over the whole
-shot and an over of every driven mesh with time-sampled points and extent, and normals where the
-mesh authors them (the keyframed animation's, skinned for a SkelAnimation; the bake's; blended
-and renormalised over the seam; flat values, an indexed primvar's indices blocked), skinning
-made inert where the mesh has joint influences; VdProvenanceAPI method ``seam`` on the camera
-and path.
+shot (with a ``vd:samplingTime`` from both parts' cameras where either authors one, blended C1
+over the seam) and an over of every driven mesh with time-sampled points and extent, and
+normals where the mesh authors them (the keyframed animation's, skinned for a SkelAnimation;
+the bake's; blended and renormalised over the seam; flat values, an indexed primvar's indices
+blocked), skinning made inert where the mesh has joint influences; VdProvenanceAPI method
+``seam`` on the camera and path.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from vdusd.authoring.paths.track import (
     CameraTrack,
     editing_stage,
     finish_layer,
+    read_sampling_times,
     read_track,
     require_animated,
     write_track,
@@ -240,6 +242,27 @@ def _baked_points(view_space: Usd.Prim, camera: Usd.Prim, frames, meshes: list[s
     return result
 
 
+def seam_sampling_times(st_a: np.ndarray | None, fa: np.ndarray, st_b: np.ndarray | None,
+                        fb: np.ndarray, fs: np.ndarray) -> np.ndarray | None:
+    """The seam camera's sampling times (book 2.4) over the first part's frames `fa`, the seam's
+    inner frames `fs` and the second part's `fb`: each part's own (`st_a`, `st_b`; a camera
+    that authors none has its time codes), and over the seam the smoothstep blend of the two
+    linear continuations at the parts' end rates, C1 at both ends. None when neither camera
+    authors sampling times."""
+    if st_a is None and st_b is None:
+        return None
+    a = np.asarray(fa, np.float64) if st_a is None else st_a
+    b = np.asarray(fb, np.float64) if st_b is None else st_b
+    if not len(fs):
+        return np.concatenate([a, b])
+    rate_a = (a[-1] - a[-2]) / (fa[-1] - fa[-2]) if len(a) >= 2 else 1.0
+    rate_b = (b[1] - b[0]) / (fb[1] - fb[0]) if len(b) >= 2 else 1.0
+    s0, s1 = float(fa[-1]), float(fb[0])
+    w = smoothstep((fs - s0) / (s1 - s0))
+    mid = (1.0 - w) * (a[-1] + rate_a * (fs - s0)) + w * (b[0] + rate_b * (fs - s1))
+    return np.concatenate([a, mid, b])
+
+
 def _relative(path: str, out_dir: Path) -> str:
     try:
         rel = os.path.relpath(path, out_dir)
@@ -321,10 +344,12 @@ def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf
         raise VdError("the seam camera's focal length goes to zero or below (lengthen the "
                       "seam)", file=file)
     full = CameraTrack.concatenate([ta, seam_track, tb])
+    sampling = seam_sampling_times(read_sampling_times(a_cam, fa), fa,
+                                   read_sampling_times(b_cam, fb), fb, fs)
 
     work, layer = editing_stage(shot)
     vs_work = work.GetPrimAtPath(vs.GetPath())
-    cam = write_track(work, name, full, vs_work)
+    cam = write_track(work, name, full, vs_work, sampling_times=sampling)
     cp = camera_path_from_camera(work, name, vs_work.GetPath(), name + "_path", full.times)
     meshes = [str(t.path) for t in query.targets]
     # the view-dependent part: its own camera over its own frames; the seam: the seam camera
