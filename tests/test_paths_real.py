@@ -142,6 +142,13 @@ def test_transplant_onto_the_cm_export(cm_shot, tmp_path, capsys):
                  "--rotate-about-up", repr(float(-np.rad2deg(THETA))),
                  "-o", str(tmp_path / "tp.usda"), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
+    argv = ["transplant", str(tmp_path / "tracked.usda"), "--camera", "/Tracked", "--onto",
+            str(cm_shot), "--ground-point", ",".join(repr(float(x)) for x in A_SRC),
+            "--known-dimension", f"{S_F * HEIGHT_CM!r}={HEIGHT_CM!r}"]
+    assert main([*argv, "-o", str(tmp_path / "tp_text.usda")]) == 0
+    text = capsys.readouterr().out  # the printout is in the shot's units too
+    assert f"scale {1.0 / S_F:.6g} shot units per source unit (known dimension)" in text, text
+    assert f"A' ({a_true[0]:.4g}, {a_true[1]:.4g}, {a_true[2]:.4g})" in text, text
     rel = lambda a, b: np.linalg.norm(np.subtract(a, b)) / np.linalg.norm(b)  # noqa: E731
     assert doc["stageScale"] == pytest.approx(1.0 / S_F, rel=1e-9)
     assert doc["scale"] == pytest.approx(1.0 / S_F / 100.0, rel=1e-9)  # per frame unit (m)

@@ -142,8 +142,9 @@ def run(args: argparse.Namespace) -> int:
     emit(args, summary, [
         f"wrote {result.path}: {result.camera} and {result.camera_path}, "
         f"{len(result.frames)} frame(s) {result.frames[0]:g}..{result.frames[-1]:g}",
-        f"  scale {reg.scale:.6g} ({reg.scale_from}); A {_v(reg.A)} -> A' {_v(reg.A_prime)}; "
-        f"B {_v(reg.B)} -> B' {_v(reg.B_prime)}"])
+        f"  scale {reg.stage_scale:.6g} shot units per source unit ({reg.scale_from}); "
+        f"A {_v(reg.A)} -> A' {_v(reg.to_world(reg.A_prime))}; "
+        f"B {_v(reg.B)} -> B' {_v(reg.to_world(reg.B_prime))} (shot world)"])
     return 0
 
 
