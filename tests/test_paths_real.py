@@ -149,6 +149,14 @@ def test_transplant_onto_the_cm_export(cm_shot, tmp_path, capsys):
     text = capsys.readouterr().out  # the printout is in the shot's units too
     assert f"scale {1.0 / S_F:.6g} shot units per source unit (known dimension)" in text, text
     assert f"A' ({a_true[0]:.4g}, {a_true[1]:.4g}, {a_true[2]:.4g})" in text, text
+    assert main([*argv, "--offset", "0,0,50", "--json", "-o", str(tmp_path / "tp_off.usda")]) \
+        == 0  # the offset in the shot's cm, carried into the view space frame's metres
+    off = json.loads(capsys.readouterr().out)
+    assert np.allclose(off["offsetWorld"], [0, 0, 50], atol=1e-12)
+    assert np.allclose(off["offset"], [0, 0, 0.5], atol=1e-12)
+    moved = [world_matrices(composed(tmp_path / f, cm_shot), "/TransplantedCamera", TIMES)
+             for f in ("tp_text.usda", "tp_off.usda")]
+    assert np.abs(moved[1][:, 3, :3] - moved[0][:, 3, :3] - [0, 0, 50]).max() <= 1e-9 * 400
     rel = lambda a, b: np.linalg.norm(np.subtract(a, b)) / np.linalg.norm(b)  # noqa: E731
     assert doc["stageScale"] == pytest.approx(1.0 / S_F, rel=1e-9)
     assert doc["scale"] == pytest.approx(1.0 / S_F / 100.0, rel=1e-9)  # per frame unit (m)

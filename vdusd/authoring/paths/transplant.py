@@ -121,6 +121,7 @@ class Registration:
                 "matrix": self.matrix.tolist(), "stageScale": self.stage_scale,
                 "A'World": self.to_world(self.A_prime).tolist(),
                 "B'World": self.to_world(self.B_prime).tolist(),
+                "offsetWorld": (self.offset @ self.frame[:3, :3]).tolist(),
                 "worldMatrix": (self.matrix @ self.frame).tolist()}
 
 
