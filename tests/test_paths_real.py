@@ -20,7 +20,6 @@ from paths_helpers import rotation, world_matrices, write_camera
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 from test_multimesh import BCN_MESHES, BCN_VS, _bcn_shot
 
-from vdusd.authoring.paths.extend import CameraKey, extend_path
 from vdusd.authoring.paths.seam import seam
 from vdusd.authoring.paths.transplant import transplant
 from vdusd.schema.provenance import read_provenance
@@ -187,10 +186,13 @@ def test_transplant_onto_the_cm_export(cm_shot, tmp_path, capsys):
     assert "1 provenance path(s) drawn: /TransplantedCamera_path" in out, out
 
 
-def test_extend_on_the_cm_export_bakes_without_a_jump(cm_shot, tmp_path):
-    """The transplanted path extended by keys (view space frame units: metres here) continuing
-    the arc; the bake of all three meshes along it steps no more than 3x its median across the
-    join; the sampling time continues at its last rate."""
+def test_extend_on_the_cm_export_bakes_without_a_jump(cm_shot, tmp_path, capsys):
+    """The transplanted path extended by keys continuing the arc, written in the shot's
+    centimetres (KEYS.json, the console script; the view space frame is metres); the keys land
+    there on an unscaled camera; the bake of all three meshes along it steps no more than 3x
+    its median across the join; the sampling time continues at its last rate."""
+    from vdusd.cli import main
+
     char = cm_shot.parent / "character.usdc"
     a_true = ground_truth_a_prime(char)
     C, R, f = known_cm_path(a_true)
@@ -199,28 +201,37 @@ def test_extend_on_the_cm_export_bakes_without_a_jump(cm_shot, tmp_path):
     transplant(Usd.Stage.Open(str(tmp_path / "tracked.usda")), "/Tracked",
                Usd.Stage.Open(str(cm_shot)), tmp_path / "tp.usda", ground_point=A_SRC,
                known_dimension=(S_F * HEIGHT_CM, HEIGHT_CM), rotate_about_up=-np.rad2deg(THETA))
-    with_tp = composed(tmp_path / "tp.usda", cm_shot)
-    centre_m = (a_true + [0.0, 0.0, 90.0]) / 100.0  # the view space frame: metres
+    with_tp = tmp_path / "with_tp.usda"
+    with_tp.write_text(f"#usda 1.0\n(\n    subLayers = [@./tp.usda@, @{cm_shot}@]\n)\n")
+    centre = a_true + [0.0, 0.0, 90.0]  # the shot's world: centimetres
     step = (np.pi / 6) / (len(TIMES) - 1)
     keys = []
     for k, dt in enumerate((4.0, 8.0)):
         a = -np.pi / 3 + step * dt
-        pos = centre_m + [4.0 * np.cos(a), 4.0 * np.sin(a), 0.6 + 0.02 * k]
-        keys.append(CameraKey(TIMES[-1] + dt, pos, (centre_m - pos) / np.linalg.norm(
-            centre_m - pos), 54.0 + 2.0 * dt))
-    res = extend_path(with_tp, "/TransplantedCamera", tmp_path / "ext.usda", keys=keys)
-    assert res.join == TIMES[-1] and res.end == TIMES[-1] + 8.0
+        pos = centre + [400.0 * np.cos(a), 400.0 * np.sin(a), 60.0 + 2.0 * k]
+        keys.append({"time": TIMES[-1] + dt, "position": pos.tolist(),
+                     "lookAt": centre.tolist(), "focalLength": 54.0 + 2.0 * dt})
+    (tmp_path / "keys.json").write_text(json.dumps({"keys": keys}))
+    capsys.readouterr()
+    assert main(["extend-path", str(with_tp), "--camera", "/TransplantedCamera", "--keys",
+                 str(tmp_path / "keys.json"), "-o", str(tmp_path / "ext.usda"), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["join"] == TIMES[-1] and res["end"] == TIMES[-1] + 8.0
     stage = composed(tmp_path / "ext.usda", tmp_path / "tp.usda", cm_shot)
     ext = stage.GetPrimAtPath("/TransplantedCamera_extended")
     st = ext.GetAttribute("vd:samplingTime")
-    times = np.arange(1.0, res.end + 1.0)
+    times = np.arange(1.0, res["end"] + 1.0)
     assert [st.Get(float(t)) for t in times] == pytest.approx(2.0 * times, abs=1e-9)
     assert ext.HasAPI("VdSamplingTimeAPI")
-    # the keys land where they were put (frame metres = world cm / 100), on an unscaled camera
-    M = world_matrices(stage, "/TransplantedCamera_extended", [k.time for k in keys])
-    assert np.abs(M[:, 3, :3] - 100.0 * np.stack([k.position for k in keys])).max() <= 1e-7
+    # the keys land where they were put, in cm, on an unscaled camera looking at the centre
+    M = world_matrices(stage, "/TransplantedCamera_extended", [k["time"] for k in keys])
+    P = np.array([k["position"] for k in keys])
+    assert np.abs(M[:, 3, :3] - P).max() <= 1e-9 * 400
     assert np.allclose(np.linalg.det(M[:, :3, :3]), 1.0, atol=1e-9)
-    assert np.allclose(-M[:, 2, :3], np.stack([k.direction for k in keys]), atol=1e-9)
+    look = (centre - P) / np.linalg.norm(centre - P, axis=1, keepdims=True)
+    assert np.allclose(-M[:, 2, :3], look, atol=1e-9)
+    focal = UsdGeom.Camera(ext).GetFocalLengthAttr()
+    assert [focal.Get(k["time"]) for k in keys] == pytest.approx([62.0, 70.0], rel=1e-6)
     from vdusd.eval.bake import bake
 
     bake(stage.GetPrimAtPath(BCN_VS), ext, tmp_path / "bake.usdc")

@@ -23,7 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="append this camera's animation")
     src.add_argument("--keys", metavar="KEYS.json",
                      help='camera keys: {"keys": [{"time", "position", "lookAt" or "direction", '
-                     '"focalLength"}]} in the view space frame, times after the path\'s end')
+                     '"focalLength"}]} in the shot\'s world coordinates and units, times after the '
+                     'path\'s end')
     p.add_argument("--continuity", type=int, default=1, choices=(1, 2),
                    help="1: C1 join (default), 2: C2")
     p.add_argument("--gap", type=float, metavar="FRAMES",
@@ -43,8 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
     from vdusd.authoring.layers import add_to_shot, check_into
-    from vdusd.authoring.paths.extend import extend_path, parse_keys
-    from vdusd.authoring.paths.track import frame_up
+    from vdusd.authoring.paths.extend import extend_path, keys_to_frame, parse_keys
+    from vdusd.authoring.paths.track import stage_up
     from vdusd.eval.query import resolve_view_space
     from vdusd.json_input import load_json
     from vdusd.stage_io import open_stage
@@ -56,9 +57,9 @@ def run(args: argparse.Namespace) -> int:
     doc = load_json(args.keys, what="a JSON file of camera keys") if args.keys else None
     stage = open_stage(args.stage)
     keys = None
-    if doc is not None:
-        keys = parse_keys(doc, args.keys, frame_up(stage, resolve_view_space(stage,
-                                                                             args.viewspace)))
+    if doc is not None:  # the keys are in the shot's world: carried into the view space frame
+        vs = resolve_view_space(stage, args.viewspace)
+        keys = keys_to_frame(parse_keys(doc, args.keys, stage_up(stage)), vs)
     result = extend_path(stage, args.camera, args.output, with_camera=args.with_camera,
                          keys=keys, continuity=args.continuity, gap=args.gap,
                          view_space=args.viewspace, name=args.name, keys_file=args.keys or "")

@@ -7,8 +7,9 @@ code T the new segment follows, its time codes continuing:
 * ``with_camera``: another camera's animation, shifted in time so that its first sample falls
   at T + gap; a Hermite join (:class:`~vdusd.authoring.paths.splines.Piece`) fills the gap;
 * ``keys``: camera keys (time code > T, position, look-at point or direction, focal length) in
-  the view space frame; Hermite pieces run from the path's end through every key (three-point
-  derivatives at inner keys, the camera coming to rest at the last key).
+  the view space frame (``vdusd extend-path --keys`` reads them in the shot's world and
+  carries them in with :func:`keys_to_frame`); Hermite pieces run from the path's end through
+  every key (three-point derivatives at inner keys, the camera coming to rest at the last key).
 
 Every join is C1 (``continuity=1``) or C2 (``continuity=2``) in position, orientation and focal
 length against the path's end derivatives (:func:`~vdusd.authoring.paths.splines.end_node`).
@@ -79,8 +80,8 @@ class ExtendResult:
 
 def parse_keys(doc, file: str, up: np.ndarray) -> list[CameraKey]:
     """Camera keys from a JSON document ``{"keys": [{"time", "position", "lookAt" | "direction",
-    "focalLength"?}, ...]}`` (positions in view space frame units); VdError naming the file and
-    the JSON path of a bad entry."""
+    "focalLength"?}, ...]}`` (in the coordinates whose unit up vector is `up`); VdError naming
+    the file and the JSON path of a bad entry."""
     from vdusd.json_input import at
 
     items = at(doc, ("keys",), file, list, expected="a list of camera keys")
@@ -115,6 +116,24 @@ def parse_keys(doc, file: str, up: np.ndarray) -> list[CameraKey]:
         if not np.isfinite(t):
             raise VdError(f"$.keys[{i}].time {t!r} must be finite", file=file)
         out.append(CameraKey(float(t), p, d, None if f is None else float(f)))
+    return out
+
+
+def keys_to_frame(keys: list[CameraKey], frame_prim: Usd.Prim) -> list[CameraKey]:
+    """`keys` given in the shot's world coordinates (stage units, what ``--keys`` reads) in the
+    view space frame of `frame_prim`, each by the frame's world transform at the key's time
+    code (so a view space under a centimetre export's root, scaled by 100, gets metres);
+    directions made unit again."""
+    from pxr import UsdGeom
+
+    out = []
+    for k in keys:
+        F = np.asarray(UsdGeom.XformCache(Usd.TimeCode(k.time)).GetLocalToWorldTransform(
+            frame_prim), dtype=np.float64)
+        inv = np.linalg.inv(F)
+        p = np.append(k.position, 1.0) @ inv
+        d = k.direction @ inv[:3, :3]
+        out.append(CameraKey(k.time, p[:3], d / np.linalg.norm(d), k.focal))
     return out
 
 
