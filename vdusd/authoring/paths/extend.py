@@ -130,6 +130,10 @@ def keys_to_frame(keys: list[CameraKey], frame_prim: Usd.Prim) -> list[CameraKey
     for k in keys:
         F = np.asarray(UsdGeom.XformCache(Usd.TimeCode(k.time)).GetLocalToWorldTransform(
             frame_prim), dtype=np.float64)
+        if not (np.isfinite(F).all() and abs(np.linalg.det(F[:3, :3])) > 1e-300):
+            raise VdError(f"the view space's world transform at time {k.time:g} is singular "
+                          "(the keys cannot be carried into its frame)",
+                          prim=str(frame_prim.GetPath()))
         inv = np.linalg.inv(F)
         p = np.append(k.position, 1.0) @ inv
         d = k.direction @ inv[:3, :3]
