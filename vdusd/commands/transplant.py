@@ -75,21 +75,25 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the shot with the view space")
     p.add_argument("--viewspace", metavar="PRIM", help="VdViewSpace (default: the only one)")
     p.add_argument("--known-dimension", metavar="SOURCE_LENGTH=CHARACTER_LENGTH",
-                   help="one length in source units and the same in the character's units")
+                   help="one length in source units and the same in the shot's units "
+                   "(e.g. 1.8=180 for a centimetre shot)")
     p.add_argument("--known-points", nargs=2, metavar="X,Y,Z",
                    help="two source points whose true distance is --known-length")
     p.add_argument("--known-length", type=float, metavar="LENGTH",
-                   help="the true distance of --known-points in the character's units")
+                   help="the true distance of --known-points in the shot's units")
     p.add_argument("--ground-point", metavar="X,Y,Z",
                    help="the character's average ground position in the source (A)")
     p.add_argument("--ground-points", metavar="FILE",
                    help="JSON of tracked ground points in the source; A is their mean")
     p.add_argument("--offset", metavar="X,Y,Z", default="0,0,0",
-                   help="move the placed path by this (view space frame units)")
+                   help="move the placed path by this (the shot's world axes and units)")
     p.add_argument("--rotate-about-up", type=float, default=0.0, metavar="DEG",
                    help="turn the placed path about the up axis through A' (degrees)")
     p.add_argument("--name", default="/TransplantedCamera", metavar="PRIM",
                    help="the new camera's prim path (its VdCameraPath gets NAME_path)")
+    p.add_argument("--into", metavar="SHOT.usda",
+                   help="add OUT to this shot's subLayers (below any bake; rewritten "
+                   "atomically)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
     add_common(p)
     p.set_defaults(func=run)
@@ -97,10 +101,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vdusd.atomic import check_output_path
+    from vdusd.authoring.layers import add_to_shot, check_into
     from vdusd.authoring.paths.transplant import transplant
     from vdusd.stage_io import open_stage
 
     check_output_path(args.output)
+    check_into(args.into, output=args.output)
     known_dim = parse_dimension(args.known_dimension) if args.known_dimension else None
     known_pts = None
     if args.known_points or args.known_length is not None:
@@ -123,17 +129,22 @@ def run(args: argparse.Namespace) -> int:
                         ground_point=gp, ground_points=gps, known_dimension=known_dim,
                         known_points=known_pts, offset=offset,
                         rotate_about_up=args.rotate_about_up, name=args.name)
+    if args.into:
+        add_to_shot(args.into, result.path,
+                    time_range=(float(result.frames[0]), float(result.frames[-1])))
     warn_all(result.warnings)
     reg = result.registration
     summary = {"output": str(result.path), "camera": result.camera,
                "cameraPath": result.camera_path, "frames": len(result.frames),
                "first": float(result.frames[0]), "last": float(result.frames[-1]),
-               **reg.as_dict(), "transform": reg.matrix.tolist(), "warnings": result.warnings}
+               **reg.as_dict(), "transform": reg.matrix.tolist(), "warnings": result.warnings,
+               "into": args.into}
     emit(args, summary, [
         f"wrote {result.path}: {result.camera} and {result.camera_path}, "
         f"{len(result.frames)} frame(s) {result.frames[0]:g}..{result.frames[-1]:g}",
-        f"  scale {reg.scale:.6g} ({reg.scale_from}); A {_v(reg.A)} -> A' {_v(reg.A_prime)}; "
-        f"B {_v(reg.B)} -> B' {_v(reg.B_prime)}"])
+        f"  scale {reg.stage_scale:.6g} shot units per source unit ({reg.scale_from}); "
+        f"A {_v(reg.A)} -> A' {_v(reg.to_world(reg.A_prime))}; "
+        f"B {_v(reg.B)} -> B' {_v(reg.to_world(reg.B_prime))} (shot world)"])
     return 0
 
 

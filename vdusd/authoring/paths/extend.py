@@ -7,8 +7,9 @@ code T the new segment follows, its time codes continuing:
 * ``with_camera``: another camera's animation, shifted in time so that its first sample falls
   at T + gap; a Hermite join (:class:`~vdusd.authoring.paths.splines.Piece`) fills the gap;
 * ``keys``: camera keys (time code > T, position, look-at point or direction, focal length) in
-  the view space frame; Hermite pieces run from the path's end through every key (three-point
-  derivatives at inner keys, the camera coming to rest at the last key).
+  the view space frame (``vdusd extend-path --keys`` reads them in the shot's world and
+  carries them in with :func:`keys_to_frame`); Hermite pieces run from the path's end through
+  every key (three-point derivatives at inner keys, the camera coming to rest at the last key).
 
 Every join is C1 (``continuity=1``) or C2 (``continuity=2``) in position, orientation and focal
 length against the path's end derivatives (:func:`~vdusd.authoring.paths.splines.end_node`).
@@ -34,6 +35,7 @@ from vdusd.authoring.paths.track import (
     editing_stage,
     finish_layer,
     frame_up,
+    read_sampling_times,
     read_track,
     require_animated,
     write_track,
@@ -78,8 +80,8 @@ class ExtendResult:
 
 def parse_keys(doc, file: str, up: np.ndarray) -> list[CameraKey]:
     """Camera keys from a JSON document ``{"keys": [{"time", "position", "lookAt" | "direction",
-    "focalLength"?}, ...]}`` (positions in view space frame units); VdError naming the file and
-    the JSON path of a bad entry."""
+    "focalLength"?}, ...]}`` (in the coordinates whose unit up vector is `up`); VdError naming
+    the file and the JSON path of a bad entry."""
     from vdusd.json_input import at
 
     items = at(doc, ("keys",), file, list, expected="a list of camera keys")
@@ -114,6 +116,28 @@ def parse_keys(doc, file: str, up: np.ndarray) -> list[CameraKey]:
         if not np.isfinite(t):
             raise VdError(f"$.keys[{i}].time {t!r} must be finite", file=file)
         out.append(CameraKey(float(t), p, d, None if f is None else float(f)))
+    return out
+
+
+def keys_to_frame(keys: list[CameraKey], frame_prim: Usd.Prim) -> list[CameraKey]:
+    """`keys` given in the shot's world coordinates (stage units, what ``--keys`` reads) in the
+    view space frame of `frame_prim`, each by the frame's world transform at the key's time
+    code (so a view space under a centimetre export's root, scaled by 100, gets metres);
+    directions made unit again."""
+    from pxr import UsdGeom
+
+    out = []
+    for k in keys:
+        F = np.asarray(UsdGeom.XformCache(Usd.TimeCode(k.time)).GetLocalToWorldTransform(
+            frame_prim), dtype=np.float64)
+        if not (np.isfinite(F).all() and abs(np.linalg.det(F[:3, :3])) > 1e-300):
+            raise VdError(f"the view space's world transform at time {k.time:g} is singular "
+                          "(the keys cannot be carried into its frame)",
+                          prim=str(frame_prim.GetPath()))
+        inv = np.linalg.inv(F)
+        p = np.append(k.position, 1.0) @ inv
+        d = k.direction @ inv[:3, :3]
+        out.append(CameraKey(k.time, p[:3], d / np.linalg.norm(d), k.focal))
     return out
 
 
@@ -186,6 +210,26 @@ def sample_pieces(pieces: list[Piece], times: np.ndarray, like: CameraTrack) -> 
                        like.clipping)
 
 
+def continue_sampling_times(path_st: np.ndarray | None, path_times: np.ndarray,
+                            new_times: np.ndarray, *, tail: CameraTrack | None = None,
+                            other: np.ndarray | None = None) -> np.ndarray | None:
+    """The sampling times (book 2.4) of the extended path: the path's own `path_st` at
+    `path_times`, then continued over `new_times` at the rate of its last step (sampling time
+    per time code), C1 at the join; an appended camera (`tail`, its shifted track) that authors
+    its own sampling times (`other`, at its samples) keeps their course from where the
+    continuation reaches its first sample. None when the path authors none (the time code
+    stays the sampling time)."""
+    if path_st is None:
+        return None
+    t = np.asarray(path_times, np.float64)
+    rate = float((path_st[-1] - path_st[-2]) / (t[-1] - t[-2])) if len(t) >= 2 else 1.0
+    new = path_st[-1] + rate * (np.asarray(new_times, np.float64) - t[-1])
+    if tail is not None and other is not None and len(tail.times):
+        k = len(new) - len(tail.times)  # the tail is the last part of the new segment
+        new[k:] = other - other[0] + new[k]
+    return np.concatenate([path_st, new])
+
+
 def _relative(path: str, out_dir: Path) -> str:
     try:
         rel = os.path.relpath(path, out_dir)
@@ -232,6 +276,7 @@ def extend_path(shot: Usd.Stage, camera: str | Sdf.Path, out: str | os.PathLike[
     T = n0.t
     warnings: list[str] = []
     tail: CameraTrack | None = None
+    other_st: np.ndarray | None = None
     if with_camera is not None:
         other = resolve_camera(shot, with_camera)
         if other.GetPath() == cam_prim.GetPath():
@@ -244,6 +289,7 @@ def extend_path(shot: Usd.Stage, camera: str | Sdf.Path, out: str | os.PathLike[
         if not (np.isfinite(g) and g > 0):
             raise VdError(f"--gap {g!r} must be > 0 frames")
         o_track = read_track(other, vs, o_times)
+        other_st = read_sampling_times(other, o_times)
         shift = T + g - o_track.times[0]
         tail = replace(o_track, times=o_track.times + shift)
         n1 = end_node(tail.times, tail.centers, tail.rotations, tail.focals, at="start",
@@ -262,12 +308,14 @@ def extend_path(shot: Usd.Stage, camera: str | Sdf.Path, out: str | os.PathLike[
         source = {"keys": keys_file or f"{len(keys)} key(s)"}
     full = CameraTrack.concatenate([track, new])
     end = float(full.times[-1])
+    sampling = continue_sampling_times(read_sampling_times(cam_prim, track.times), track.times,
+                                       new.times, tail=tail, other=other_st)
 
     work, layer = editing_stage(shot)
     vs_work = work.GetPrimAtPath(vs.GetPath())
     cam_path = str(Sdf.Path(name)) if name else str(cam_prim.GetPath()) + "_extended"
     path_path = cam_path + "_path"
-    cam = write_track(work, cam_path, full, vs_work)
+    cam = write_track(work, cam_path, full, vs_work, sampling_times=sampling)
     cp = camera_path_from_camera(work, cam_path, vs_work.GetPath(), path_path, full.times)
     detail = json.dumps({"camera": str(cam_prim.GetPath()), **source, "join": T,
                          "continuity": continuity, "pathFrames": [float(track.times[0]), T]})
