@@ -32,6 +32,7 @@ import hashlib
 import os
 import re
 import secrets
+import shutil
 import socket
 import time
 from collections.abc import Iterable, Iterator
@@ -366,7 +367,10 @@ def sweep_stale(folder: str | os.PathLike[str], *, force: bool = False) -> list[
         if _pid_alive_since(int(m.group("pid")), st.st_mtime):
             continue
         with contextlib.suppress(OSError):
-            os.unlink(e.path)
+            if e.is_dir(follow_symlinks=False):
+                shutil.rmtree(e.path)  # a file set's temporary folder (FileSet)
+            else:
+                os.unlink(e.path)
             removed.append(Path(e.path))
     run = current_run()
     if removed and run is not None:
@@ -381,7 +385,10 @@ def remove_live_temps() -> list[Path]:
     gone = []
     for tmp in list(_LIVE_TEMPS):
         with contextlib.suppress(OSError):
-            tmp.unlink()
+            if tmp.is_dir() and not tmp.is_symlink():
+                shutil.rmtree(tmp)  # a file set's temporary folder (FileSet)
+            else:
+                tmp.unlink()
             gone.append(tmp)
         _LIVE_TEMPS.discard(tmp)
     return gone
@@ -598,3 +605,122 @@ def protect_file(path: str | os.PathLike[str], role: str = "an input file") -> N
     run = current_run()
     if run is not None:
         run.guard.add_file(path, role)
+
+
+# ------------------------------------------------------------------------------------------
+# several files that appear together (a value-clip set: root, topology, manifest, clips)
+
+
+class FileSet:
+    """Several output files that appear together or not at all.
+
+    ``FileSet(anchor)`` makes a temporary folder ``.NAME.vdusd-tmp.HOST-PID.TOKEN`` beside the
+    file `anchor` (the set's main output). :meth:`add` checks a final output path with the
+    current guard (not an input, folder writable) and returns where to write it inside the
+    temporary folder: the same path relative to the anchor's folder, so relative asset paths
+    between the files stay valid. :meth:`commit` renames every file into place in the order
+    they were added (add the file that refers to the others last): a file that already exists
+    is kept under a temporary name until every rename has succeeded, so a failure part-way
+    restores the previous files and leaves no new one; then `stale` files (outputs of an
+    older set that the new one does not use) are removed. :meth:`discard` (also on an error
+    in a ``with`` block) removes the temporary folder. A killed run's folder is removed by the
+    next write into the same folder (:func:`sweep_stale`)."""
+
+    def __init__(self, anchor: str | os.PathLike[str], *, stage=None) -> None:
+        self.guard = active_guard(stage)
+        self.anchor = self.guard.check(anchor)
+        self.base = self.anchor.parent
+        self.folder = _temp_path(self.anchor.with_suffix(""))
+        try:
+            self.folder.mkdir()
+        except OSError as exc:
+            raise VdError(f"cannot create a folder in the output folder: {exc.strerror}",
+                          file=str(self.anchor)) from None
+        _LIVE_TEMPS.add(self.folder)
+        self.files: list[tuple[Path, Path]] = []
+        self._done = False
+
+    def add(self, final: str | os.PathLike[str]) -> Path:
+        """Check the output `final` (under the anchor's folder) and return its temporary path
+        in the set's folder (parent folders created). VdError naming it when it is refused."""
+        out = Path(final).absolute()
+        try:
+            rel = out.relative_to(self.base)
+        except ValueError:
+            raise VdError(f"a file of the set lies outside the output folder {self.base}",
+                          file=str(out)) from None
+        if out.parent.exists():
+            self.guard.check(out)
+        else:  # a folder the commit creates: only the name can be checked now
+            self.guard._check_not_input(out)
+        tmp = self.folder / rel
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        self.files.append((tmp, out))
+        return tmp
+
+    def commit(self, stale: Iterable[str | os.PathLike[str]] = ()) -> list[Path]:
+        """Rename every file into place (see the class); returns the final paths."""
+        run = current_run()
+        placed: list[tuple[Path, Path | None, bool]] = []  # (final, backup, existed)
+        try:
+            for tmp, out in self.files:
+                self.guard._check_not_input(out)  # an input may have appeared meanwhile
+                if not tmp.is_file():
+                    raise VdError("the writer produced no file", file=str(out))
+                make_folders(out.parent)
+                os.chmod(tmp, _output_mode(out))
+                existed = os.path.lexists(out)
+                backup = None
+                if existed:
+                    backup = _temp_path(out)
+                    _LIVE_TEMPS.add(backup)
+                    try:
+                        os.link(out, backup, follow_symlinks=False)
+                    except OSError:
+                        os.replace(out, backup)
+                os.replace(tmp, out)
+                placed.append((out, backup, existed))
+        except BaseException:
+            for out, backup, existed in reversed(placed):
+                with contextlib.suppress(OSError):
+                    if backup is not None:
+                        os.replace(backup, out)
+                        _LIVE_TEMPS.discard(backup)
+                    elif not existed:
+                        out.unlink()
+            self.discard()
+            raise
+        keep = {out for _, out in self.files}
+        for out, backup, existed in placed:
+            if backup is not None:
+                with contextlib.suppress(OSError):
+                    backup.unlink()
+                _LIVE_TEMPS.discard(backup)
+            ident = _identity(out)
+            if ident is not None:
+                self.guard._written.add(ident)
+            self.guard._claimed.pop(out, None)
+            if run is not None and not existed:
+                run.created_files.append((out, ident))
+            _reload_open_layer(out)
+        for old in stale:
+            old = Path(old).absolute()
+            if old not in keep:
+                with contextlib.suppress(OSError):
+                    old.unlink()
+        self._done = True
+        self.discard()
+        return [out for _, out in self.files]
+
+    def discard(self) -> None:
+        """Remove the temporary folder and whatever is in it."""
+        with contextlib.suppress(OSError):
+            shutil.rmtree(self.folder)
+        _LIVE_TEMPS.discard(self.folder)
+
+    def __enter__(self) -> FileSet:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None or not self._done:
+            self.discard()

@@ -22,6 +22,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--weights", action="store_true",
                    help="also write per-frame key view and pose weights as custom attributes")
     p.add_argument("-o", "--output", required=True, help="OUT.usdc or OUT.usda")
+    p.add_argument("--chunk", type=int, metavar="N",
+                   help="write value clips of N frames each: OUT (clip metadata), "
+                   "OUT.topology.usda, OUT.manifest.usda and OUT.clips/ (docs/farm.md); a "
+                   "bake over the memory budget is chunked by itself")
     p.add_argument("--into", metavar="SHOT.usda",
                    help="also add OUT as the strongest sublayer of this layer (rewritten "
                    "atomically; nothing else in it changes but its time range, set to the "
@@ -33,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     # the library is imported here, not at the top: building the parser imports every command
     from vdusd.authoring.layers import add_to_shot
-    from vdusd.eval.bake import bake
+    from vdusd.eval.clips import bake_chunked
 
     if args.into is not None:
         open_layer_for_update(args.into, output=args.output)  # checked and locked first
@@ -42,8 +46,8 @@ def run(args: argparse.Namespace) -> int:
     vs = str(view_space.GetPath())
     frames = parse_frames(args.frames) if args.frames is not None else None
     camera = resolve_camera(stage, args.camera)
-    result = bake(view_space, camera, args.output, frames=frames, weights=args.weights,
-                  quiet=args.quiet or args.json)
+    result = bake_chunked(view_space, camera, args.output, args.chunk, frames=frames,
+                          weights=args.weights, quiet=args.quiet or args.json)
     warn_all(result.warnings)
     n = len(result.frames)
     first, last = (float(result.frames[0]), float(result.frames[-1]))
@@ -54,6 +58,13 @@ def run(args: argparse.Namespace) -> int:
                "frames": n, "first": first if math.isfinite(first) else None,
                "last": last if math.isfinite(last) else None, "into": args.into,
                "seconds": round(result.seconds, 4), "warnings": result.warnings}
-    emit(args, summary, [f"wrote {result.path}: {n} frame(s) in {result.seconds:.2f} s "
-                         f"(evaluation {result.eval_seconds * 1e3:.1f} ms)"])
+    lines = [f"wrote {result.path}: {n} frame(s) in {result.seconds:.2f} s "
+             f"(evaluation {result.eval_seconds * 1e3:.1f} ms)"]
+    clips = getattr(result, "clips", None)
+    if clips:
+        summary.update(chunk=result.chunk, clips=[str(c) for c in clips],
+                       files=[str(f) for f in result.files])
+        lines.append(f"  value clips: {len(clips)} of {result.chunk} frame(s) in "
+                     f"{clips[0].parent}")
+    emit(args, summary, lines)
     return 0

@@ -147,6 +147,9 @@ class BakePlan:
     warnings: list[str] = field(default_factory=list)
     eval_seconds: float = 0.0
     started: float = 0.0
+    provenance: dict = field(default_factory=dict)
+    """Extra entries for every layer's ``customLayerData['vdusd']`` (a chunked or distributed
+    bake records its chunks and workers here, :func:`bake_record`)."""
 
     @property
     def frame_count(self) -> int:
@@ -337,11 +340,33 @@ def write_header(layer: Sdf.Layer, plan: BakePlan, lo: int, hi: int,
     finite = times[np.isfinite(times)]
     if finite.size:
         layer.startTimeCode, layer.endTimeCode = float(finite.min()), float(finite.max())
-    layer.customLayerData = _provenance(query, cam, stage, cam.times,
-                                        plan.out_path if out_path is None else out_path)
+    prov = _provenance(query, cam, stage, cam.times[lo:hi],
+                       plan.out_path if out_path is None else out_path)
+    prov["vdusd"].update(bake_record(plan, lo, hi))
+    layer.customLayerData = prov
     default_prim = stage.GetDefaultPrim()
     if default_prim and all(t.path.HasPrefix(default_prim.GetPath()) for t in query.targets):
         layer.defaultPrim = default_prim.GetName()
+
+
+def bake_record(plan: BakePlan, lo: int, hi: int) -> dict:
+    """How a bake layer of frames ``[lo, hi)`` was made, for ``customLayerData['vdusd']``
+    beside the view space, camera and settings (``vdusd inspect`` reads it, ``vdusd stitch``
+    checks it): ``mode`` (points | blendshapes), ``frameStep`` (the spacing of its frames in
+    time codes; 0 when irregular or a single frame), ``weights``, ``layout`` ("layer": one
+    complete layer; a value-clip set's root says "clipSet"), ``chunks`` / ``chunkSize`` (1 and
+    its frame count), ``workers`` (1), then the plan's :attr:`BakePlan.provenance`."""
+    times = np.asarray(plan.cam.times[lo:hi], dtype=float)
+    step = 0.0
+    if times.size >= 2 and np.isfinite(times).all():
+        d = np.diff(times)
+        if np.all(np.abs(d - d[0]) <= 1e-9 * max(1.0, float(np.abs(times).max()))):
+            step = float(d[0])
+    record = {"mode": getattr(plan, "mode", "points"), "frameStep": step,
+              "weights": bool(plan.weights), "layout": "layer", "chunks": 1,
+              "chunkSize": int(hi - lo), "workers": 1}
+    record.update(plan.provenance)
+    return record
 
 
 def author_overs(layer: Sdf.Layer, plan: BakePlan) -> list[_MeshSpecs]:
