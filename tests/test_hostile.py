@@ -325,8 +325,9 @@ CASES = [
                                           "{ws}/a.usda"], r"--sampling-time nan"),
     Case("pose-time-inf", [*POSE[:-2], "--time", "inf", "-o", "{ws}/p.usda"], r"--time inf"),
     # --- 3. memory without a bound ------------------------------------------------------------
-    Case("bake-frames-fine-step", [*BAKE, "-o", "{ws}/o.usdc", "--frames", "1:120:0.001"],
-         r"needs about .*memory budget"),
+    # (a bake over the budget is chunked by itself when a chunk of AUTO_CHUNK_MIN frames fits)
+    Case("bake-frames-fine-step", [*BAKE, "-o", "{ws}/o.usdc", "--frames", "1:120:0.001",
+                                   "--max-memory", "1M"], r"needs about .*memory budget"),
     Case("bake-small-budget", [*BAKE, "-o", "{ws}/o.usdc", "--max-memory", "100K"],
          r"needs about .*memory budget 100 KiB"),
     Case("bake-bad-budget", [*BAKE, "-o", "{ws}/o.usdc", "--max-memory", "lots"],

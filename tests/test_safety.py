@@ -491,7 +491,7 @@ def small_shot(tmp_path_factory) -> Path:
 
 MEMORY_CASES = {
     "bake": ["bake", "shot.usda", "--camera", "/ShotCamera", "--frames", "1:120:0.001",
-             "-o", "o.usdc"],
+             "-o", "o.usdc", "--max-memory", "1M"],  # within 4G it would chunk by itself
     "render": ["render", "shot.usda", "--camera", "/ShotCamera", "--frames", "1",
                "--size", "16384x16384", "-o", "r"],
     "plot": ["plot", "shot.usda", "--size", "100x100", "--dpi", "1000", "-o", "p.png"],

@@ -671,14 +671,26 @@ class FileSet:
                 os.chmod(tmp, _output_mode(out))
                 existed = os.path.lexists(out)
                 backup = None
-                if existed:
+                if existed:  # kept until the whole set is in place
                     backup = _temp_path(out)
                     _LIVE_TEMPS.add(backup)
                     try:
                         os.link(out, backup, follow_symlinks=False)
+                        linked = True
                     except OSError:
                         os.replace(out, backup)
-                os.replace(tmp, out)
+                        linked = False
+                try:
+                    os.replace(tmp, out)
+                except BaseException:
+                    if backup is not None:
+                        with contextlib.suppress(OSError):
+                            if linked:
+                                backup.unlink()
+                            else:
+                                os.replace(backup, out)
+                        _LIVE_TEMPS.discard(backup)
+                    raise
                 placed.append((out, backup, existed))
         except BaseException:
             for out, backup, existed in reversed(placed):

@@ -56,11 +56,42 @@ def describe(q: ViewSpaceQuery) -> dict:
             "poses": list(d.pose_names), "keyViews": keys}
 
 
+def describe_bakes(stage) -> tuple[list[dict], list[str]]:
+    """How each bake layer of `stage`'s layer stack was made (its ``customLayerData['vdusd']``:
+    a bake layer, a farm part or a value-clip set's root; clip topology layers are skipped), as
+    JSON-able dicts and readable lines: mode, frames, chunks and chunk size, workers, parts."""
+    out, lines = [], []
+    for layer in stage.GetLayerStack(includeSessionLayers=False):
+        rec = dict(layer.customLayerData).get("vdusd")
+        if not isinstance(rec, dict) or not {"viewSpace", "camera", "frames"} <= set(rec):
+            continue
+        frames = [float(f) for f in rec.get("frames", [])]
+        d = {"layer": layer.realPath or layer.identifier, "mode": rec.get("mode", "points"),
+             "layout": rec.get("layout", "layer"), "viewSpace": rec["viewSpace"],
+             "camera": rec["camera"], "frames": frames, "frameCount": rec.get("frameCount"),
+             "frameStep": rec.get("frameStep"), "chunks": rec.get("chunks", 1),
+             "chunkSize": rec.get("chunkSize", rec.get("frameCount")),
+             "workers": rec.get("workers", 1), "parts": list(rec.get("parts", [])),
+             "weights": rec.get("weights", False), "version": rec.get("version")}
+        out.append(d)
+        span = f"{frames[0]:g}..{frames[1]:g}" if len(frames) == 2 else "default time"
+        how = (f"value clips: {d['chunks']} chunk(s) of up to {d['chunkSize']} frames"
+               if d["layout"] == "clipSet" else "one layer")
+        lines.append(f"bake {layer.identifier}: {d['mode']} of {d['viewSpace']} along "
+                     f"{d['camera']}, {d['frameCount']} frame(s) {span}, {how}, "
+                     f"{d['workers']} worker(s)")
+        if d["parts"]:
+            lines.append(f"  parts: {', '.join(d['parts'][:3])}"
+                         + (f" … ({len(d['parts'])})" if len(d["parts"]) > 3 else ""))
+    return out, lines
+
+
 def run(args: argparse.Namespace) -> int:
     stage = open_stage(args.stage)
     spaces = [describe(ViewSpaceQuery(p, mesh_descendants=True))
               for p in find_view_spaces(stage)]
-    lines = [f"{args.stage}: {len(spaces)} view space(s)"]
+    bakes, bake_lines = describe_bakes(stage)
+    lines = [f"{args.stage}: {len(spaces)} view space(s)", *bake_lines]
     for vs in spaces:
         s = vs["settings"]
         lines.append(f"{vs['path']}: drives {len(vs['targets'])} mesh(es), {vs['points']} "
@@ -80,5 +111,5 @@ def run(args: argparse.Namespace) -> int:
             for smp in k["samples"]:
                 lines.append(f"    d = {smp['distance']:.4g}  f = {smp['focalLength']:.4g}  "
                              f"t = {smp['samplingTime']:.4g}  pose {smp['pose']}")
-    emit(args, {"stage": args.stage, "viewSpaces": spaces}, lines)
+    emit(args, {"stage": args.stage, "viewSpaces": spaces, "bakes": bakes}, lines)
     return 0

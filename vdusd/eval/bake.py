@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -163,10 +164,11 @@ class BakePlan:
 def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeom.Camera |
               CameraPath | str | Sdf.Path, out: str | os.PathLike[str] | None = None,
               *legacy: str | os.PathLike[str], frames: list[float] | None = None,
-              weights: bool = False, budget: bool = True) -> BakePlan:
+              weights: bool = False, budget: bool | Callable[..., object] = True) -> BakePlan:
     """Check the bake's arguments and inputs and compute everything but the frames' points:
     the :class:`BakePlan` that :func:`write_frames` writes from. Nothing is written. With
-    `budget` the whole bake's memory estimate is checked (a chunked bake checks its chunk)."""
+    `budget` the whole bake's memory estimate is checked (a chunked bake checks its chunk:
+    `budget` may be a function ``(frames, points, arrays=)`` raising VdError instead)."""
     t0 = _time.perf_counter()
     if isinstance(view_space, Usd.Stage):
         if len(legacy) != 1:
@@ -207,7 +209,8 @@ def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | U
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
     if budget:  # before any big array; normals count as a second array when any mesh has them
-        check_bake(len(times), query.data.num_points, arrays=bake_arrays(query))
+        check = budget if callable(budget) else check_bake  # a chunked bake checks its chunks
+        check(len(times), query.data.num_points, arrays=bake_arrays(query))
     cam = sample_camera(cam_prim, vs_prim, times)
     data = query.data
     if data.num_key_views == 1:

@@ -113,10 +113,8 @@ class ClipSetLayout:
 def frame_label(frame: float) -> str:
     """A frame in a file name: 0048, m0005 (frame -5), 12p5 (frame 12.5)."""
     sign = "m" if frame < 0 else ""
-    a = abs(float(frame))
-    if a == int(a):
-        return f"{sign}{int(a):04d}"
-    return sign + f"{a:.6g}".replace(".", "p")
+    whole, _, fraction = f"{abs(float(frame)):.6f}".rstrip("0").rstrip(".").partition(".")
+    return f"{sign}{int(whole):04d}" + (f"p{fraction}" if fraction else "")
 
 
 def chunk_ranges(count: int, chunk: int) -> list[tuple[int, int]]:
@@ -182,6 +180,35 @@ def choose_chunk(plan: BakePlan, chunk: int | None) -> int | None:
         f"written as value clips of {size} frames ({layout.clips_dir.name}/, "
         f"{layout.topology.name}, {layout.manifest.name}) that {layout.root.name} composes")
     return size
+
+
+def budget_gate(chunk: int | None, out: str | os.PathLike[str] | None = None):
+    """The memory check :func:`plan_bake` runs before it samples the camera (its `budget`):
+    with `chunk`, the chunk (checked by :func:`check_chunk`) must fit the budget; without, a
+    bake over the budget passes when value clips of AUTO_CHUNK_MIN frames fit in
+    AUTO_CHUNK_SHARE of it (:func:`choose_chunk` then picks the size), else it is refused
+    before any big array, as an unchunked bake always was."""
+    file = None if out is None else str(Path(out).absolute())
+
+    def check(frames: int, points: int, *, arrays: int = 1) -> None:
+        if chunk is not None:
+            size = check_chunk(chunk, frames, file=file)
+            budget.check(budget.bake_bytes(size, points, arrays=arrays),
+                         f"a chunk of {size} frame(s) x {points} point(s)",
+                         "use a smaller --chunk")
+            return
+        cap = budget.limit()
+        whole = budget.bake_bytes(frames, points, arrays=arrays)
+        if cap is None or whole <= cap:
+            return
+        floor = min(frames, AUTO_CHUNK_MIN)
+        least = budget.bake_bytes(floor, points, arrays=arrays)
+        if frames <= 1 or least > cap * AUTO_CHUNK_SHARE:
+            budget.check(whole, f"a bake of {frames} frame(s) x {points} point(s)",
+                         f"even value clips of {floor} frames need "
+                         f"{budget.format_bytes(least)}: bake fewer frames (--frames A:B:STEP)")
+
+    return check
 
 
 def _require_times(plan: BakePlan, file: str) -> None:
@@ -734,7 +761,8 @@ def prepare_chunks(stage_path: str | os.PathLike[str] | None, view_space, camera
                               file=str(stage_path), prim=str(view_space))
             view_space = vs
         kwargs = {} if mode == "points" else {"mode": mode}
-        plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=False,
+        gate = budget_gate(chunk, out) if mode == "points" else False
+        plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=gate,
                          **kwargs)
     size = choose_chunk(plan, chunk)
     if size is None:
@@ -798,7 +826,8 @@ def bake_chunked(view_space, camera, out, chunk: int | None = None, *,
     `chunk` frames; without, a single layer when the bake fits the memory budget, else clips
     of a size the budget allows (with a warning saying so)."""
     kwargs = {} if mode == "points" else {"mode": mode}
-    plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=False,
+    gate = budget_gate(chunk, out) if mode == "points" else False
+    plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=gate,
                      **kwargs)
     size = choose_chunk(plan, chunk)
     if size is None:
@@ -807,7 +836,26 @@ def bake_chunked(view_space, camera, out, chunk: int | None = None, *,
     return write_chunked(plan, size, quiet=quiet)
 
 
-__all__ = ["AUTO_CHUNK_MIN", "ChunkTask", "ChunkedBake", "ChunkedBakeResult", "ClipSetLayout",
-           "Coverage", "PartInfo", "StitchResult", "bake_chunked", "bake_part", "check_chunk",
-           "choose_chunk", "chunk_ranges", "coverage", "frame_label", "prepare_chunks",
-           "read_part", "run_chunk", "stitch", "write_chunked"]
+__all__ = [
+    "AUTO_CHUNK_MIN",
+    "ChunkTask",
+    "ChunkedBake",
+    "ChunkedBakeResult",
+    "ClipSetLayout",
+    "Coverage",
+    "PartInfo",
+    "StitchResult",
+    "bake_chunked",
+    "bake_part",
+    "budget_gate",
+    "check_chunk",
+    "choose_chunk",
+    "chunk_ranges",
+    "coverage",
+    "frame_label",
+    "prepare_chunks",
+    "read_part",
+    "run_chunk",
+    "stitch",
+    "write_chunked",
+]
