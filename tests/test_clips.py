@@ -377,3 +377,48 @@ def test_topology_holds_the_static_opinions(shot_dir: Path, tmp_path: Path) -> N
     mesh = UsdGeom.Mesh(alone.GetPrimAtPath(MESH))
     np.testing.assert_array_equal(mesh.GetPointsAttr().Get(13), _layer_values(
         tmp_path / "b.clips" / "b.0013-0024.usdc", [13])[0])
+
+
+def test_blendshape_bake_in_chunks_composes_as_the_single_one(shot_dir: Path,
+                                                              tmp_path: Path) -> None:
+    """--as blendshapes --chunk: the rig once in the topology layer, each clip only its frames'
+    weights; UsdSkel.BakeSkinning of the shot gives the single blend-shape bake's points (and
+    the points bake's, to 1e-5 of the size) at every frame."""
+    from pxr import Gf, UsdSkel
+
+    proc = run_cli(["bake", str(shot_dir / "shot.usda"), "--camera", "/ShotCamera", "--as",
+                    "blendshapes", "--chunk", "10", "-o", str(tmp_path / "bs.usda")],
+                   cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    vs, cam = stage.GetPrimAtPath(VS), stage.GetPrimAtPath("/ShotCamera")
+    bake(vs, cam, tmp_path / "one.usdc", mode="blendshapes")
+    bake(vs, cam, tmp_path / "pts.usdc")
+    clip = Sdf.Layer.FindOrOpen(str(tmp_path / "bs.clips" / "bs.0011-0020.usdc"))
+    assert clip.customLayerData["vdusd"]["mode"] == "blendshapes"
+    assert not [p for p in _walk(clip) if "BlendShape" in str(clip.GetPrimAtPath(p).typeName)]
+    topo = Sdf.Layer.FindOrOpen(str(tmp_path / "bs.topology.usda"))
+    assert [p for p in _walk(topo) if topo.GetPrimAtPath(p).typeName == "BlendShape"]
+    root = Sdf.Layer.FindOrOpen(str(tmp_path / "bs.usda"))
+    assert root.customLayerData["vdusd"]["mode"] == "blendshapes"
+    frames = [float(f) for f in range(1, 25)]
+
+    def skinned(bake_file: Path) -> list[np.ndarray]:
+        shot = _shot_over(shot_dir, bake_file, f"skin_{bake_file.stem}.usda")
+        st = Usd.Stage.Open(str(shot))
+        assert UsdSkel.BakeSkinning(st.Traverse(), Gf.Interval(1, 24))
+        return [np.asarray(UsdGeom.Mesh(st.GetPrimAtPath(MESH)).GetPointsAttr().Get(t))
+                for t in frames]
+
+    got, ref = skinned(tmp_path / "bs.usda"), skinned(tmp_path / "one.usdc")
+    pts = _layer_values(tmp_path / "pts.usdc", frames)
+    size = float(np.linalg.norm(pts[0].max(0) - pts[0].min(0)))
+    for g, r, p in zip(got, ref, pts, strict=True):
+        np.testing.assert_array_equal(g, r)
+        assert np.abs(g - p).max() <= 1e-5 * size
+
+
+def _walk(layer: Sdf.Layer) -> list[Sdf.Path]:
+    out: list[Sdf.Path] = []
+    layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: out.append(p) if p.IsPrimPath() else None)
+    return out

@@ -560,12 +560,38 @@ def _write_root(dst: Path, layout: ClipSetLayout, parts: Sequence[PartInfo],
         raise VdError("USD could not write the clip set's root layer", file=str(dst))
 
 
+def _check_same_rigs(parts: Sequence[PartInfo]) -> None:
+    """Blend-shape parts share one rig only when they blend the same poses (each part's rig
+    holds the poses its own frames use): VdError naming two parts whose rigs differ."""
+    def channels(part: PartInfo) -> dict[str, list[str]]:
+        layer = Sdf.Layer.FindOrOpen(str(part.path))
+        out = {}
+        for path in part.sampled:
+            spec = layer.GetAttributeAtPath(Sdf.Path(path))
+            owner = spec.owner if spec is not None else None
+            names = owner.attributes.get("blendShapes") if owner is not None else None
+            if names is not None and names.default is not None:
+                out[str(owner.path)] = list(names.default)
+        return out
+
+    first = channels(parts[0])
+    for other in parts[1:]:
+        if channels(other) != first:
+            raise VdError(f"parts {parts[0].name} and {other.name} hold different blend-shape "
+                          "rigs (their frames use different poses): bake blend-shape bakes in "
+                          "chunks with vdusd bake --chunk, or stitch points parts",
+                          file=str(other.path))
+
+
 def _assemble(fileset: FileSet, layout: ClipSetLayout, parts: list[PartInfo],
               asset_of: list[Path], *, allow_gaps: bool, allow_overlaps: bool,
-              extra: dict) -> StitchResult:
-    """Check `parts`, write topology, manifest and root into `fileset` (clips referenced at
-    `asset_of`, their final paths) and commit the set."""
+              extra: dict, topology_written: bool = False) -> StitchResult:
+    """Check `parts`, write topology (unless `topology_written`: a blend-shape rig the
+    chunked bake wrote), manifest and root into `fileset` (clips referenced at `asset_of`,
+    their final paths) and commit the set."""
     warnings = check_compatible(parts)
+    if parts[0].record.get("mode") == "blendshapes" and not topology_written:
+        _check_same_rigs(parts)
     cov = coverage(parts)
     if cov.overlaps and not allow_overlaps:
         i, j, lo, hi = cov.overlaps[0]
@@ -588,7 +614,8 @@ def _assemble(fileset: FileSet, layout: ClipSetLayout, parts: list[PartInfo],
                         f"{lo:g}..{hi:g}: {winner.name} gives them")
     base = layout.root.parent
     assets = [_relative(a, base) for a in asset_of]
-    _write_topology(parts[0].path, fileset.add(layout.topology), parts[0].metadata)
+    if not topology_written:
+        _write_topology(parts[0].path, fileset.add(layout.topology), parts[0].metadata)
     _write_manifest(parts[0].path, parts[0].sampled, fileset.add(layout.manifest))
     _write_root(fileset.add(layout.root), layout, parts, assets, cov, extra)
     stale = [p for p in layout.own_clips() if p not in set(asset_of)]
@@ -682,8 +709,32 @@ def bake_part(stage_path: str | os.PathLike[str], view_space: str, camera: str,
     return write_bake_layer(plan, 0, plan.frame_count, quiet=quiet)
 
 
+def _write_weights_clip(plan: BakePlan, rig, lo: int, hi: int, out: Path, quiet: bool
+                        ) -> Path:
+    """A blend-shape clip: the header and frames ``[lo, hi)``'s weights of `plan` (the rig is
+    in the set's topology layer), written atomically."""
+    from vdusd.atomic import atomic_output
+    from vdusd.eval.bake import write_header
+    from vdusd.eval.blendshapes import write_weights
+
+    with atomic_output(out, stage=plan.stage) as tmp:
+        tmp.unlink()
+        layer = Sdf.Layer.CreateNew(str(tmp))
+        write_header(layer, plan, lo, hi, out)
+        write_weights(layer, plan, rig, lo, hi, quiet=quiet)
+        if not layer.Save():
+            raise VdError("USD could not write the clip layer", file=str(out))
+        del layer
+    return out
+
+
 def run_chunk(task: ChunkTask) -> str:
-    """Bake one :class:`ChunkTask` (in any process); returns the file it wrote."""
+    """Bake one :class:`ChunkTask` (in any process); returns the file it wrote. Points mode
+    only: a blend-shape bake's clips share the whole plan's rig, so they are written from one
+    plan (:meth:`ChunkedBake.write_serial`; a few floats per frame)."""
+    if task.mode != "points":
+        raise VdError("blend-shape chunks share one rig and are written from one plan "
+                      "(ChunkedBake.write_serial), not as separate tasks", file=task.out)
     return str(bake_part(task.stage, task.view_space, task.camera, list(task.frames), task.out,
                          mode=task.mode, weights=task.weights,
                          provenance={"chunkOf": Vt.IntArray([task.index + 1, task.count])}))
@@ -700,17 +751,40 @@ class ChunkedBake:
     ranges: list[tuple[int, int]]
     tasks: list[ChunkTask]
     fileset: FileSet
+    rig_written: bool = False
 
     def write_serial(self, quiet: bool = True) -> list[Path]:
         """Write every chunk in this process from the one plan (bounded memory: one chunk's
-        layer at a time)."""
+        layer at a time). In blend-shape mode the rig (the whole plan's used poses) goes into
+        the topology layer once and each clip holds only its frames' weights."""
         written = []
+        rig = self._write_rig() if self.plan.mode == "blendshapes" else None
         for (lo, hi), task in zip(self.ranges, self.tasks, strict=True):
             self.plan.provenance["chunkOf"] = Vt.IntArray([task.index + 1, task.count])
-            written.append(write_bake_layer(self.plan, lo, hi, out_path=Path(task.out),
-                                            quiet=quiet))
+            if rig is None:
+                written.append(write_bake_layer(self.plan, lo, hi, out_path=Path(task.out),
+                                                quiet=quiet))
+            else:
+                written.append(_write_weights_clip(self.plan, rig, lo, hi, Path(task.out),
+                                                   quiet))
         self.plan.provenance.pop("chunkOf", None)
         return written
+
+    def _write_rig(self):
+        """The blend-shape rig of the whole plan, authored into the set's topology layer."""
+        from vdusd.eval.bake import write_header
+        from vdusd.eval.blendshapes import author_rig
+
+        path = self.fileset.add(self.layout.topology)
+        layer = Sdf.Layer.CreateNew(str(path))
+        write_header(layer, self.plan, 0, self.plan.frame_count, self.layout.topology)
+        layer.customLayerData = {"vdusd": {"layout": "topology", "mode": "blendshapes",
+                                           "viewSpace": str(self.plan.query.prim.GetPath())}}
+        rig = author_rig(layer, self.plan)
+        if not layer.Save():
+            raise VdError("USD could not write the topology layer", file=str(path))
+        self.rig_written = True
+        return rig
 
     def finish(self, *, workers: int = 1, extra: dict | None = None) -> StitchResult:
         """Check the chunks the tasks wrote and commit the clip set (root, topology, manifest
@@ -726,7 +800,8 @@ class ChunkedBake:
             finals = [self.layout.clip_path(self.plan.cam.times[lo], self.plan.cam.times[hi - 1])
                       for lo, hi in self.ranges]
             result = _assemble(self.fileset, self.layout, parts, finals, allow_gaps=False,
-                               allow_overlaps=False, extra=record)
+                               allow_overlaps=False, extra=record,
+                               topology_written=self.rig_written)
         except BaseException:
             self.fileset.discard()
             raise
