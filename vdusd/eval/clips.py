@@ -101,12 +101,23 @@ class ClipSetLayout:
         """Where the chunk of frames `first`..`last` goes: ``OUT.clips/OUT.FIRST-LAST.usdc``."""
         return self.clips_dir / f"{self.root.stem}.{frame_label(first)}-{frame_label(last)}.usdc"
 
+    def clip_paths(self, times: np.ndarray, ranges: Sequence[tuple[int, int]]) -> list[Path]:
+        """The clip files of chunks `ranges` of frames `times`: :meth:`clip_path`, or
+        ``OUT.c0001-0003.usdc`` (chunk 1 of 3) for every chunk when frames closer than the
+        names' resolution would give two chunks one name."""
+        paths = [self.clip_path(times[lo], times[hi - 1]) for lo, hi in ranges]
+        if len(set(paths)) == len(paths):
+            return paths
+        n = len(ranges)
+        return [self.clips_dir / f"{self.root.stem}.c{k + 1:04d}-{n:04d}.usdc"
+                for k in range(n)]
+
     def own_clips(self) -> list[Path]:
         """Clip layers of an earlier set already in ``OUT.clips/`` (named as :meth:`clip_path`
         names them): what a new set replaces."""
         if not self.clips_dir.is_dir():
             return []
-        pat = re.compile(rf"^{re.escape(self.root.stem)}\.[0-9mp]+-[0-9mp]+\.usdc$")
+        pat = re.compile(rf"^{re.escape(self.root.stem)}\.c?[0-9mp]+-[0-9mp]+\.usdc$")
         return sorted(p for p in self.clips_dir.iterdir() if pat.match(p.name) and p.is_file())
 
 
@@ -515,6 +526,20 @@ def _write_manifest(src: Path, sampled: Sequence[str], dst: Path) -> None:
         raise VdError("USD could not write the clip manifest", file=str(dst))
 
 
+def _vt(value):
+    """customLayerData values USD can write in any format: lists as Vt arrays (strings, ints,
+    doubles), dictionaries converted entry by entry."""
+    if isinstance(value, dict):
+        return {k: _vt(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        if all(isinstance(v, str) for v in value):
+            return Vt.StringArray(list(value))
+        if all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            return Vt.IntArray(list(value))
+        return Vt.DoubleArray([float(v) for v in value])
+    return value
+
+
 def _write_root(dst: Path, layout: ClipSetLayout, parts: Sequence[PartInfo],
                 assets: Sequence[str], cov: Coverage, extra: dict) -> None:
     first = parts[0]
@@ -538,10 +563,7 @@ def _write_root(dst: Path, layout: ClipSetLayout, parts: Sequence[PartInfo],
         "gaps": len(cov.gaps), "overlaps": len(cov.overlaps),
     })
     record.update(extra)
-    for key in ("meshes", "sourceLayers"):
-        if key in record:
-            record[key] = Vt.StringArray(list(record[key]))
-    layer.customLayerData = {"vdusd": record}
+    layer.customLayerData = {"vdusd": _vt(record)}
     manifest = _relative(layout.manifest, layout.root.parent)
     active = Vt.Vec2dArray([(t, float(i)) for t, i in cov.active])
     lo, hi = float(cov.frames[0]), float(cov.frames[-1])
@@ -797,8 +819,8 @@ class ChunkedBake:
                 parts.append(info)
             record = {"workers": int(workers), "chunkSize": self.chunk}
             record.update(extra or {})
-            finals = [self.layout.clip_path(self.plan.cam.times[lo], self.plan.cam.times[hi - 1])
-                      for lo, hi in self.ranges]
+            finals = self.layout.clip_paths(np.asarray(self.plan.cam.times, dtype=float),
+                                            self.ranges)
             result = _assemble(self.fileset, self.layout, parts, finals, allow_gaps=False,
                                allow_overlaps=False, extra=record,
                                topology_written=self.rig_written)
@@ -855,8 +877,8 @@ def prepare_chunks(stage_path: str | os.PathLike[str] | None, view_space, camera
             plan.stage.GetRootLayer().realPath
         times = np.asarray(plan.cam.times, dtype=float)
         tasks = []
-        for k, (lo, hi) in enumerate(ranges):
-            final = layout.clip_path(times[lo], times[hi - 1])
+        for k, ((lo, hi), final) in enumerate(zip(ranges, layout.clip_paths(times, ranges),
+                                                  strict=True)):
             tmp = fileset.add(final)
             tasks.append(ChunkTask(str(stage_file), str(plan.query.prim.GetPath()),
                                    str(plan.cam.camera), tuple(float(t) for t in times[lo:hi]),
