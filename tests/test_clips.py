@@ -422,3 +422,26 @@ def _walk(layer: Sdf.Layer) -> list[Sdf.Path]:
     out: list[Sdf.Path] = []
     layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: out.append(p) if p.IsPrimPath() else None)
     return out
+
+
+@pytest.mark.parametrize("key,value,what", [
+    ("viewSpace", "/Other/ViewSpace", "view spaces"), ("settings", {"alpha": 3.0},
+                                                        "blend settings"),
+    ("mode", "blendshapes", "output modes")])
+def test_parts_of_other_bakes_are_refused_by_name(shot_dir: Path, tmp_path: Path, key, value,
+                                                  what) -> None:
+    """A part whose provenance says another view space / settings / mode (as a part of another
+    bake would) is refused, naming both parts."""
+    a, b = _parts(shot_dir, tmp_path / "f", [(1, 12), (13, 24)])
+    layer = Sdf.Layer.FindOrOpen(str(b))
+    data = dict(layer.customLayerData)
+    rec = dict(data["vdusd"])
+    rec[key] = value if not isinstance(value, dict) else {**dict(rec[key]), **value}
+    data["vdusd"] = rec
+    layer.customLayerData = data
+    layer.Save()
+    with pytest.raises(VdError, match=rf"parts part_1_12.usdc and part_13_24.usdc were baked "
+                                      rf"from different {what}"):
+        clips.stitch([b, a], tmp_path / "f" / "s.usda")
+    assert sorted(p.name for p in (tmp_path / "f").iterdir()) == ["part_13_24.usdc",
+                                                                 "part_1_12.usdc"]
