@@ -196,12 +196,13 @@ class OutputGuard:
         out = self.check(path)
         tmp = _temp_path(out)
         mode = _output_mode(out)
+        _LIVE_TEMPS.add(tmp)  # before it exists: a signal right after the open still removes it
         try:
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         except OSError as exc:
+            _LIVE_TEMPS.discard(tmp)
             raise VdError(f"cannot create a file in the output folder: {exc.strerror}",
                           file=str(out)) from None
-        _LIVE_TEMPS.add(tmp)
         os.close(fd)
         os.chmod(tmp, mode)
         try:
@@ -631,12 +632,13 @@ class FileSet:
         self.anchor = self.guard.check(anchor)
         self.base = self.anchor.parent
         self.folder = _temp_path(self.anchor.with_suffix(""))
+        _LIVE_TEMPS.add(self.folder)
         try:
             self.folder.mkdir()
         except OSError as exc:
+            _LIVE_TEMPS.discard(self.folder)
             raise VdError(f"cannot create a folder in the output folder: {exc.strerror}",
                           file=str(self.anchor)) from None
-        _LIVE_TEMPS.add(self.folder)
         self.files: list[tuple[Path, Path]] = []
         self._done = False
 
