@@ -3,9 +3,10 @@
 Builds one shot (the procedural figure at 100k points, 8 key views x 2 samples, an orbiting
 camera sampled at every frame up to the longest run), then bakes it in a fresh subprocess per
 frame count with ``vdusd.eval.clips.bake_chunked(..., chunk)`` and reads the subprocess's peak
-resident set size (``resource.getrusage(RUSAGE_SELF).ru_maxrss`` at its end). Prints each peak
-and the ratio of the longest to the shortest run. Target: ratio <= 1.3 (issue 13 b) for 240
-and 2 400 frames in chunks of 48.
+resident set size (``resource.getrusage(RUSAGE_SELF).ru_maxrss`` at its end) and, on Linux, the
+peak during the bake alone (VmHWM after resetting it through /proc/self/clear_refs once the
+stage is open). Prints each peak and the ratio of the longest to the shortest run. Target:
+ratio <= 1.3 (issue 13 b) for 240 and 2 400 frames in chunks of 48.
 
 With --reference it also bakes the shortest run as one layer (no chunks) for comparison: its
 peak grows with the frame count (every frame is held until the layer is saved).
@@ -42,6 +43,19 @@ shot, out, n, chunk = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4
 stage = Usd.Stage.Open(shot)
 vs, cam = stage.GetPrimAtPath("/Character/ViewSpace"), stage.GetPrimAtPath("/ShotCamera")
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
+def hwm():
+    with open("/proc/self/status") as f:
+        return next(int(ln.split()[1]) for ln in f if ln.startswith("VmHWM:"))
+
+
+try:  # Linux: reset the high-water mark, so the bake's own peak is measured too
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+    reset = True
+except OSError:
+    reset = False
 t = time.perf_counter()
 frames = [float(f) for f in range(1, n + 1)]
 if chunk > 0:
@@ -51,7 +65,8 @@ else:
     bake(vs, cam, out, frames=frames)
     clips = 0
 print(json.dumps({"peak_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
-                  "before_kib": before, "seconds": time.perf_counter() - t, "clips": clips}))
+                  "before_kib": before, "seconds": time.perf_counter() - t, "clips": clips,
+                  "bake_peak_kib": hwm() if reset else None}))
 """
 
 
@@ -105,26 +120,34 @@ def main() -> None:
         shot = build_shot(tmp / "shot", args.points, max(args.frames))
         print(f"vdusd chunked-bake memory benchmark: {args.points} points, 16 poses, chunks of "
               f"{args.chunk} frames, .usdc clips (shot built in {time.perf_counter() - t:.1f} s)")
-        peaks = []
+        peaks, during = [], []
         for n in args.frames:
             out = tmp / f"bake{n}" / "bake.usda"
             out.parent.mkdir()
             r = run_child(shot, out, n, args.chunk)
             size = sum(p.stat().st_size for p in out.parent.rglob("*") if p.is_file())
             peaks.append(r["peak_kib"])
-            print(f"  {n:6d} frames: peak RSS {r['peak_kib'] / 1024:8.1f} MiB (stage open "
-                  f"{r['before_kib'] / 1024:.1f} MiB), {r['clips']} clips, "
+            during.append(r["bake_peak_kib"])
+            own = (f", during the bake {r['bake_peak_kib'] / 1024:.1f} MiB"
+                   if r["bake_peak_kib"] else "")
+            print(f"  {n:6d} frames: peak RSS {r['peak_kib'] / 1024:8.1f} MiB (after opening the "
+                  f"stage {r['before_kib'] / 1024:.1f} MiB{own}), {r['clips']} clips, "
                   f"{size / 2**20:.0f} MiB on disk, {r['seconds']:.1f} s")
             shutil.rmtree(out.parent)
         ratio = peaks[-1] / peaks[0]
         print(f"peak RSS ratio {max(args.frames)} / {min(args.frames)} frames: {ratio:.3f} "
               f"(target <= 1.3)")
+        if all(during):
+            print(f"peak RSS during the bake, ratio {max(args.frames)} / {min(args.frames)} "
+                  f"frames: {during[-1] / during[0]:.3f}")
         if args.reference:
             n = min(args.frames)
             out = tmp / "single.usdc"
             r = run_child(shot, out, n, 0)
+            own = (f" (during the bake {r['bake_peak_kib'] / 1024:.1f} MiB)"
+                   if r["bake_peak_kib"] else "")
             print(f"  reference, one layer of {n} frames: peak RSS {r['peak_kib'] / 1024:.1f} "
-                  f"MiB, {r['seconds']:.1f} s")
+                  f"MiB{own}, {r['seconds']:.1f} s")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
