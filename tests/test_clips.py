@@ -181,9 +181,7 @@ def test_farm_parts_stitch_into_the_single_bake(shot_dir: Path, single: Path) ->
     assert (rec["viewSpace"], rec["camera"], list(rec["frames"]), rec["frameCount"],
             rec["frameStep"], rec["mode"], rec["layout"]) == (VS, "/ShotCamera", [7, 12], 6,
                                                               1.0, "points", "layer")
-    proc = run_cli(["stitch", *map(str, parts[::-1]), "-o", str(farm / "bake.usda")],
-                   cwd=farm)
-    assert proc.returncode == 0, proc.stderr
+    clips.stitch(parts[::-1], farm / "bake.usda")
     first = _digests(farm)
     proc = run_cli(["stitch", *map(str, parts), "-o", str(farm / "bake.usda"), "--json"],
                    cwd=farm)
@@ -445,3 +443,32 @@ def test_parts_of_other_bakes_are_refused_by_name(shot_dir: Path, tmp_path: Path
         clips.stitch([b, a], tmp_path / "f" / "s.usda")
     assert sorted(p.name for p in (tmp_path / "f").iterdir()) == ["part_13_24.usdc",
                                                                  "part_1_12.usdc"]
+
+
+def test_sigterm_during_a_chunked_bake_leaves_the_old_set(shot_dir: Path, tmp_path: Path) -> None:
+    """A chunked re-bake killed by SIGTERM half-way: the previous set is byte-identical and no
+    temporary file or folder is left."""
+    import signal
+    import time
+
+    from test_hostile import _popen
+
+    out = tmp_path / "bake.usda"
+    stage = Usd.Stage.Open(str(shot_dir / "shot.usda"))
+    clips.bake_chunked(stage.GetPrimAtPath(VS), stage.GetPrimAtPath("/ShotCamera"), out, 12)
+    before = snapshot(tmp_path)
+    proc = _popen(["bake", str(shot_dir / "shot.usda"), "--camera", "/ShotCamera", "--frames",
+                   "1:24:0.002", "--chunk", "50", "-o", str(out)], tmp_path)
+    deadline = time.monotonic() + 120
+    tmp_dirs: list[Path] = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        tmp_dirs = [p for p in tmp_path.iterdir() if p.name.startswith(".") and p.is_dir()]
+        if tmp_dirs and list(tmp_dirs[0].rglob("*.usdc")):
+            break
+        time.sleep(0.005)
+    assert proc.poll() is None and tmp_dirs, "the bake ended before it could be interrupted"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert len([ln for ln in err.splitlines() if ln.strip()]) == 1, err
+    assert snapshot(tmp_path) == before
