@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -155,6 +156,9 @@ class BakePlan:
     mode: str = "points"
     """What the layer holds: "points" (every frame's points) or "blendshapes" (a UsdSkel
     blend-shape rig and per-frame weights, :mod:`vdusd.eval.blendshapes`)."""
+    provenance: dict = field(default_factory=dict)
+    """Extra entries for every layer's ``customLayerData['vdusd']`` (a chunked or distributed
+    bake records its chunks and workers here, :func:`bake_record`)."""
 
     @property
     def frame_count(self) -> int:
@@ -168,10 +172,12 @@ class BakePlan:
 def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | UsdGeom.Camera |
               CameraPath | str | Sdf.Path, out: str | os.PathLike[str] | None = None,
               *legacy: str | os.PathLike[str], frames: list[float] | None = None,
-              weights: bool = False, budget: bool = True, mode: str = "points") -> BakePlan:
+              weights: bool = False, budget: bool | Callable[..., object] = True,
+              mode: str = "points") -> BakePlan:
     """Check the bake's arguments and inputs and compute everything but the frames' points:
     the :class:`BakePlan` that :func:`write_frames` writes from. Nothing is written. With
-    `budget` the whole bake's memory estimate is checked (a chunked bake checks its chunk).
+    `budget` the whole bake's memory estimate is checked (a chunked bake checks its chunk:
+    `budget` may be a function ``(frames, points, arrays=)`` raising VdError instead).
     `mode` is "points" or "blendshapes" (:data:`MODES`)."""
     t0 = _time.perf_counter()
     if mode not in MODES:
@@ -215,7 +221,8 @@ def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | U
     cam_prim = resolve_camera(stage, camera)
     times, warnings = choose_frames(stage, cam_prim, vs_prim, frames)
     if budget and mode == "points":  # before any big array; normals count as a second array
-        check_bake(len(times), query.data.num_points, arrays=bake_arrays(query))
+        check = budget if callable(budget) else check_bake  # a chunked bake checks its chunks
+        check(len(times), query.data.num_points, arrays=bake_arrays(query))
     elif budget:  # the rig's own estimate: poses x points, a few floats per frame
         check_rig_budget(query)
     cam = sample_camera(cam_prim, vs_prim, times)
@@ -361,11 +368,33 @@ def write_header(layer: Sdf.Layer, plan: BakePlan, lo: int, hi: int,
     finite = times[np.isfinite(times)]
     if finite.size:
         layer.startTimeCode, layer.endTimeCode = float(finite.min()), float(finite.max())
-    layer.customLayerData = _provenance(query, cam, stage, cam.times,
-                                        plan.out_path if out_path is None else out_path)
+    prov = _provenance(query, cam, stage, cam.times[lo:hi],
+                       plan.out_path if out_path is None else out_path)
+    prov["vdusd"].update(bake_record(plan, lo, hi))
+    layer.customLayerData = prov
     default_prim = stage.GetDefaultPrim()
     if default_prim and all(t.path.HasPrefix(default_prim.GetPath()) for t in query.targets):
         layer.defaultPrim = default_prim.GetName()
+
+
+def bake_record(plan: BakePlan, lo: int, hi: int) -> dict:
+    """How a bake layer of frames ``[lo, hi)`` was made, for ``customLayerData['vdusd']``
+    beside the view space, camera and settings (``vdusd inspect`` reads it, ``vdusd stitch``
+    checks it): ``mode`` (points | blendshapes), ``frameStep`` (the spacing of its frames in
+    time codes; 0 when irregular or a single frame), ``weights``, ``layout`` ("layer": one
+    complete layer; a value-clip set's root says "clipSet"), ``chunks`` / ``chunkSize`` (1 and
+    its frame count), ``workers`` (1), then the plan's :attr:`BakePlan.provenance`."""
+    times = np.asarray(plan.cam.times[lo:hi], dtype=float)
+    step = 0.0
+    if times.size >= 2 and np.isfinite(times).all():
+        d = np.diff(times)
+        if np.all(np.abs(d - d[0]) <= 1e-9 * max(1.0, float(np.abs(times).max()))):
+            step = float(d[0])
+    record = {"mode": getattr(plan, "mode", "points"), "frameStep": step,
+              "weights": bool(plan.weights), "layout": "layer", "chunks": 1,
+              "chunkSize": int(hi - lo), "workers": 1}
+    record.update(plan.provenance)
+    return record
 
 
 def author_overs(layer: Sdf.Layer, plan: BakePlan) -> list[_MeshSpecs]:
