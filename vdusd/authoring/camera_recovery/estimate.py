@@ -1,7 +1,8 @@
 """Recover the camera of a sketch from 2D↔3D point correspondences (book §3.4, appendix A).
 
-Estimators (all followed by a nonlinear refinement of the reprojection error with
-``scipy.optimize.least_squares``, starting from the linear solution):
+Estimators (all followed by a nonlinear refinement of the reprojection error, Levenberg–
+Marquardt on the normal equations with an analytic Jacobian (:func:`refine`), starting from the
+linear solution):
 
 =====================  ====  =====  ==================================================
 model                  DOF   min n  linear solution
@@ -56,7 +57,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.linalg.lapack import dposv as _dposv
 from scipy.spatial.transform import Rotation
 
 from vdusd.camera import CameraMatrix
@@ -173,6 +174,10 @@ def _apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 # Linear estimators
 # --------------------------------------------------------------------------------------------
 
+#: Above this many points the DLT's null vector comes from the Gram matrix AᵀA (see dlt).
+DLT_GRAM_POINTS = 4096
+
+
 def dlt(X: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Normalised DLT (Algorithm A.1): the 3×4 P minimising the algebraic error ‖Ap‖, ‖p‖ = 1,
     in normalised coordinates, for n ≥ 6 frame points X (n, 3) and pixels x (n, 2).
@@ -192,7 +197,16 @@ def dlt(X: np.ndarray, x: np.ndarray) -> np.ndarray:
     A[0::2, 8:12] = xn[:, 1:2] * Xh
     A[1::2, 0:4] = Xh
     A[1::2, 8:12] = -xn[:, 0:1] * Xh
-    _, sv, vt = np.linalg.svd(A, full_matrices=False)  # economy: A is (2n, 12)
+    if n > DLT_GRAM_POINTS:
+        # the 12×12 Gram matrix AᵀA: its eigenvectors are A's right singular vectors (accurate
+        # to ~eps·(σ₁/σ₁₁)² on normalised coordinates; the refinement polishes the rest), in
+        # O(n) time and no (2n, 12) U
+        ev, vecs = np.linalg.eigh(A.T @ A)
+        order = np.argsort(ev)[::-1]
+        sv = np.sqrt(np.maximum(ev[order], 0.0))
+        vt = vecs[:, order].T
+    else:
+        _, sv, vt = np.linalg.svd(A, full_matrices=False)  # economy: A is (2n, 12)
     if n > 6 and sv[-2] <= 1e-9 * sv[0]:
         raise DegenerateError("the DLT solution is not unique (coplanar or collinear points)")
     P = np.linalg.inv(T) @ vt[-1].reshape(3, 4) @ S
@@ -533,49 +547,381 @@ def rms_px(residuals: np.ndarray) -> float:
 def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | str,
            scale: float | None = None, *, max_nfev: int | None = None,
            intrinsics: Intrinsics | None = None) -> np.ndarray:
-    """The camera of ``model`` minimising the sum of squared pixel reprojection errors
-    (scipy least_squares, Levenberg–Marquardt when there are at least as many residuals as
-    parameters), started from P0 (which must already satisfy the model's constraints, up to
-    the projection onto them done here: pinhole and calibrated keep P0's rotation and centre,
-    and take their principal point, and calibrated its focal length, from ``intrinsics``)."""
+    """The camera of ``model`` minimising the sum of squared pixel reprojection errors, started
+    from P0 (which must already satisfy the model's constraints, up to the projection onto
+    them done here: pinhole and calibrated keep P0's rotation and centre, and take their
+    principal point, and calibrated its focal length, from ``intrinsics``).
+
+    Levenberg–Marquardt on the p×p normal equations with an analytic Jacobian (_lm_core):
+    closed form in camera coordinates for the perspective models (_refine_perspective), dr/dP
+    in closed form times the point-free dP/dθ of the model's builder for the affine family
+    (_refine_builder). Memory is O(n·p), time O(n·p²) per iteration. With more than
+    REFINE_SUBSAMPLE points the refinement first converges on an evenly spaced subsample of
+    that many points and then continues on all points from there (a few Gauss–Newton steps):
+    the result is still the minimum over all points. ``max_nfev`` bounds the residual
+    evaluations of each stage (default: the subsample's to convergence, REFINE_FULL_STEPS on all
+    points). Returns P0's model camera itself when no step improves on it."""
     model = get_model(model) if isinstance(model, str) else model
     X = np.asarray(X, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
-    theta0, build_many = _pack(np.asarray(P0, dtype=np.float64), model, scale, intrinsics)
+    P0 = np.asarray(P0, dtype=np.float64)
+    if model.name in _PERSPECTIVE_KINDS:
+        def run(P, Xs, xs, budget=max_nfev, lam=None):
+            return _refine_perspective(P, Xs, xs, model, intrinsics, budget, lam)
+    else:
+        def run(P, Xs, xs, budget=max_nfev, lam=None):
+            return _refine_builder(P, Xs, xs, model, scale, budget, lam)
+    if len(X) <= REFINE_SUBSAMPLE:
+        return run(P0, X, x)
+    idx = np.linspace(0, len(X) - 1, REFINE_SUBSAMPLE).round().astype(np.intp)
+    P_sub = run(P0, X[idx], x[idx])
+    # from the subsample's minimum (within ~σ/√REFINE_SUBSAMPLE of the full one) Gauss–Newton
+    # converges quadratically: a few steps on all points reach the full minimum
+    P = run(P_sub, X, x, REFINE_FULL_STEPS if max_nfev is None else max_nfev, 1e-9)
+    with np.errstate(all="ignore"):
+        worse = (float(np.sum((cameras.project(P, X) - x) ** 2))
+                 > (1.0 + 1e-9) * float(np.sum((cameras.project(P0, X) - x) ** 2)))
+    return run(P0, X, x) if worse else P  # the subsample led away: refine from P0 on all
+
+
+#: Above this many points, refine converges on a subsample of this size first, then takes at
+#: most REFINE_FULL_STEPS evaluations (Gauss–Newton steps) on all points.
+REFINE_SUBSAMPLE = 2048
+REFINE_FULL_STEPS = 3
+#: Relative step of the central differences of the (point-free) camera builder dP/dθ.
+_FD_STEP = float(np.finfo(float).eps ** (1.0 / 3.0))
+#: Convergence tolerances of _lm_core (MINPACK's ftol, xtol, gtol meanings).
+_LM_FTOL = 1e-12
+_LM_XTOL = 1e-12
+_LM_GTOL = 1e-12
+#: Stagnation: stop when _LM_STALL_STEPS accepted steps together reduce the cost by at most
+#: this fraction (a flat valley of an ill-determined camera, e.g. 6 points for 11 DOF, where
+#: the cost converges linearly; far below the cost's statistical resolution, ~1/(2n − p)).
+_LM_STALL = 1e-6
+_LM_STALL_STEPS = 10
+#: Default evaluation budget per parameter (+1). A well-determined camera converges in ~10;
+#: the budget ends the runaway of an ill-determined one (a focal length drifting to 0 with 6
+#: points for 11 DOF) whose cost still falls by ~1e-6 per step.
+_LM_MAX_NFEV_PER_PARAM = 30
+#: Initial damping of _lm_core (relative to diag JᵀJ) and the least factor it shrinks by.
+_LM_LAMBDA0 = 1e-3
+_LM_SHRINK = 0.1
+
+
+def _refine_builder(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel,
+                    scale: float | None, max_nfev: int | None, lam0: float | None = None
+                    ) -> np.ndarray:
+    """refine() for the affine family, in _pack's parameterisation θ (P = build(θ)).
+
+    The Jacobian is dr/dP in closed form (r = (h₀/h₂, h₁/h₂) − x with h = P X) times dP/dθ,
+    which involves no point and is taken by central differences of the builder (exact for
+    the linear entries, relative error ~1e-11 for the rotation)."""
+    theta0, build_many = _pack(P0, model, scale)
+    p = len(theta0)
+    idx = np.arange(p)
     Xh = np.hstack([X, np.ones((len(X), 1))])
 
-    def residuals_many(th: np.ndarray) -> np.ndarray:
-        h = np.tensordot(build_many(th), Xh, axes=([2], [1])).transpose(0, 2, 1)  # (m, n, 3)
-        w = h[..., 2:3]
-        w = np.where(np.abs(w) < 1e-300, 1e-300, w)
-        return (h[..., :2] / w - x).reshape(len(th), -1)
+    def evaluate(th: np.ndarray):
+        h = Xh @ build_many(th[None])[0].T
+        w = h[:, 2]
+        if not np.all(w != 0.0):
+            return None
+        r = np.concatenate([h[:, 0] / w - x[:, 0], h[:, 1] / w - x[:, 1]])
+        cost = float(r @ r)
+        return (cost, r, h) if math.isfinite(cost) else None
 
-    def fun(th: np.ndarray) -> np.ndarray:
-        return residuals_many(th[None])[0]
-
-    def jac(th: np.ndarray) -> np.ndarray:
-        # Central differences, all 2p perturbed cameras evaluated in one batch.
-        p = len(th)
+    def jacobian(th: np.ndarray, ev):
+        h = ev[2]
         step = _FD_STEP * np.maximum(1.0, np.abs(th))
         pert = np.repeat(th[None], 2 * p, axis=0)
-        idx = np.arange(p)
         pert[idx, idx] += step
         pert[p + idx, idx] -= step
-        r = residuals_many(pert)
-        return ((r[:p] - r[p:]) / (2.0 * step[:, None])).T
+        Ps = build_many(pert)
+        D = ((Ps[:p] - Ps[p:]) / (2.0 * step[:, None, None])).transpose(1, 2, 0)  # (3, 4, p)
+        w = h[:, 2]
+        a = Xh / w[:, None]
+        d2 = a @ D[2]
+        return np.vstack([a @ D[0] - (h[:, 0] / w)[:, None] * d2,
+                          a @ D[1] - (h[:, 1] / w)[:, None] * d2]).T
 
-    method = "lm" if 2 * len(X) >= len(theta0) else "trf"
-    r0 = fun(theta0)
-    if not np.all(np.isfinite(r0)):
+    ev = evaluate(theta0)
+    if ev is None:
         return build_many(theta0[None])[0]
-    res = least_squares(fun, theta0, jac=jac, method=method, x_scale="jac", xtol=1e-12,
-                        ftol=1e-12, gtol=1e-12, max_nfev=max_nfev)
-    if not np.all(np.isfinite(res.x)) or float(np.sum(res.fun ** 2)) > float(np.sum(r0 ** 2)):
-        return build_many(theta0[None])[0]
-    return build_many(res.x[None])[0]
+    theta = _lm_core(theta0, ev, evaluate, jacobian, lambda th, dl: th + dl, lambda th: th, p,
+                     max_nfev, lam0)
+    return build_many(theta[None])[0]
 
 
-_FD_STEP = float(np.finfo(float).eps ** (1.0 / 3.0))
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix exp([w]×) of one rotation vector w (3,) (radians), Rodrigues' formula
+    written out in scalars (this is called once per refinement step)."""
+    w0, w1, w2 = float(w[0]), float(w[1]), float(w[2])
+    a = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if a < 1e-12:
+        return np.array([[1.0, -w2, w1], [w2, 1.0, -w0], [-w1, w0, 1.0]])
+    k0, k1, k2 = w0 / a, w1 / a, w2 / a
+    s, c = math.sin(a), 1.0 - math.cos(a)
+    return np.array([[1.0 - c * (k1 * k1 + k2 * k2), -s * k2 + c * k0 * k1, s * k1 + c * k0 * k2],
+                     [s * k2 + c * k0 * k1, 1.0 - c * (k0 * k0 + k2 * k2), -s * k0 + c * k1 * k2],
+                     [-s * k1 + c * k0 * k2, s * k0 + c * k1 * k2, 1.0 - c * (k0 * k0 + k1 * k1)]])
+
+
+#: Perspective parameterisations refined by _refine_perspective: the K entries refined (in
+#: order), and whether the translation is the camera centre C (P = K R [I | −C]) or t.
+_PERSPECTIVE_KINDS = {
+    "projective": (("fx", "fy", "s", "cx", "cy"), False),
+    ZERO_SKEW_PROJECTIVE.name: (("fx", "fy", "cx", "cy"), False),
+    "pinhole": (("f",), True),
+    "calibrated": ((), True),
+}
+
+
+def _refine_perspective(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel,
+                        intrinsics: Intrinsics | None, max_nfev: int | None,
+                        lam0: float | None = None) -> np.ndarray:
+    """refine() for the perspective models (projective, its zero-skew form, pinhole,
+    calibrated): Levenberg–Marquardt (_lm_core) on _perspective_problem."""
+    prob = _perspective_problem(P0, X, x, model, intrinsics)
+    ev = prob.evaluate(prob.state)
+    if ev is None:
+        return P0
+    return prob.matrix(_lm_core(prob.state, ev, prob.evaluate, prob.jacobian, prob.step,
+                                prob.vector, prob.p, max_nfev, lam0))
+
+
+@dataclass
+class _Problem:
+    """A least-squares camera problem for _lm_core: the start state and its callables, the
+    parameter count p and ``matrix(state)`` -> the 3×4 camera."""
+
+    state: object
+    evaluate: object
+    jacobian: object
+    step: object
+    vector: object
+    p: int
+    matrix: object
+
+
+def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel,
+                         intrinsics: Intrinsics | None) -> _Problem:
+    """The reprojection problem of a perspective model started from P0, with the closed-form
+    Jacobian.
+
+    The camera is P = K R [I | −C] (pinhole, calibrated: C the centre, K from ``intrinsics``
+    and f) or K [R | t] (projective). Each step updates the free K entries and t (or C)
+    additively and the rotation on the manifold, R ← exp([δω]×) R, so that at δω = 0
+    dXc/dδω = −[Y]× with Xc the camera coordinates and Y = Xc (centre form) or Xc − t, and
+    d(u, v)/dXc follows from u = fx·a/c + s·b/c + cx, v = fy·b/c + cy, Xc = (a, b, c). The
+    minimum is that of _pack's parameterisation (same model, same constraints)."""
+    names, centred = _PERSPECTIVE_KINDS[model.name]
+    d = cameras.decompose(P0)
+    R = d.R.copy()
+    K = d.K
+    if model.name in FIXED_INTRINSICS_MODELS:
+        if intrinsics is None:
+            raise ValueError(f"the {model.name} model needs its fixed intrinsics")
+        cx, cy = (float(v) for v in intrinsics.principal_point)
+        f = (float(intrinsics.focal_px) if model.name == "calibrated"
+             else float(np.sqrt(abs(K[0, 0] * K[1, 1]))))
+        k0 = [f] if names else []
+        base = [f, f, 0.0, cx, cy]
+        trans = d.center.copy()
+    else:
+        base = [float(K[0, 0]), float(K[1, 1]), float(K[0, 1]) if "s" in names else 0.0,
+                float(K[0, 2]), float(K[1, 2])]
+        k0 = [base[_K_INDEX[nm]] for nm in names]
+        trans = d.t.copy()
+    slots = [] if centred else [(_K_INDEX[nm], i) for i, nm in enumerate(names)]
+    nk = len(names)
+    p = nk + 6
+    n = len(X)
+    xu, xv = x[:, 0], x[:, 1]
+
+    def intr(kk: np.ndarray) -> list[float]:
+        vals = list(base)
+        if centred:
+            if nk:
+                vals[0] = vals[1] = float(kk[0])
+        else:
+            for j, i in slots:
+                vals[j] = float(kk[i])
+        return vals
+
+    def evaluate(st):
+        kk, Rm, tr = st
+        Xc = (X - tr) @ Rm.T if centred else X @ Rm.T + tr
+        fx, fy, s, cx, cy = intr(kk)
+        c = Xc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / c
+            xn = Xc[:, 0] * inv
+            yn = Xc[:, 1] * inv
+            r = np.concatenate([fx * xn + s * yn + cx - xu, fy * yn + cy - xv])
+            cost = float(r @ r)
+        if not math.isfinite(cost):
+            return None
+        return cost, r, Xc, inv, xn, yn
+
+    def jacobian(st, ev):
+        kk, Rm, tr = st
+        _, _, Xc, inv, xn, yn = ev
+        fx, fy, s, _, _ = intr(kk)
+        JT = np.zeros((p, 2 * n))  # Jᵀ: each parameter's row contiguous
+        Ju, Jv = JT[:, :n], JT[:, n:]
+        if centred:
+            if nk:
+                Ju[0], Jv[0] = xn, yn
+        else:
+            for j, i in slots:
+                if j == 0:
+                    Ju[i] = xn
+                elif j == 1:
+                    Jv[i] = yn
+                elif j == 2:
+                    Ju[i] = yn
+                elif j == 3:
+                    Ju[i] = 1.0
+                else:
+                    Jv[i] = 1.0
+        # d(u, v)/dXc: du = (fx, s, -(fx·xn + s·yn)) / c, dv = (0, fy, -fy·yn) / c
+        du0, du1, du2 = fx * inv, s * inv, -(fx * xn + s * yn) * inv
+        dv1, dv2 = fy * inv, -fy * yn * inv
+        if centred:
+            Y0, Y1, Y2 = Xc[:, 0], Xc[:, 1], Xc[:, 2]
+        else:
+            Y0, Y1, Y2 = Xc[:, 0] - tr[0], Xc[:, 1] - tr[1], Xc[:, 2] - tr[2]
+        # rotation: d·(−[Y]×) = Y × d
+        Ju[nk] = Y1 * du2 - Y2 * du1
+        Ju[nk + 1] = Y2 * du0 - Y0 * du2
+        Ju[nk + 2] = Y0 * du1 - Y1 * du0
+        Jv[nk] = Y1 * dv2 - Y2 * dv1
+        Jv[nk + 1] = -Y0 * dv2
+        Jv[nk + 2] = Y0 * dv1
+        if centred:  # dXc/dC = −R: d·(−R)
+            for j in range(3):
+                Ju[nk + 3 + j] = -(du0 * Rm[0, j] + du1 * Rm[1, j] + du2 * Rm[2, j])
+                Jv[nk + 3 + j] = -(dv1 * Rm[1, j] + dv2 * Rm[2, j])
+        else:  # dXc/dt = I
+            Ju[nk + 3], Ju[nk + 4], Ju[nk + 5] = du0, du1, du2
+            Jv[nk + 4], Jv[nk + 5] = dv1, dv2
+        return JT
+
+    def step(st, delta):
+        kk, Rm, tr = st
+        return (kk + delta[:nk], _rodrigues(delta[nk:nk + 3]) @ Rm, tr + delta[nk + 3:])
+
+    def vector(st):
+        kk, _, tr = st
+        return np.concatenate([kk, np.zeros(3), tr])
+
+    def matrix(st) -> np.ndarray:
+        kk, Rm, tr = st
+        fx, fy, s, cx, cy = intr(kk)
+        Kf = np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        return Kf @ np.hstack([Rm, (-Rm @ tr if centred else tr)[:, None]])
+
+    return _Problem((np.array(k0, dtype=np.float64), R, trans), evaluate, jacobian, step,
+                    vector, p, matrix)
+
+
+def _skew_free_start(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray | None:
+    """A zero-skew camera near the zero-skew minimum, from the refined 11-DOF camera P: the
+    step δ minimising the Gauss–Newton model ½δᵀ(JᵀJ)δ + (Jᵀr)ᵀδ of the reprojection cost at P
+    subject to skew + δ_s = 0 (a Lagrange multiplier: δ = −H⁻¹(g + μ e_s)), applied on the
+    manifold. Zeroing the skew alone moves the camera off the valley of good fits; this start
+    lies in it, so the 10-DOF refinement needs a few steps. None when the system is singular."""
+    prob = _perspective_problem(P, X, x, MODELS["projective"], None)
+    ev = prob.evaluate(prob.state)
+    if ev is None:
+        return None
+    JT = prob.jacobian(prob.state, ev)
+    H = JT @ JT.T
+    g = JT @ ev[1]
+    i_s = _K_INDEX["s"]
+    skew = float(prob.state[0][i_s])
+    try:
+        Hi_g = np.linalg.solve(H, g)
+        Hi_e = np.linalg.solve(H, np.eye(len(g))[i_s])
+    except np.linalg.LinAlgError:
+        return None
+    # constraint: skew + δ_s = 0 with δ = −Hi_g − μ Hi_e
+    mu = (skew - Hi_g[i_s]) / Hi_e[i_s]
+    delta = -Hi_g - mu * Hi_e
+    if not np.all(np.isfinite(delta)):
+        return None
+    Q = prob.matrix(prob.step(prob.state, delta))
+    return Q
+
+
+#: Index of each K entry in (fx, fy, s, cx, cy).
+_K_INDEX = {"fx": 0, "fy": 1, "s": 2, "cx": 3, "cy": 4}
+
+
+def _lm_core(state, ev, evaluate, jacobian, step, vector, p: int, max_nfev: int | None,
+             lam0: float | None = None):
+    """Levenberg–Marquardt with Marquardt's scaling and Nielsen's damping update on an
+    abstract state: ``evaluate(state)`` -> None (not finite) or (cost, r, ...) with r the
+    residual vector (pixels) and cost = r·r; ``jacobian(state, ev)`` -> (∂r/∂δ)ᵀ (p, len r);
+    ``step(state, δ)`` the state moved by δ (p,); ``vector(state)`` its parameters for the
+    relative step test. Each iteration solves (JᵀJ + λ·diag JᵀJ) δ = −Jᵀr; only improving
+    steps are taken. Stops on MINPACK's tests (relative cost reduction ≤ _LM_FTOL, scaled
+    step ≤ _LM_XTOL × scaled parameters, max cosine between r and a column of J ≤ _LM_GTOL)
+    or after ``max_nfev`` (default _LM_MAX_NFEV_PER_PARAM·(p + 1)) evaluations; returns the
+    last state. ``lam0``: the initial damping (default _LM_LAMBDA0; ~0 from a start known to be
+    near the minimum, where Gauss–Newton converges quadratically)."""
+    max_nfev = _LM_MAX_NFEV_PER_PARAM * (p + 1) if max_nfev is None else int(max_nfev)
+    cost = ev[0]
+    nfev = 1
+    lam, nu = (_LM_LAMBDA0 if lam0 is None else float(lam0)), 2.0
+    diag = np.diag_indices(p)
+    history = [cost]
+    while nfev < max_nfev and cost > 0.0:
+        JT = jacobian(state, ev)
+        A = JT @ JT.T
+        g = JT @ ev[1]
+        dA = A.diagonal().copy()
+        if not (math.isfinite(float(dA.sum())) and math.isfinite(float(g.sum()))):
+            break
+        col = np.sqrt(np.maximum(dA, 0.0))
+        nz = col > 0
+        if not nz.any() or float(np.max(np.abs(g[nz]) / col[nz])) <= _LM_GTOL * math.sqrt(cost):
+            break
+        dA = np.maximum(dA, 1e-12 * max(float(dA.max()), 1e-300))
+        cv = col * vector(state)
+        xnorm = math.sqrt(float(cv @ cv))
+        improved = False
+        while nfev < max_nfev and lam < 1e16:
+            M = A.copy()
+            M[diag] += lam * dA
+            _, delta, info = _dposv(M, -g)  # Cholesky solve of the SPD damped system
+            if info != 0 or not math.isfinite(float(delta.sum())):
+                lam, nu = lam * nu, 2.0 * nu
+                continue
+            trial = step(state, delta)
+            ev_new = evaluate(trial)
+            nfev += 1
+            predicted = -float(2.0 * (g @ delta) + delta @ A @ delta)
+            if ev_new is not None and ev_new[0] < cost and predicted > 0.0:
+                cost_new = ev_new[0]
+                rho = (cost - cost_new) / predicted
+                reduction = (cost - cost_new) / cost
+                cd = col * delta
+                small = math.sqrt(float(cd @ cd)) <= _LM_XTOL * xnorm
+                state, ev, cost = trial, ev_new, cost_new
+                lam *= max(_LM_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3)  # Nielsen, bounded
+                nu = 2.0
+                improved = True
+                history.append(cost)
+                stalled = (len(history) > _LM_STALL_STEPS and history[-1 - _LM_STALL_STEPS] - cost
+                           <= _LM_STALL * cost)
+                if reduction <= _LM_FTOL or small or stalled:
+                    return state
+                break
+            lam, nu = lam * nu, 2.0 * nu
+        if not improved:
+            break
+    return state
 
 
 # --------------------------------------------------------------------------------------------
@@ -706,8 +1052,9 @@ def _article(word: str) -> str:
 def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
                image_size: tuple[float, float] | None = None) -> np.ndarray:
     """The zero-skew perspective camera minimising the reprojection error of (X, x), refined
-    (10 DOF) from several starts derived from finite camera P — its K with the skew set to
-    zero; with square pixels; and, when the image size is known, with the principal point at
+    (10 DOF) from several starts derived from finite camera P — the constrained Gauss–Newton
+    step of _skew_free_start; its K with the skew set to zero; with square pixels; and, when
+    the image size is known, with the principal point at
     the image centre — keeping the refined camera of least reprojection error with every point
     in front. With few, noisy points the 11-DOF fit can carry a large skew, from which a single
     start may converge to a poor minimum."""
@@ -721,13 +1068,25 @@ def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
         K2 = K1.copy()
         K2[0, 2], K2[1, 2] = image_size[0] / 2.0, image_size[1] / 2.0
         starts.append(K2)
+    starts = [cameras.compose(K, d.R, d.t) for K in starts]
+    try:
+        first = _skew_free_start(P, X, x)
+    except (ValueError, np.linalg.LinAlgError):
+        first = None
+    if first is not None and np.all(np.isfinite(first)):
+        starts.insert(0, first)
     with np.errstate(all="ignore"):
         fit_err = float(np.sum((cameras.project(P, X) - x) ** 2))  # the 11-DOF fit's error
+    # Within 5 % of the skewed fit's error, or within its statistical resolution: zero skew is
+    # one constraint, which adds a χ²₁-distributed σ² to the error (σ² estimated as fit_err /
+    # (2n − 11)); a start ending within 4σ² of fit_err leaves the others nothing to gain that
+    # the noise could tell apart (P(χ²₁ > 4) < 5 %).
+    dof = 2 * len(X) - 11
+    resolution = max(1.05 * fit_err, fit_err + 4.0 * fit_err / dof if dof >= 8 else 0.0) + 1e-12
     best, best_err = None, np.inf
-    for K in starts:
-        if best is not None and best_err <= 1.05 * fit_err + 1e-12:
+    for start in starts:
+        if best is not None and best_err <= resolution:
             break  # as good as the skewed fit: the other starts cannot do much better
-        start = cameras.compose(K, d.R, d.t)
         try:
             Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE)
         except (ValueError, np.linalg.LinAlgError):
