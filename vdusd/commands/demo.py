@@ -19,6 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="build the figure, cameras and view space Y up (default) or Z up")
     p.add_argument("--meters-per-unit", type=float, default=1.0,
                    help="scene unit in metres (default 1; 0.01 builds in centimetres)")
+    p.add_argument("--force", action="store_true", help="write into --out even when it holds "
+                   "files the demo does not write (those it writes are replaced)")
     add_common(p)
     p.set_defaults(func=run)
 
@@ -35,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
         raise VdError(f"--meters-per-unit {args.meters_per_unit} must be finite and > 0")
     demo = build_demo(args.out, resolution=res, frames=(1, int(args.frames)),
                       quiet=args.quiet or args.json, up_axis=args.up_axis,
-                      meters_per_unit=mpu)
+                      meters_per_unit=mpu, force=args.force)
     warn_all(demo.warnings)
     f, b = demo.files, demo.bake
     written = {"shot": f.shot, "character": f.character, "viewspace": f.viewspace,

@@ -120,16 +120,47 @@ def _frame_camera(stage: Usd.Stage, path: str, frame: FigureFrame) -> None:
     cam.GetClippingRangeAttr().Set(Gf.Vec2f(near * frame.scale, far * frame.scale))
 
 
+DEMO_FILES = frozenset({"shot.usda", "character.usdc", "viewspace.usda", "camera.usdc",
+                        "bake.usdc", "keyposes.usda", "guides.usdc", "preview"})
+"""The entries the demo writes in its folder (preview/ holds contact_sheet.png and
+frame.NNNN.png)."""
+
+
+def _foreign_entry(folder: Path) -> Path | None:
+    """The first entry of `folder` that a demo run does not write, else None (an empty folder
+    or a previous demo's output, which a new run may replace)."""
+    for entry in sorted(folder.iterdir()):
+        if entry.name not in DEMO_FILES:
+            return entry
+        if entry.name == "preview":
+            if not entry.is_dir() or entry.is_symlink():
+                return entry
+            for img in sorted(entry.iterdir()):
+                if not (img.is_file() and (img.name == "contact_sheet.png" or (
+                        img.name.startswith("frame.") and img.suffix == ".png"))):
+                    return img
+        elif not entry.is_file() or entry.is_symlink():
+            return entry
+    return None
+
+
 def build_demo(out: str | os.PathLike[str], *, resolution: str | int = "default",
                frames: tuple[int, int] = (1, 120), quiet: bool = True,
                preview: bool = True, up_axis: str = "Y",
-               meters_per_unit: float = 1.0) -> DemoResult:
+               meters_per_unit: float = 1.0, force: bool = False) -> DemoResult:
     """Write the demo shot into folder `out` (created if missing) and bake it; with `preview`
     also write guides.usdc (the shot with usdview guides) and preview/contact_sheet.png.
     `up_axis` (``"Y"``/``"Z"``) and `meters_per_unit` choose the frame everything is built in
-    (module doc)."""
+    (module doc). An existing `out` must be empty or hold only a previous demo's files
+    (:data:`DEMO_FILES`), unless `force`: VdError naming the first other entry."""
     frame = FigureFrame(str(up_axis).upper(), float(meters_per_unit))
     folder = Path(out).absolute()
+    if folder.is_dir() and not force:
+        foreign = _foreign_entry(folder)
+        if foreign is not None:
+            raise VdError("the output folder holds files the demo does not write (it would "
+                          "overwrite a shot); give a new or empty folder, or --force",
+                          file=str(foreign))
     try:
         make_folders(folder)  # removed again when the run fails
     except OSError as exc:
