@@ -77,6 +77,7 @@ def add_sample_layer(
         raise VdError("expected a VdKeyView",
                       prim=str(kv_prim.GetPath()) if kv_prim else None)
     stage = kv_prim.GetStage()
+    check_output_path(out_path, stage=stage)  # never a layer the key view's stage uses
     file = stage.GetRootLayer().identifier
     kv_path = str(kv_prim.GetPath())
     vs = ViewSpace(kv_prim.GetParent())
@@ -128,6 +129,6 @@ def add_sample_layer(
     copy_stage_metadata(stage, layer)  # the shot's upAxis, units, rates and range (item g)
     if stage.GetDefaultPrim():
         layer.defaultPrim = stage.GetDefaultPrim().GetName()
-    written = export_layer(layer, out_path, comment=comment)
+    written = export_layer(layer, out_path, comment=comment, stage=stage)
     return AddedSample(written, sample, kv_path, float(distance), float(focal_length),
                        float(sampling_time), pose, cam_path)

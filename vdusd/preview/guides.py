@@ -527,5 +527,5 @@ def write_guides(stage: Usd.Stage, out: str | os.PathLike[str], *,
         layer.subLayerPaths = [_relative_asset(src.realPath, out_path.parent)]
     else:
         layer.subLayerPaths = []
-    export_layer(layer, out_path, comment="vdusd guides (purpose = guide)")
+    export_layer(layer, out_path, comment="vdusd guides (purpose = guide)", stage=stage)
     return out_path, summaries

@@ -283,8 +283,9 @@ class StagedOutputs:
     when the object is made (its parent must exist; it must be a writable folder if it exists)
     and created only when the first file is staged."""
 
-    def __init__(self, out_dir: str | os.PathLike[str]) -> None:
+    def __init__(self, out_dir: str | os.PathLike[str], stage=None) -> None:
         folder = Path(out_dir).absolute()
+        self._stage = stage  # the input stage: no output may be one of its files
         if folder.exists() and not folder.is_dir():
             raise VdError("output path exists and is not a folder", file=str(folder))
         if not folder.parent.is_dir():
@@ -301,7 +302,7 @@ class StagedOutputs:
         if not self.folder.exists():
             self.folder.mkdir()
             self.created = True
-        check_output_path(self.folder / name)  # the output guard: never an input file
+        check_output_path(self.folder / name, stage=self._stage)  # never an input file
         tmp = temp_path(self.folder / name)  # swept by the next run if this one is killed
         self._pending[name] = tmp
         return tmp
@@ -329,10 +330,11 @@ class StagedOutputs:
 
 
 @contextlib.contextmanager
-def staged_outputs(out_dir: str | os.PathLike[str]) -> Iterator[StagedOutputs]:
-    """A :class:`StagedOutputs` for `out_dir`, committed when the block succeeds and aborted
-    when it raises (KeyboardInterrupt included)."""
-    out = StagedOutputs(out_dir)
+def staged_outputs(out_dir: str | os.PathLike[str], stage=None) -> Iterator[StagedOutputs]:
+    """A :class:`StagedOutputs` for `out_dir` (its files checked against the layers of the
+    input `stage`), committed when the block succeeds and aborted when it raises
+    (KeyboardInterrupt included)."""
+    out = StagedOutputs(out_dir, stage)
     try:
         yield out
     except BaseException:
@@ -429,7 +431,7 @@ def render_frames(stage: Usd.Stage, camera: str, out_dir: str | os.PathLike[str]
     only when every frame has rendered — on any failure no new file or folder is left behind
     and pre-existing files are untouched (:class:`StagedOutputs`)."""
     plan = plan_frames(stage, camera, frames=frames, size=size, meshes=meshes)
-    with staged_outputs(out_dir) as outputs:
+    with staged_outputs(out_dir, stage) as outputs:
         return draw_frames(stage, plan, outputs, ext=ext, background=background,
                            columns=columns, thumb_width=thumb_width, quiet=quiet)
 
@@ -613,5 +615,5 @@ def render_key_views(stage: Usd.Stage, out_dir: str | os.PathLike[str], *,
     written; on any failure no new file or folder is left behind. Samples without a camera are
     skipped and reported."""
     plan = plan_key_views(stage, size=size)
-    with staged_outputs(out_dir) as outputs:
+    with staged_outputs(out_dir, stage) as outputs:
         return draw_key_views(plan, outputs, ext=ext, background=background, quiet=quiet)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vdusd.atomic import atomic_output
+from vdusd.atomic import atomic_output, check_output_path
 from vdusd.errors import VdError
 
 KEY_RED = "#d62728"
@@ -147,7 +147,7 @@ class ViewSpacePlot:
 def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None = None,
                     size: tuple[float, float] = (13.0, 6.0), dpi: int = 100,
                     elev: float = 22.0, azim: float = -60.0,
-                    up_axis: str | None = None) -> ViewSpacePlot:
+                    up_axis: str | None = None, stage=None) -> ViewSpacePlot:
     """Draw `scene` (a vdusd.preview.guides.ViewSpaceScene) to the PNG `out` (atomically).
 
     up_axis: ``"Y"`` or ``"Z"``, the axis drawn up and the map's pole (default: the scene's
@@ -156,7 +156,9 @@ def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None =
 
     frame: the time code whose selection is shown (nearest sampled one; default the middle);
     VdError when it lies outside the sampled frames or there is no camera (see check_frame).
-    Returns what was drawn: the frame shown, the selected key views and their weights."""
+    `stage`: the stage the scene was built from; `out` must not be one of its files (the
+    output guard, also outside a CLI run). Returns what was drawn: the frame shown, the
+    selected key views and their weights."""
     import matplotlib  # lazily: matplotlib is slow to import and only this module draws
 
     matplotlib.use("Agg", force=False)
@@ -165,6 +167,7 @@ def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None =
     out_path = Path(out)
     if out_path.suffix.lower() != ".png":
         raise VdError("the view space picture must be a .png file", file=str(out_path))
+    check_output_path(out_path, stage=stage)
     up_axis = str(up_axis or getattr(scene, "up_axis", None) or "Y").upper()
     _axes(up_axis)
     check_frame(scene.times, frame, scene.camera)
@@ -189,7 +192,7 @@ def plot_view_space(scene, out: str | os.PathLike[str], *, frame: float | None =
                 f" — camera {scene.camera}"
         fig.suptitle(title, fontsize=11)
         fig.tight_layout()
-        with atomic_output(out_path) as tmp:
+        with atomic_output(out_path, stage=stage) as tmp:
             fig.savefig(str(tmp), format="png", dpi=dpi)
     finally:
         plt.close(fig)

@@ -571,6 +571,7 @@ def write_key_pose_deformation(deformation: KeyPoseDeformation,
     holds an ``over`` of the mesh with variant ``deformation.variant`` (points, extent,
     normals) — stronger than the input's own variant of that name — plus the lattice when it
     was built here. Written atomically; returns the absolute output path."""
+    guard_stage = stage if isinstance(stage, Usd.Stage) else None
     if isinstance(stage, Usd.Stage):
         root = stage.GetRootLayer()
         if root.anonymous or not root.realPath:
@@ -578,7 +579,12 @@ def write_key_pose_deformation(deformation: KeyPoseDeformation,
                           "opened from disk)", file=root.identifier)
         stage = root.realPath
     src = Path(stage).absolute()
-    out = check_output_path(out_path)
+    if guard_stage is None:  # a file name: every layer it composes is an input too
+        try:
+            guard_stage = Usd.Stage.Open(str(src))
+        except Exception:  # an unreadable stage fails below with its own message
+            guard_stage = None
+    out = check_output_path(out_path, stage=guard_stage, inputs=[src])
     if out.resolve() == src.resolve():
         raise VdError("output would overwrite the input stage (expected another file)",
                       file=str(out))
@@ -602,4 +608,4 @@ def write_key_pose_deformation(deformation: KeyPoseDeformation,
         "inputPoints": len(d.pairs), "clampedPoints": int(d.pairs.clamp.size),
         **({"radius": float(d.pairs.radius)} if d.pairs.radius is not None else {}),
     }}
-    return export_layer(layer, out, comment=comment)
+    return export_layer(layer, out, comment=comment, stage=guard_stage)

@@ -311,7 +311,7 @@ def write_key_pose(solution: KeyPoseSolution, variant: str, *,
         switch, notes = _add_to_pose_switch(stage, root, variant, list(info.meshes))
         written = export_layer(root, stage_file)
     else:
-        out_path = check_output_path(output)
+        out_path = check_output_path(output, stage=stage)
         if out_path.suffix not in (".usd", ".usda", ".usdc"):
             raise VdError("the pose layer must end in .usd, .usda or .usdc", file=str(out_path))
         if out_path == Path(stage_file).absolute():
@@ -335,7 +335,7 @@ def write_key_pose(solution: KeyPoseSolution, variant: str, *,
         final.subLayerPaths.clear()
         final.subLayerPaths.append(Path(rel).as_posix())
         _copy_stage_metadata(stage, final)
-        written = export_layer(final, out_path, comment="vdusd pose")
+        written = export_layer(final, out_path, comment="vdusd pose", stage=stage)
     return KeyPoseResult(solution, variant, solution.variant_set, skel_path, info.animation,
                          list(info.meshes), written, [*solution.warnings, *notes], switch)
 
