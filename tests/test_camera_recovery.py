@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio  # noqa: N813
 import pytest
+from conftest import look_at_pinhole
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
@@ -1238,3 +1239,32 @@ def test_fixed_intrinsics_ransac_rejects_misclicks(model):
     assert est.rms_px < 1.0
     v = C.decompose(P).view_direction
     assert np.degrees(np.arccos(min(1.0, est.view_direction @ v))) < 1.0
+
+
+def test_recover_camera_on_100k_points_is_the_full_minimum_in_little_memory() -> None:
+    """Issue 12: 100 000 points take well under a second (about 0.4 s of CPU on one core) and
+    little memory: the refinement converges on a subsample, then Gauss-Newton steps on all
+    points reach the minimum over all of them (a further full refinement changes nothing)."""
+    import time
+    import tracemalloc
+
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-1, 1, size=(100_000, 3))
+    centre = np.array([0.5, 0.3, 6.0])
+    P = look_at_pinhole(centre, [0.0, 0.0, 0.0], [0.0, 1.0, 0.0], 900.0, 1280, 720)
+    x = C.project(P, X) + rng.normal(size=(100_000, 2))
+    t0 = time.perf_counter()
+    tracemalloc.start()
+    try:
+        est = cr.recover_camera(X, x, "projective", image_size=(1280, 720))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert time.perf_counter() - t0 < 20.0  # generous: a loaded CI machine
+    assert peak < 128 * (1 << 20), peak  # X, x and a few (n, 11) arrays
+    assert C.relative_difference(est.P, P) < 1e-3  # the ML estimate under 1 px noise
+    assert est.rms_px == pytest.approx(1.0, abs=0.01)
+    full10 = cr.refine(est.P, X, x, cr.ZERO_SKEW_PROJECTIVE, max_nfev=200)
+    full11 = cr.refine(est.P_11dof, X, x, "projective", max_nfev=200)
+    assert C.relative_difference(full10, est.P) < 1e-7
+    assert C.relative_difference(full11, est.P_11dof) < 1e-7
