@@ -82,7 +82,12 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--videos", default="clean,jpeg q60,motion blur",
+                    help="comma-separated subset of: clean, jpeg q60, motion blur")
+    ap.add_argument("--methods", default="ours,baseline,self-cal",
+                    help="comma-separated subset of: ours, baseline, self-cal")
     args = ap.parse_args()
+    methods = set(args.methods.split(","))
     w, h = (int(v) for v in args.size.split("x"))
     focal = 280.0 * w / 320
     variants = {"clean": {}, "jpeg q60": {"jpeg_quality": 60},
@@ -92,22 +97,28 @@ def main() -> None:
           f"{'rot max':>8} "
           f"{'C max %':>8} {'C rms %':>8} {'RMS px':>7} {'focal':>14}")
     for name, kw in variants.items():
+        if name not in args.videos.split(","):
+            continue
         video = make_video(args.frames, (w, h), focal_px=focal, seed=args.seed, **kw)
         mask = _mask(video.mask_doc)
         rows = []
-        t0, c0 = time.perf_counter(), time.process_time()
-        tr = track_camera(video.frames, 24.0, TrackOptions(focal_px=focal, mask=mask))
-        dt, dc = time.perf_counter() - t0, time.process_time() - c0
-        rows.append(("ours", dt, dc, pose_errors(video, tr.R, tr.centers), tr.rms_all_px, ""))
-        t0, c0 = time.perf_counter(), time.process_time()
-        Rb, Cb = baseline(video.frames, mask, video.K)
-        dt, dc = time.perf_counter() - t0, time.process_time() - c0
-        rows.append(("baseline", dt, dc, pose_errors(video, Rb, Cb), float("nan"), ""))
-        t0, c0 = time.perf_counter(), time.process_time()
-        sc = track_camera(video.frames, 24.0, TrackOptions(mask=mask))
-        dt, dc = time.perf_counter() - t0, time.process_time() - c0
-        rows.append(("self-cal", dt, dc, pose_errors(video, sc.R, sc.centers), sc.rms_all_px,
-                     f"{sc.focal_px:.1f}±{sc.focal_std_px:.1f}"))
+        if "ours" in methods:
+            t0, c0 = time.perf_counter(), time.process_time()
+            tr = track_camera(video.frames, 24.0, TrackOptions(focal_px=focal, mask=mask))
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            rows.append(("ours", dt, dc, pose_errors(video, tr.R, tr.centers), tr.rms_all_px,
+                         ""))
+        if "baseline" in methods:
+            t0, c0 = time.perf_counter(), time.process_time()
+            Rb, Cb = baseline(video.frames, mask, video.K)
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            rows.append(("baseline", dt, dc, pose_errors(video, Rb, Cb), float("nan"), ""))
+        if "self-cal" in methods:
+            t0, c0 = time.perf_counter(), time.process_time()
+            sc = track_camera(video.frames, 24.0, TrackOptions(mask=mask))
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
+            rows.append(("self-cal", dt, dc, pose_errors(video, sc.R, sc.centers),
+                         sc.rms_all_px, f"{sc.focal_px:.1f}±{sc.focal_std_px:.1f}"))
         for method, dt, dc, e, rms, extra in rows:
             print(f"{name:<12} {method:<9} {args.frames / dt:9.1f} {args.frames / dc:7.1f} "
                   f"{e['rot_median_deg']:8.3f} "

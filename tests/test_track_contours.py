@@ -4,8 +4,9 @@ information-form update, the 2D skeleton, tracking accuracy against ground truth
 
 Ground truth is built here from first principles: shapes are B-spline curves of known control
 points moved by known similarity / affine maps (or per-point drifts), drawn anti-aliased by 8x8
-supersampling (pixel centres at integer coordinates) over cluttered, noisy backgrounds; the demo
-character is rasterised through known pinhole cameras and its joints projected with them.
+supersampling over cluttered, noisy backgrounds; the demo character is rasterised through known
+pinhole cameras and its joints projected with them. Pixels are vdusd's throughout: the top-left
+pixel's centre at (0.5, 0.5) (OpenCV's pixel indices + 0.5).
 Errors per frame are printed (run with -s to see them).
 """
 
@@ -33,6 +34,8 @@ from vdusd.authoring.video.contours import (
 )
 from vdusd.authoring.video.kalman_contour import ContourFilter, Dynamics, information_update
 from vdusd.authoring.video.skeleton2d import joint_positions, tie_joint
+from vdusd.authoring.video.synthetic import clutter as synthetic_clutter
+from vdusd.authoring.video.synthetic import paint_polygon
 from vdusd.authoring.video.track_contours import ContourSpec, JointSpec, TrackSpec, track
 from vdusd.cli import main as cli_main
 
@@ -45,32 +48,14 @@ SS = 8
 
 
 def fill(img: np.ndarray, boundary: np.ndarray, value: float) -> None:
-    """Composite the polygon `boundary` (K, 2) px in `value` over `img` with exact-ish area
-    coverage: filled at 8x8 supersampling (pixel centres at integers), box-averaged down."""
-    h, w = img.shape
-    hr = np.zeros((h * SS, w * SS), np.uint8)
-    pts = np.round(((boundary + 0.5) * SS - 0.5) * 16).astype(np.int32)
-    cv2.fillPoly(hr, [pts], 255, cv2.LINE_8, shift=4)
-    cov = cv2.resize(hr.astype(np.float32) / 255.0, (w, h), interpolation=cv2.INTER_AREA)
-    img *= 1.0 - cov
-    img += cov * value
+    """Composite the polygon `boundary` (K, 2) in vdusd pixels (top-left pixel centre at
+    (0.5, 0.5)) in `value` over `img` with exact-ish area coverage (8x8 supersampling)."""
+    paint_polygon(img, boundary, value, SS)
 
 
 def clutter(rng: np.random.Generator, count: int = 14) -> np.ndarray:
     """A gray background (110) with random rectangles, discs and lines of random gray."""
-    img = np.full((H, W), 110.0, np.float32)
-    for _ in range(count):
-        col = float(rng.uniform(40, 200))
-        kind = rng.integers(3)
-        x, y = int(rng.integers(0, W)), int(rng.integers(0, H))
-        if kind == 0:
-            cv2.rectangle(img, (x, y), (x + int(rng.integers(5, 40)),
-                                        y + int(rng.integers(5, 40))), col, -1)
-        elif kind == 1:
-            cv2.circle(img, (x, y), int(rng.integers(3, 15)), col, -1)
-        else:
-            cv2.line(img, (x, y), (int(rng.integers(0, W)), int(rng.integers(0, H))), col, 2)
-    return img
+    return synthetic_clutter(rng, (W, H), count)
 
 
 def similarity(theta: float, s: float, t, c) -> np.ndarray:
@@ -380,9 +365,10 @@ def test_open_contour_on_a_boundary():
 
 
 def _fit_closed_spline(mask: np.ndarray, n: int) -> np.ndarray:
-    """Least-squares closed cubic B-spline (n control points) through a mask's outline."""
+    """Least-squares closed cubic B-spline (n control points, vdusd pixels) through a mask's
+    outline (the centres of its boundary pixels)."""
     cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    c = max(cs, key=len)[:, 0, :].astype(float)
+    c = max(cs, key=len)[:, 0, :].astype(float) + 0.5
     loop = np.r_[c, c[:1]]
     arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(loop, axis=0), axis=1))]
     s = np.linspace(0, arc[-1], 200, endpoint=False)
@@ -455,7 +441,8 @@ def test_demo_character_rendered_along_a_moving_camera():
             silhouette = outline & cv2.dilate((labels[k] < 0).astype(np.uint8), kernel)
             d_all = cv2.distanceTransform(1 - outline, cv2.DIST_L2, 5)
             d_sil = cv2.distanceTransform(1 - silhouette, cv2.DIST_L2, 5)
-            pts = dense_curve(ft.contours[c], 3, True, 8).astype(np.float32)
+            # sampled at OpenCV's pixel coordinates (vdusd's - 0.5)
+            pts = (dense_curve(ft.contours[c], 3, True, 8) - 0.5).astype(np.float32)
             mx, my = pts[:, :1].copy(), pts[:, 1:].copy()
             a = cv2.remap(d_all, mx, my, cv2.INTER_LINEAR)[:, 0]
             s = cv2.remap(d_sil, mx, my, cv2.INTER_LINEAR)[:, 0]
@@ -572,14 +559,16 @@ def test_cli_movie_file(tmp_path, capsys):
 
 
 def test_cli_exr_sequence_matches_png(tmp_path, capsys):
-    """An EXR image sequence (float, 0..1, read with OpenImageIO) tracks like the same frames
-    as 8-bit PNG."""
+    """An EXR image sequence (the linear light of the PNG frames, read with OpenImageIO and
+    given the sRGB curve, as every float frame) tracks like the same frames as 8-bit PNG."""
     from vdusd.preview.images import write_image
 
     frames, ctrl, _, spec = rigid_sequence(1, n=6)
     (tmp_path / "exr").mkdir()
     for i, f in enumerate(frames, start=1):
-        write_image(tmp_path / "exr" / f"f_{i:03d}.exr", np.round(f)[:, :, None] / 255.0)
+        v = np.round(f)[:, :, None] / 255.0
+        linear = np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+        write_image(tmp_path / "exr" / f"f_{i:03d}.exr", linear)
     png = write_sequence(tmp_path / "png", frames)
     init = tmp_path / "contours.json"
     init.write_text(json.dumps(contours_doc(spec)))

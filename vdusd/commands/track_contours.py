@@ -36,14 +36,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from vdusd import budget
-    from vdusd.authoring.video.contour_io import open_frames
     from vdusd.authoring.video.track_contours import (
         read_contours,
         read_corrections,
         track,
         track_document,
     )
+    from vdusd.authoring.video.video_io import open_video
     from vdusd.errors import VdError
     from vdusd.output_guard import atomic_output, check_output_path
     from vdusd.progress import Progress
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_path(args.output)
     spec = read_contours(args.init)
     corrections = read_corrections(args.correct, spec)
-    video = open_frames(args.video)
+    video = open_video(args.video)
     check_output_path(args.output, inputs=video.files)
     if video.count < 2:
         raise VdError(f"has {video.count} frame; tracking needs at least 2", file=args.video)
@@ -67,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
                  f"tracking {video.count} frame(s) of {video.width}x{video.height} pixels",
                  "track a shorter or smaller video")
     with Progress(video.count, "track-contours", quiet=args.quiet or args.json) as bar:
-        result = track(video, spec, corrections=corrections, smooth_px=args.smooth,
-                       fps=video.fps, on_frame=bar.update)
+        result = track(video.iter_frames(dtype=np.float32), spec, corrections=corrections,
+                       smooth_px=args.smooth, fps=video.fps, on_frame=bar.update)
     doc = track_document(result)
     with atomic_output(args.output) as tmp:
         tmp.write_text(json.dumps(doc, separators=(",", ":")) + "\n", encoding="utf-8")

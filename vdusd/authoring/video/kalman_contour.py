@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from vdusd.authoring.video.contours import ShapeSpace, SplineContour
+from vdusd.authoring.video.video_io import cv_pixels
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,8 @@ def search_edges(image: np.ndarray, points: np.ndarray, normals: np.ndarray,
                  appearance: np.ndarray | None = None) -> EdgeSearch:
     """The strongest edge along each normal (vectorised over samples and offsets).
 
-    `image` is a float32 gray image (smoothed); `points` (M, 2) and `normals` (M, 2) in pixels;
+    `image` is a float32 gray image (smoothed); `points` (M, 2) in vdusd pixels (top-left pixel
+    centre at (0.5, 0.5)) and `normals` (M, 2);
     `half_length` (M,) px the gate each side. With `polarity` (M,) in {-1, 0, +1}, only edges
     whose intensity rises (+1) or falls (-1) along the normal count (0: either). Among the
     edges inside the gate the one with the largest gradient, down-weighted by a Gaussian of its
@@ -113,8 +115,9 @@ def search_edges(image: np.ndarray, points: np.ndarray, normals: np.ndarray,
     reach = float(np.max(half_length)) if half_length.size else 0.0
     k = int(np.ceil(reach / step)) + 1
     t = np.arange(-k, k + 1, dtype=np.float64) * step  # (T,)
-    xs = (points[:, 0:1] + normals[:, 0:1] * t[None, :]).astype(np.float32)
-    ys = (points[:, 1:2] + normals[:, 1:2] * t[None, :]).astype(np.float32)
+    # the samples in OpenCV's pixels (top-left pixel centre at 0, 0) for cv2.remap
+    xs = cv_pixels(points[:, 0:1] + normals[:, 0:1] * t[None, :]).astype(np.float32)
+    ys = cv_pixels(points[:, 1:2] + normals[:, 1:2] * t[None, :]).astype(np.float32)
     vals = cv2.remap(image, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                      borderValue=float("nan")).astype(np.float64)
     grad = (vals[:, 2:] - vals[:, :-2]) / (2.0 * step)  # at t[1:-1]

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vdusd.authoring.video.video_io import vd_pixels
+
 Array = np.ndarray
 
 
@@ -168,7 +170,7 @@ def track_features(frames: Array, masks: Array | None = None,
             target = max(target, len(pts))
         if progress:
             progress(i)
-    xy = np.stack(columns, axis=1) + 0.5 if columns else np.zeros((n_frames, 0, 2))
+    xy = vd_pixels(np.stack(columns, axis=1)) if columns else np.zeros((n_frames, 0, 2))
     return Tracks(xy, detected, dropped_fb, dropped_ep)
 
 

@@ -59,6 +59,13 @@ class ReconSettings:
     keyframe_fraction: float = 0.7
     keyframe_motion: float = 0.08
     loss_scale_px: float = 1.0
+    max_adjusted_frames: int = 48
+    """The global bundle adjustment adjusts every frame of a video of up to this many frames.
+    A longer video adjusts its keyframes and evenly spaced frames up to this count (all the
+    keyframes if there are more) and resects the other frames on the adjusted points (PnP and
+    a per-frame refinement); the points are then re-triangulated from every frame and all
+    frames resected once more (:func:`adjusted_frames`, :func:`resect`, :func:`refine_points`).
+    """
 
 
 @dataclass
@@ -99,9 +106,12 @@ def _K(f: float, pp: Array) -> Array:
     return np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
 
 
-def _to_cv(xy: Array) -> Array:
-    """vdusd pixels -> OpenCV pixels (top-left pixel centre at 0, 0)."""
-    return (xy - 0.5).astype(np.float64)
+def _pix(xy: Array) -> Array:
+    """Pixels for OpenCV's geometry functions (essential matrix, homography, PnP): vdusd
+    pixels as they are, float64. These functions only need the points and K in the same
+    pixel coordinates, and K is in vdusd's (principal point (W/2, H/2) for a centred one), so
+    no pixel-centre shift is applied (that is for sampling images: video_io.cv_pixels)."""
+    return np.ascontiguousarray(xy, dtype=np.float64)
 
 
 def triangulate(P1: Array, P2: Array, x1: Array, x2: Array) -> Array:
@@ -141,10 +151,10 @@ def _two_view(x0: Array, x1: Array, K: Array, s: ReconSettings
 
     if len(x0) < max(s.min_points, 8):
         return None
-    E, inl = cv2.findEssentialMat(_to_cv(x0), _to_cv(x1), K, cv2.RANSAC, 0.999, s.ransac_px)
+    E, inl = cv2.findEssentialMat(_pix(x0), _pix(x1), K, cv2.RANSAC, 0.999, s.ransac_px)
     if E is None or E.shape != (3, 3):
         return None
-    _, R, t, inl2 = cv2.recoverPose(E, _to_cv(x0), _to_cv(x1), K, mask=inl.copy())
+    _, R, t, inl2 = cv2.recoverPose(E, _pix(x0), _pix(x1), K, mask=inl.copy())
     ok = inl2.ravel() > 0
     if np.sum(ok) < s.min_points:
         return None
@@ -166,7 +176,7 @@ def _rotation_pairs(xy: Array) -> list[tuple[Array, Array]]:
         if len(a) < 4:
             raise ReconstructionError(f"frame {i + 1}: {len(a)} features tracked from the "
                                       "previous frame, too few for a rotation")
-        _, inl = cv2.findHomography(_to_cv(a), _to_cv(b), cv2.RANSAC, 2.0)
+        _, inl = cv2.findHomography(_pix(a), _pix(b), cv2.RANSAC, 2.0)
         ok = inl.ravel() > 0 if inl is not None else np.ones(len(a), bool)
         pairs.append((a[ok], b[ok]))
     return pairs
@@ -245,14 +255,14 @@ def _pnp(X: Array, x: Array, K: Array, guess: tuple[Array, Array] | None, s: Rec
     if guess is not None:
         kw = {"rvec": cv2.Rodrigues(guess[0])[0].copy(), "tvec": guess[1].reshape(3, 1).copy(),
               "useExtrinsicGuess": True}
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(X, _to_cv(x), K, None,
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(X, _pix(x), K, None,
                                              reprojectionError=2.0 * s.ransac_px,
                                              iterationsCount=200, confidence=0.999,
                                              flags=cv2.SOLVEPNP_ITERATIVE, **kw)
     if not ok or inl is None or len(inl) < 6:
         return None
     idx = inl.ravel()
-    rvec, tvec = cv2.solvePnPRefineLM(X[idx], _to_cv(x[idx]), K, None, rvec, tvec)
+    rvec, tvec = cv2.solvePnPRefineLM(X[idx], _pix(x[idx]), K, None, rvec, tvec)
     mask = np.zeros(len(X), bool)
     mask[idx] = True
     return cv2.Rodrigues(rvec)[0], tvec.ravel(), mask
@@ -269,10 +279,14 @@ def _observations(xy: Array, frames: list[int], tracks: Array) -> tuple[Array, A
 
 def _adjust(xy: Array, frames: list[int], R: Array, t: Array, X: dict[int, Array], f: float,
             pp: Array, s: ReconSettings, *, free_focal: bool = False, fixed_first: bool = True,
-            max_iterations: int = 20):
+            max_iterations: int = 20, min_views: int = 0):
     """Bundle-adjust the poses of `frames` and the points X (track -> point) over the
-    observations on those frames; updates R, t, X in place; the result and its inputs."""
+    observations on those frames (the points seen on at least `min_views` of them); updates
+    R, t, X in place; the result and its inputs."""
     tracks = np.array(sorted(X), dtype=np.int64)
+    if min_views > 0:
+        seen = np.sum(~np.isnan(xy[np.asarray(frames)][:, tracks, 0]), axis=0)
+        tracks = tracks[seen >= min_views]
     ci, pi, obs = _observations(xy, frames, tracks)
     rv = Rotation.from_matrix(R[frames]).as_rotvec()
     res = bundle_adjust(rv, t[frames], np.stack([X[k] for k in tracks]), f, pp, ci, pi, obs,
@@ -284,6 +298,140 @@ def _adjust(xy: Array, frames: list[int], R: Array, t: Array, X: dict[int, Array
         X[int(k)] = p
 
     return res, tracks, ci, pi
+
+
+def adjusted_frames(n: int, keyframes: list[int], cap: int) -> list[int]:
+    """The frames (0-based, ascending) the global adjustment of an n-frame video adjusts: all
+    of them when n <= `cap`, else the keyframes, the first and last frame and evenly spaced
+    frames between them up to `cap` frames in all."""
+    if n <= cap:
+        return list(range(n))
+    chosen = {0, n - 1, *keyframes}
+    extra = cap - len(chosen)
+    if extra > 0:
+        chosen.update(int(k) for k in np.linspace(0, n - 1, extra + 2)[1:-1].round())
+    return sorted(chosen)
+
+
+def resect(X: Array, x: Array, K: Array, guess: tuple[Array, Array] | None,
+           s: ReconSettings, *, iterations: int = 3
+           ) -> tuple[Array, Array, Array, float] | None:
+    """The pose of one frame from its 3D-2D matches: points X (M, 3) in the world, pixels x
+    (M, 2) (vdusd pixels, K in the same), starting from `guess` (R, t) (PnP with RANSAC when
+    None), refined by Levenberg–Marquardt on the reprojection error (cv2.solvePnPRefineLM)
+    over the inliers: the matches in front of the camera within max(max_error_px, 4 robust σ),
+    re-chosen after each refinement. Returns (R, t, inlier mask (M,), inlier RMS px) or None
+    when fewer than 6 matches agree."""
+    import cv2
+
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    x = _pix(x)
+    if len(X) < 6:
+        return None
+    if guess is None:
+        res = _pnp(X, x, K, None, s)
+        if res is None:
+            return None
+        guess = (res[0], res[1])
+    rvec = cv2.Rodrigues(np.asarray(guess[0], np.float64))[0]
+    tvec = np.asarray(guess[1], np.float64).reshape(3, 1).copy()
+    px, z = _reproject(K, guess[0], np.asarray(guess[1], float), X)
+    err = np.linalg.norm(px - x, axis=1)
+    keep = (z > 0) & (err <= 4.0 * s.max_error_px)
+    if keep.sum() < 6:
+        keep = z > 0
+    for _ in range(max(1, iterations)):
+        if keep.sum() < 6:
+            return None
+        rvec, tvec = cv2.solvePnPRefineLM(X[keep], x[keep], K, None, rvec, tvec)
+        Rm = cv2.Rodrigues(rvec)[0]
+        px, z = _reproject(K, Rm, tvec.ravel(), X)
+        err = np.linalg.norm(px - x, axis=1)
+        sigma = 1.4826 * float(np.median(err[keep])) / 1.1774
+        new = (z > 0) & (err <= max(s.max_error_px, 4.0 * sigma))
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    if keep.sum() < 6:
+        return None
+    return (cv2.Rodrigues(rvec)[0], tvec.ravel().copy(), keep,
+            float(np.sqrt(np.mean(err[keep] ** 2))))
+
+
+def refine_points(X: Array, R: Array, t: Array, K: Array, cam: Array, pt: Array, obs: Array,
+                  *, loss_scale_px: float = 1.0, iterations: int = 4) -> Array:
+    """The points X (M, 3) re-triangulated from their observations ``obs[k]`` (vdusd pixels)
+    in cameras ``cam[k]`` (world to camera R (N, 3, 3), t (N, 3), intrinsics K) with the
+    cameras fixed: Gauss–Newton on each point's Huber-weighted (scale `loss_scale_px`)
+    reprojection error, all points at once (3×3 systems). Points seen fewer than twice, or
+    whose system is singular (no baseline), keep their position."""
+    X = np.array(X, dtype=np.float64)
+    m = len(X)
+    f = np.array([K[0, 0], K[1, 1]])
+    pp = K[:2, 2]
+    count = np.bincount(pt, minlength=m)
+    movable = count >= 2
+    for _ in range(iterations):
+        Rc = R[cam]
+        Xc = np.einsum("nij,nj->ni", Rc, X[pt]) + t[cam]
+        z = Xc[:, 2]
+        u, v = Xc[:, 0] / z, Xc[:, 1] / z
+        r = np.c_[u, v] * f + pp - obs
+        e = np.linalg.norm(r, axis=1)
+        w = np.where(e <= loss_scale_px, 1.0, loss_scale_px / np.maximum(e, 1e-12))
+        w = np.where(z > 0, w, 0.0)
+        Jc = np.zeros((len(cam), 2, 3))
+        Jc[:, 0, 0] = f[0] / z
+        Jc[:, 0, 2] = -f[0] * u / z
+        Jc[:, 1, 1] = f[1] / z
+        Jc[:, 1, 2] = -f[1] * v / z
+        J = Jc @ Rc
+        A = np.zeros((m, 3, 3))
+        b = np.zeros((m, 3))
+        np.add.at(A, pt, w[:, None, None] * np.einsum("nki,nkj->nij", J, J))
+        np.add.at(b, pt, w[:, None] * np.einsum("nki,nk->ni", J, r))
+        ok = movable & (np.linalg.matrix_rank(A, tol=1e-9 * np.maximum(
+            np.trace(A, axis1=1, axis2=2), 1e-300)) == 3)
+        if not ok.any():
+            break
+        dX = np.zeros_like(X)
+        dX[ok] = -np.linalg.solve(A[ok], b[ok][:, :, None])[:, :, 0]
+        X += dX
+        if np.abs(dX).max() <= 1e-10 * (np.abs(X).max() + 1e-12):
+            break
+    return X
+
+
+def _resect_and_retriangulate(xy: Array, adjusted: list[int], R: Array, t: Array,
+                              X: dict[int, Array], K: Array, s: ReconSettings) -> Array:
+    """The frames outside `adjusted` resected on the adjusted points, then the points
+    re-triangulated from the inlier observations of every frame and every frame but the
+    first resected again; R, t, X updated in place. Returns the observation table with the
+    outliers blanked (NaN)."""
+    n = xy.shape[0]
+    xy = xy.copy()
+    tracks = np.array(sorted(X), dtype=np.int64)
+    skip = set(adjusted)
+    for rnd in range(2):
+        P = np.stack([X[int(k)] for k in tracks])
+        for i in range(1 if rnd else 0, n):
+            if rnd == 0 and i in skip:
+                continue
+            seen = ~np.isnan(xy[i, tracks, 0])
+            got = resect(P[seen], xy[i, tracks[seen]], K, (R[i], t[i]), s)
+            if got is None:
+                raise ReconstructionError(f"frame {i + 1}: fewer than 6 reconstructed "
+                                          "features agree on a camera (too few features)")
+            R[i], t[i] = got[0], got[1]
+            bad = tracks[seen][~got[2]]
+            xy[i, bad] = np.nan
+        if rnd == 0:
+            sub = xy[:, tracks]
+            ci, pi = np.nonzero(~np.isnan(sub[..., 0]))
+            P = refine_points(P, R, t, K, ci, pi, sub[ci, pi], loss_scale_px=s.loss_scale_px)
+            for k, p in zip(tracks, P, strict=True):
+                X[int(k)] = p
+    return xy
 
 
 def reconstruct(xy: Array, focal_px: float, pp: Array, *, settings: ReconSettings | None = None,
@@ -395,11 +543,13 @@ def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings 
         if progress:
             progress(registered)
 
-    # 3. global bundle adjustment with outlier rejection
-    frames = list(range(n))
+    # 3. global bundle adjustment with outlier rejection (of every frame, or for a long
+    # video of the keyframes and evenly spaced frames: the others are resected after)
+    frames = adjusted_frames(n, keyframes, s.max_adjusted_frames)
+    views = 2 if len(frames) < n else 0
     for _ in range(2 if refine else 0):
         res, tracks, ci, pi = _adjust(xy, frames, R, t, X, f, pp, s, free_focal=free_focal,
-                                      max_iterations=30)
+                                      max_iterations=30, min_views=views)
         f = res.focal_px
         err = np.linalg.norm(res.residuals, axis=1)
         sigma = 1.4826 * float(np.median(err)) / 1.1774  # |r| of 2D Gaussian: median 1.18 s
@@ -413,10 +563,20 @@ def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings 
         for k in tracks[counts < 2]:
             del X[int(k)]
     res, tracks, ci, pi = _adjust(xy, frames, R, t, X, f, pp, s, free_focal=free_focal,
-                                  max_iterations=20 if refine else 8)
+                                  max_iterations=20 if refine else 8, min_views=views)
     f = res.focal_px
     fstd = res.focal_std_px
-    e2 = np.sum(res.residuals ** 2, axis=1)
+    if len(frames) < n:
+        xy = _resect_and_retriangulate(xy, frames, R, t, X, _K(f, pp), s)
+        tracks = np.array(sorted(X), dtype=np.int64)
+        sub = xy[:, tracks]
+        ci, pi = np.nonzero(~np.isnan(sub[..., 0]))
+        P = np.stack([X[int(k)] for k in tracks])
+        Xc = np.einsum("nij,nj->ni", R[ci], P[pi]) + t[ci]
+        px = Xc[:, :2] / Xc[:, 2:3] * f + pp
+        e2 = np.sum((px - sub[ci, pi]) ** 2, axis=1)
+    else:
+        e2 = np.sum(res.residuals ** 2, axis=1)
     nobs = np.bincount(ci, minlength=n)
     rms = np.sqrt(np.bincount(ci, weights=e2, minlength=n) / np.maximum(nobs, 1))
     pts = np.stack([X[int(k)] for k in tracks])
@@ -437,7 +597,7 @@ def _check_rotation_only(xy: Array, vis: Array, K: Array, s: ReconSettings) -> N
         return
     k = int(ok[-1])
     common = vis[0] & vis[k]
-    a, b = _to_cv(xy[0, common]), _to_cv(xy[k, common])
+    a, b = _pix(xy[0, common]), _pix(xy[k, common])
     Hm, _ = cv2.findHomography(a, b, cv2.RANSAC, s.ransac_px)
     if Hm is None:
         return
@@ -501,4 +661,5 @@ def _triangulate_pending(xy: Array, tracks: Array, i: int, done: Array, R: Array
 
 
 __all__ = ["ReconSettings", "Reconstruction", "ReconstructionError", "StaticCameraError",
-           "reconstruct", "rotation_only", "triangulate"]
+           "adjusted_frames", "reconstruct", "refine_points", "resect", "rotation_only",
+           "triangulate"]

@@ -1,4 +1,4 @@
-"""Synthetic videos with known cameras: ground truth for camera tracking (and other trackers).
+"""Synthetic videos with known cameras: ground truth for camera and contour tracking.
 
 A scene of textured rectangles (a floor, two walls and a box) is ray-cast through a known
 pinhole for each frame, with supersampling (area-averaged sub-pixel samples), so a point X of
@@ -7,6 +7,10 @@ top-left corner of the image, the top-left pixel's centre at (0.5, 0.5), y down)
 *figure* (an image-space polygon that moves across the frame, in front of everything) plays
 the moving character that a mask must cover. Degradations: JPEG compression (a quality) and
 motion blur (the average of renders at sub-frame camera poses across the shutter).
+
+For the contour tracker: :func:`polygon_coverage` / :func:`paint_polygon` draw a polygon (a
+densely sampled B-spline) with exact-ish area coverage in vdusd pixels, and :func:`clutter` makes
+a cluttered background.
 
 Everything is numpy / OpenCV, seeded, and small enough for tests (320×240, a few dozen frames
 render in about a second).
@@ -169,18 +173,63 @@ def default_figure(size: tuple[int, int], frames: int, seed: int = 1) -> Figure:
     return Figure(base, start, vel, _texture(rng))
 
 
+def polygon_coverage(polygon: Array, size: tuple[int, int], supersample: int = 8, *,
+                     antialias: bool = False) -> Array:
+    """Float32 (H, W) in [0, 1]: the fraction of each pixel of a W×H image inside `polygon`
+    (n, 2) in vdusd pixels (pixel (i, j) covers [i, i + 1] × [j, j + 1]), filled on a grid
+    `supersample` times finer (anti-aliased lines with `antialias`) and area-averaged down."""
+    import cv2
+
+    from vdusd.authoring.video.video_io import cv_pixels
+
+    w, h = size
+    s = int(supersample)
+    m = np.zeros((h * s, w * s), np.uint8)
+    fine = cv_pixels(np.asarray(polygon, np.float64) * s)  # the fine grid in OpenCV pixels
+    cv2.fillPoly(m, [np.round(fine * 16).astype(np.int32)], 255,
+                 cv2.LINE_AA if antialias else cv2.LINE_8, shift=4)
+    return cv2.resize(m.astype(np.float32) / 255.0, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def paint_polygon(img: Array, polygon: Array, value: float, supersample: int = 8) -> Array:
+    """Composite `polygon` (vdusd pixels) in the grey `value` over the float image `img`
+    (H, W), in place, weighted by :func:`polygon_coverage`; returns `img`."""
+    h, w = img.shape
+    cov = polygon_coverage(polygon, (w, h), supersample)
+    img *= 1.0 - cov
+    img += cov * value
+    return img
+
+
+def clutter(rng: np.random.Generator, size: tuple[int, int], count: int = 14,
+            level: float = 110.0) -> Array:
+    """A float32 (H, W) grey background (0..255) of `level` with `count` random rectangles,
+    discs and 2 px lines of random grey (40..200): clutter for contour tracking."""
+    import cv2
+
+    w, h = size
+    img = np.full((h, w), level, np.float32)
+    for _ in range(count):
+        col = float(rng.uniform(40, 200))
+        kind = rng.integers(3)
+        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+        if kind == 0:
+            cv2.rectangle(img, (x, y), (x + int(rng.integers(5, 40)),
+                                        y + int(rng.integers(5, 40))), col, -1)
+        elif kind == 1:
+            cv2.circle(img, (x, y), int(rng.integers(3, 15)), col, -1)
+        else:
+            cv2.line(img, (x, y), (int(rng.integers(0, w)), int(rng.integers(0, h))), col, 2)
+    return img
+
+
 def draw_figure(img: Array, fig: Figure, i: float) -> Array:
     """`img` (H, W float) with the figure at frame index `i` painted over it (antialiased,
     its texture moving with it)."""
     import cv2
 
     h, w = img.shape
-    s = 4
-    poly = fig.polygon(i)
-    m = np.zeros((h * s, w * s), np.uint8)
-    cv2.fillPoly(m, [np.round((poly * s - 0.5) * 16).astype(np.int32)], 255, cv2.LINE_AA,
-                 shift=4)
-    alpha = cv2.resize(m.astype(np.float32) / 255.0, (w, h), interpolation=cv2.INTER_AREA)
+    alpha = polygon_coverage(fig.polygon(i), (w, h), 4, antialias=True)
     off = fig.start + i * fig.velocity
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     ts = fig.texture.shape[0]
@@ -302,5 +351,6 @@ def pose_errors(video: SyntheticVideo, R: Array, centers: Array) -> dict[str, fl
             "centre_rms_pct": 100 * float(np.sqrt(np.mean(err ** 2))) / ext}
 
 
-__all__ = ["Figure", "Rect", "Scene", "SyntheticVideo", "camera_path", "default_figure",
-           "default_scene", "draw_figure", "look_at_rt", "make_video", "pose_errors", "render"]
+__all__ = ["Figure", "Rect", "Scene", "SyntheticVideo", "camera_path", "clutter",
+           "default_figure", "default_scene", "draw_figure", "look_at_rt", "make_video",
+           "paint_polygon", "polygon_coverage", "pose_errors", "render"]

@@ -37,7 +37,7 @@ from vdusd.authoring.video.reconstruction import (
     reconstruct,
     rotation_only,
 )
-from vdusd.authoring.video.video_io import MaskKeys, mask_for_frame
+from vdusd.authoring.video.video_io import MaskKeys, cv_pixels, mask_for_frame, vd_pixels
 from vdusd.errors import VdError
 
 Array = np.ndarray
@@ -203,7 +203,7 @@ def _known_scale(frames: Array, kd: KnownDistance, R: Array, t: Array, K: Array,
     lk = {"winSize": (klt.window_px, klt.window_px), "maxLevel": klt.pyramid_levels,
           "criteria": (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
     k0 = kd.frame - 1
-    start = np.array([kd.p1, kd.p2], np.float32) - 0.5   # OpenCV pixels
+    start = cv_pixels(np.array([kd.p1, kd.p2], np.float32))  # OpenCV pixels, for KLT
     h, w = frames.shape[1:3]
     if np.any(start < 0) or np.any(start[:, 0] > w - 1) or np.any(start[:, 1] > h - 1):
         raise VdError(f"--known-distance pixels {kd.p1} {kd.p2} are not inside the "
@@ -223,7 +223,7 @@ def _known_scale(frames: Array, kd: KnownDistance, R: Array, t: Array, K: Array,
                 (np.linalg.norm(pb - pts, axis=1) <= klt.fb_max_px * 2)
             track[j, alive] = p1[alive]
             pts, i = p1, j
-    track += 0.5
+    track = vd_pixels(track)
     P = K @ np.concatenate([R, t[:, :, None]], axis=2)
     X = []
     for k in range(2):
