@@ -199,6 +199,57 @@ def test_degraded_videos(kind):
     assert track.rms_all_px < 0.6, track.rms_all_px
 
 
+def test_long_video_path_keyframes_windows_and_resection(clean):
+    """The long-video path on a short video (forced by the settings): the global adjustment
+    of 8 of the 24 frames (keyframes and evenly spaced ones), the others resected, with more
+    keyframes (1 % image motion, 90 % of the points) adjusted in windows of 2; the same accuracy targets and a
+    per-frame RMS at the noise level on every frame."""
+    from vdusd.authoring.video.reconstruction import ReconSettings
+    from vdusd.authoring.video.track_camera import TrackOptions, track_camera
+    from vdusd.authoring.video.video_io import MaskKeys
+
+    video, _, _ = clean
+    doc = video.mask_doc
+    mask = MaskKeys(np.array([k["frame"] for k in doc["keys"]]),
+                    [[np.array(p) for p in k["polygons"]] for k in doc["keys"]], (W, H))
+    recon = ReconSettings(max_adjusted_frames=8, local_window=2, keyframe_motion=0.01,
+                           keyframe_fraction=0.9)
+    track = track_camera(video.frames, 24.0, TrackOptions(focal_px=FOCAL, mask=mask,
+                                                          recon=recon))
+    assert len(track.keyframes) >= 5  # more than the window: the windowed adjustment ran
+    e = errors(video, track.R, track.centers)
+    assert e["rot_med"] <= 0.3 and e["rel_rot_med"] <= 0.3, e
+    assert e["centre_max"] <= 0.01, e
+    assert track.rms_px.max() < 0.5 and track.rms_all_px < 0.3, track.rms_px
+
+
+def test_adjusted_frames_and_point_refinement():
+    """adjusted_frames keeps every keyframe, the ends, and spreads the rest; refine_points
+    moves perturbed points back onto exact observations with the cameras fixed."""
+    from vdusd.authoring.video.reconstruction import adjusted_frames, refine_points
+
+    assert adjusted_frames(10, [0, 4], 12) == list(range(10))
+    got = adjusted_frames(240, [0, 41, 161], 12)
+    assert len(got) == 12 and {0, 41, 161, 239} <= set(got) and got == sorted(set(got))
+    assert max(np.diff(got)) <= 240 // 8
+    assert adjusted_frames(100, list(range(0, 100, 5)), 12) == list(range(0, 100, 5)) + [99]
+    rng = np.random.default_rng(2)
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    R = Rotation.from_rotvec(np.c_[np.zeros(5), np.linspace(0, 0.2, 5), np.zeros(5)]
+                             ).as_matrix()
+    t = np.c_[np.linspace(0, -1, 5), np.zeros(5), np.zeros(5)]
+    X = rng.uniform([-2, -1, 4], [2, 1, 7], (30, 3))
+    cam, pt = (a.ravel() for a in np.meshgrid(np.arange(5), np.arange(30), indexing="ij"))
+    xc = np.einsum("nij,nj->ni", R[cam], X[pt]) + t[cam]
+    obs = xc[:, :2] / xc[:, 2:] * 300.0 + [160, 120]
+    one = cam > 0  # the last point seen once only: it stays where it is
+    keep = ~((pt == 29) & one)
+    start = X + rng.normal(0, 0.05, X.shape)
+    got = refine_points(start, R, t, K, cam[keep], pt[keep], obs[keep], iterations=8)
+    np.testing.assert_allclose(got[:29], X[:29], atol=1e-8)
+    np.testing.assert_array_equal(got[29], start[29])
+
+
 def test_self_calibration_and_known_distance_on_a_movie(clean, capfd, tmp_path):
     """An MJPG movie (OpenCV writes and reads it): no intrinsics given, so the focal length
     is self-calibrated with its uncertainty; the known distance between two back-wall points

@@ -16,10 +16,20 @@ Input: KLT tracks (:class:`vdusd.authoring.video.klt.Tracks`, vdusd pixels) and 
    last keyframe exceeds ``keyframe_motion`` of the image diagonal; at a keyframe the tracks
    not yet triangulated are triangulated between their first registered observation and the
    keyframe (angle ≥ ``min_angle_deg``, in front of both cameras, reprojection ≤
-   ``max_error_px``) and the keyframes are bundle-adjusted together.
+   ``max_error_px``) and the keyframes are bundle-adjusted: the last ``local_window`` of them,
+   with the two before them held fixed (a windowed adjustment, its cost bounded).
 3. **Global bundle adjustment** of every frame and point over all observations
    (:mod:`vdusd.authoring.video.bundle`), then observations farther than ``max_error_px``
-   (or four robust standard deviations) are dropped and the adjustment repeated.
+   (or four robust standard deviations) are dropped and the adjustment repeated. A video of
+   more than ``max_adjusted_frames`` frames adjusts only its keyframes and evenly spaced
+   frames up to that count (the dense camera × point block of the adjustment grows with the
+   frames); every other frame is then **resected** on the adjusted points (:func:`resect`:
+   the registration pose refined by Levenberg–Marquardt over its inliers), the points are
+   re-triangulated from the inlier observations of all frames with the cameras fixed
+   (:func:`refine_points`) and every frame is resected once more.
+
+All pixels are vdusd's (top-left pixel centre at (0.5, 0.5)) and K is in the same pixels;
+OpenCV's geometry functions get them unshifted (only image sampling needs OpenCV's pixels).
 
 Poses are world to camera (x_c = R X + t; camera x right, y down, z forward); the world is
 the first frame's camera frame and its scale is arbitrary (the initial pair's baseline is 1).
@@ -59,6 +69,10 @@ class ReconSettings:
     keyframe_fraction: float = 0.7
     keyframe_motion: float = 0.08
     loss_scale_px: float = 1.0
+    local_window: int = 10
+    """Each new keyframe bundle-adjusts the last `local_window` keyframes with the two
+    keyframes before them held fixed (all keyframes, the first fixed, while there are at most
+    local_window + 2): a windowed adjustment whose cost does not grow with the video."""
     max_adjusted_frames: int = 48
     """The global bundle adjustment adjusts every frame of a video of up to this many frames.
     A longer video adjusts its keyframes and evenly spaced frames up to this count (all the
@@ -279,10 +293,11 @@ def _observations(xy: Array, frames: list[int], tracks: Array) -> tuple[Array, A
 
 def _adjust(xy: Array, frames: list[int], R: Array, t: Array, X: dict[int, Array], f: float,
             pp: Array, s: ReconSettings, *, free_focal: bool = False, fixed_first: bool = True,
-            max_iterations: int = 20, min_views: int = 0):
+            max_iterations: int = 20, min_views: int = 0, n_fixed: int | None = None):
     """Bundle-adjust the poses of `frames` and the points X (track -> point) over the
-    observations on those frames (the points seen on at least `min_views` of them); updates
-    R, t, X in place; the result and its inputs."""
+    observations on those frames (the points seen on at least `min_views` of them), the
+    first `n_fixed` frames held (default: the first one with `fixed_first`); updates R, t, X
+    in place; the result and its inputs."""
     tracks = np.array(sorted(X), dtype=np.int64)
     if min_views > 0:
         seen = np.sum(~np.isnan(xy[np.asarray(frames)][:, tracks, 0]), axis=0)
@@ -290,7 +305,8 @@ def _adjust(xy: Array, frames: list[int], R: Array, t: Array, X: dict[int, Array
     ci, pi, obs = _observations(xy, frames, tracks)
     rv = Rotation.from_matrix(R[frames]).as_rotvec()
     res = bundle_adjust(rv, t[frames], np.stack([X[k] for k in tracks]), f, pp, ci, pi, obs,
-                        fixed=(0,) if fixed_first else (), free_focal=free_focal,
+                        fixed=tuple(range(n_fixed)) if n_fixed is not None else
+                        ((0,) if fixed_first else ()), free_focal=free_focal,
                         loss_scale_px=s.loss_scale_px, max_iterations=max_iterations)
     R[frames] = Rotation.from_rotvec(res.rvecs).as_matrix()
     t[frames] = res.tvecs
@@ -538,7 +554,12 @@ def _reconstruct(xy: Array, focal_px: float, pp: Array, settings: ReconSettings 
                 cand = np.array([k for k in cand if int(k) not in X], dtype=np.int64)
                 _triangulate_pending(xy, cand, i, done, R, t, K, X, s)
                 keyframes.append(i)
-                _adjust(xy, sorted(keyframes), R, t, X, f, pp, s, max_iterations=10)
+                keys = sorted(keyframes)
+                if len(keys) > s.local_window + 2:
+                    _adjust(xy, keys[-(s.local_window + 2):], R, t, X, f, pp, s,
+                            max_iterations=10, min_views=2, n_fixed=2)
+                else:
+                    _adjust(xy, keys, R, t, X, f, pp, s, max_iterations=10)
                 last_key = i
         if progress:
             progress(registered)
