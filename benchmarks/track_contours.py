@@ -37,6 +37,7 @@ from test_track_contours import contour_error, rigid_sequence
 from vdusd.authoring.video.contours import SplineContour
 from vdusd.authoring.video.skeleton2d import joint_positions, tie_joint
 from vdusd.authoring.video.track_contours import track
+from vdusd.authoring.video.video_io import cv_pixels, vd_pixels
 
 LK = {"winSize": (21, 21), "maxLevel": 3,
       "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
@@ -56,9 +57,10 @@ def klt(frames, spec, *, on_curve: bool) -> tuple[list[dict], float]:
     for k, img in enumerate(imgs):
         if k:
             for name, p in pts.items():
-                nxt, status, _ = cv2.calcOpticalFlowPyrLK(
-                    imgs[k - 1], img, p.astype(np.float32).reshape(-1, 1, 2), None, **LK)
-                nxt = nxt.reshape(-1, 2).astype(np.float64)
+                nxt, status, _ = cv2.calcOpticalFlowPyrLK(  # in OpenCV's pixels
+                    imgs[k - 1], img, cv_pixels(p).astype(np.float32).reshape(-1, 1, 2), None,
+                    **LK)
+                nxt = vd_pixels(nxt.reshape(-1, 2).astype(np.float64))
                 ok = status.ravel() == 1
                 p = np.where(ok[:, None], nxt, p)
                 pts[name] = p

@@ -202,8 +202,8 @@ def test_degraded_videos(kind):
 def test_long_video_path_keyframes_windows_and_resection(clean):
     """The long-video path on a short video (forced by the settings): the global adjustment
     of 8 of the 24 frames (keyframes and evenly spaced ones), the others resected, with more
-    keyframes (1 % image motion, 90 % of the points) adjusted in windows of 2; the same accuracy targets and a
-    per-frame RMS at the noise level on every frame."""
+    keyframes (1 % image motion, 90 % of the points) adjusted in windows of 2; the same
+    accuracy targets and a per-frame RMS at the noise level on every frame."""
     from vdusd.authoring.video.reconstruction import ReconSettings
     from vdusd.authoring.video.track_camera import TrackOptions, track_camera
     from vdusd.authoring.video.video_io import MaskKeys
