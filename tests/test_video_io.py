@@ -8,9 +8,14 @@ rectangle whose per-pixel coverage is computed analytically (overlap lengths).
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from vdusd.authoring.video.video_io import (
@@ -112,6 +117,25 @@ def test_sequence_patterns(tmp_path):
         open_video(tmp_path / "nowhere" / "f.%04d.png")
     with pytest.raises(VdError, match="no such file"):
         open_video(tmp_path / "missing.mp4")
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 9990), st.integers(1, 6), st.integers(0, 5), st.booleans())
+def test_sequence_files_finds_exactly_the_run(start, count, pad, decoy):
+    """Any consecutive run of frame numbers, written with printf's %0Nd, is found in order;
+    files of another name or with fewer digits than the field asks are not frames."""
+    with tempfile.TemporaryDirectory() as d:
+        folder = Path(d)
+        names = [f"shot_{n:0{pad}d}.tif" if pad else f"shot_{n}.tif"
+                 for n in range(start, start + count)]
+        for name in names:
+            (folder / name).write_bytes(b"x")
+        (folder / f"shot_{start + count + 5}.tiff").write_bytes(b"x")  # another extension
+        if decoy and pad > 1:  # fewer digits than %0Nd asks: not a frame of the pattern
+            (folder / f"shot_{'7' * (pad - 1)}.tif").write_bytes(b"x")
+        field = f"%0{pad}d" if pad else "%d"
+        got = sequence_files(folder / f"shot_{field}.tif")
+        assert [p.name for p in got] == names
 
 
 # ------------------------------------------------------------------------------------------
