@@ -228,3 +228,26 @@ def test_camera_resection_in_vdusd_pixels():
     assert inliers.all() and rms < 1e-4  # a half-pixel shift of the points: ~0.5 px
     assert np.degrees(Rotation.from_matrix(R2 @ R.T).magnitude()) < 1e-5
     np.testing.assert_allclose(t2, t, atol=1e-6)
+
+
+def test_an_input_frame_is_never_overwritten(tmp_path, capsys):
+    """Every frame of the sequence is an input of the run: track-contours refuses -o naming
+    one (exit 2, one line), and the frame is byte-identical afterwards."""
+    import json
+
+    from vdusd.cli import main as cli_main
+
+    rng = np.random.default_rng(1)
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"f.{i + 1:04d}.png"),
+                    rng.integers(0, 256, (H, W), dtype=np.uint8))
+    before = (tmp_path / "f.0002.png").read_bytes()
+    (tmp_path / "c.json").write_text(json.dumps({
+        "image": {"width": W, "height": H},
+        "contours": [{"name": "box", "control_points": [[20, 14], [47, 14], [47, 35],
+                                                        [20, 35]]}]}))
+    rc = cli_main(["track-contours", str(tmp_path / "f.%04d.png"), "--init",
+                   str(tmp_path / "c.json"), "-o", str(tmp_path / "f.0002.png")])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc == 2 and len(err) == 1 and "f.0002.png" in err[0] and "input" in err[0], err
+    assert (tmp_path / "f.0002.png").read_bytes() == before
