@@ -32,13 +32,11 @@ import numpy as np
 from vdusd.authoring.video.klt import track_features
 from vdusd.authoring.video.synthetic import make_video, pose_errors
 from vdusd.authoring.video.track_camera import TrackOptions, track_camera
-from vdusd.authoring.video.video_io import MaskKeys, mask_for_frame
+from vdusd.authoring.video.video_io import MaskKeys, mask_for_frame, mask_from_document
 
 
 def _mask(doc: dict) -> MaskKeys:
-    return MaskKeys(np.array([k["frame"] for k in doc["keys"]]),
-                    [[np.array(p, float) for p in k["polygons"]] for k in doc["keys"]],
-                    (doc["image"]["width"], doc["image"]["height"]))
+    return mask_from_document(doc, "<synthetic mask>")
 
 
 def _triangulate(P1, P2, a, b):

@@ -185,13 +185,11 @@ def test_degraded_videos(kind):
     """JPEG compression (quality 60) and motion blur (a half-frame shutter) through the
     library entry point."""
     from vdusd.authoring.video.track_camera import TrackOptions, track_camera
-    from vdusd.authoring.video.video_io import MaskKeys
+    from vdusd.authoring.video.video_io import mask_from_document
 
     kw = {"jpeg_quality": 60} if kind == "jpeg" else {"motion_blur": 5, "noise_sigma": 1.0}
     video = make_video(20, (W, H), focal_px=FOCAL, seed=3, **kw)
-    doc = video.mask_doc
-    mask = MaskKeys(np.array([k["frame"] for k in doc["keys"]]),
-                    [[np.array(p) for p in k["polygons"]] for k in doc["keys"]], (W, H))
+    mask = mask_from_document(video.mask_doc)
     track = track_camera(video.frames, 30.0, TrackOptions(focal_px=FOCAL, mask=mask))
     e = errors(video, track.R, track.centers)
     assert e["rot_med"] <= 0.3 and e["rel_rot_med"] <= 0.3, e
@@ -206,12 +204,10 @@ def test_long_video_path_keyframes_windows_and_resection(clean):
     accuracy targets and a per-frame RMS at the noise level on every frame."""
     from vdusd.authoring.video.reconstruction import ReconSettings
     from vdusd.authoring.video.track_camera import TrackOptions, track_camera
-    from vdusd.authoring.video.video_io import MaskKeys
+    from vdusd.authoring.video.video_io import mask_from_document
 
     video, _, _ = clean
-    doc = video.mask_doc
-    mask = MaskKeys(np.array([k["frame"] for k in doc["keys"]]),
-                    [[np.array(p) for p in k["polygons"]] for k in doc["keys"]], (W, H))
+    mask = mask_from_document(video.mask_doc)
     recon = ReconSettings(max_adjusted_frames=8, local_window=2, keyframe_motion=0.01,
                            keyframe_fraction=0.9)
     track = track_camera(video.frames, 24.0, TrackOptions(focal_px=FOCAL, mask=mask,

@@ -332,7 +332,14 @@ def load_mask(path: str | os.PathLike[str]) -> MaskKeys:
     from vdusd import json_input as ji
 
     file = os.fspath(path)
-    doc = ji.load_json(file, what="a MASK.json")
+    return mask_from_document(ji.load_json(file, what="a MASK.json"), file)
+
+
+def mask_from_document(doc: dict, file: str = "<mask>") -> MaskKeys:
+    """A MASK.json document already in memory (e.g. a synthetic video's ``mask_doc``) as
+    MaskKeys, with the checks of :func:`load_mask` (errors name `file`)."""
+    from vdusd import json_input as ji
+
     width = ji.integer(ji.at(doc, ("image", "width"), file, (int, float),
                              expected="the image width in pixels"), file, ("image", "width"),
                        low=1, what="a positive image width")
@@ -410,5 +417,6 @@ def mask_for_frame(mask: MaskKeys, frame: int, image_size: Sequence[int],
 
 
 __all__ = ["DEFAULT_SEQUENCE_FPS", "FrameSource", "MaskKeys", "cv_pixels",
-           "is_sequence_pattern", "load_mask", "mask_for_frame", "mask_polygons", "open_video",
+           "is_sequence_pattern", "load_mask", "mask_for_frame", "mask_from_document",
+           "mask_polygons", "open_video",
            "read_frames", "sequence_files", "vd_pixels"]
