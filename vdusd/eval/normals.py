@@ -327,14 +327,22 @@ def follow_pose(prim: Usd.Prim, base: BaseNormals, rest: np.ndarray, posed: np.n
     return flat if values is None else nmap.keep_unmoved(values, rest, posed)
 
 
+NORMALS_BLOCK = 1024
+"""Values a :class:`BakeNormals` blends per step: a block's (frames, 3, values) float32 scratch
+(384 KB at 32 frames) stays in a core's L2 cache, so the blend, the squared norms and the
+renormalisation each read it from cache, and the frame's normals are written once."""
+
+
 class BakeNormals:
     """The per-frame normals of one driven mesh in a bake: the key poses' normals blended with
     the points' pose weights and renormalised, in the mesh's authored attribute, interpolation
     and indices (flat values with the indices blocked when some pose cannot be written per
     index, `block_indices`). A frame whose weights are one-hot gets that pose's normals bit for
     bit; values none of whose points move in any pose (:func:`moved_points`) keep the authored
-    value bit for bit. Per frame this is one (F, P) @ (P, 3M) product and a renormalisation —
-    nothing is recomputed."""
+    value bit for bit. Nothing is recomputed per frame: per block of :data:`NORMALS_BLOCK`
+    values, one (F, P') @ (P', 3B) product over the P' poses the frames use (the poses held
+    component by component, x, y and z each contiguous), the squared norms and the
+    renormalisation in cache, then one interleaved write of the block's normals."""
 
     def __init__(self, nmap: NormalsMap, pose_normals: np.ndarray, moved: np.ndarray,
                  chunk: int, *, block_indices: bool = False) -> None:
@@ -347,13 +355,24 @@ class BakeNormals:
         self._all_moved = self._moved.size == self.num_values
         pn = np.ascontiguousarray(pose_normals, dtype=np.float32)
         self._poses = pn if self._all_moved else np.ascontiguousarray(pn[:, self._moved])
-        self._flat = self._poses.reshape(len(pn), -1)
+        poses, k = self._poses, self._moved.size
+        b = max(1, min(NORMALS_BLOCK, k))
+        nb = -(-k // b) if k else 0
+        # (blocks, P, 3 * B): block j holds values j*B.. as x, y, z rows (zero padded)
+        soa = np.zeros((nb, len(pn), 3, b), dtype=np.float32)
+        for j in range(nb):
+            lo, hi = j * b, min(k, (j + 1) * b)
+            soa[j, :, :, :hi - lo] = poses[:, lo:hi].transpose(0, 2, 1)
+        self._blocks = soa.reshape(nb, len(pn), 3 * b)
+        self._block = b
         rows = max(1, chunk)
         self._buffer = np.empty((rows, self.num_values, 3), dtype=np.float32)
         self._buffer[:] = nmap.base.values  # unmoved values never change
         self._scratch = self._buffer if self._all_moved else np.empty(
-            (rows, self._moved.size, 3), dtype=np.float32)
-        self._norm = np.empty((rows, self._moved.size), dtype=np.float32)
+            (rows, k, 3), dtype=np.float32)
+        self._soa = np.empty((rows, 3, b), dtype=np.float32)
+        self._norm = np.empty((rows, b), dtype=np.float32)
+        self._square = np.empty((rows, b), dtype=np.float32)
 
     def blend_many(self, pose_weights: np.ndarray) -> np.ndarray:
         """(F, M, 3) float32 unit normals for (F, P) pose weights (F <= the chunk size); a view
@@ -364,12 +383,25 @@ class BakeNormals:
         if not self._moved.size:
             return out
         blended = self._scratch[:f]
-        np.matmul(w, self._flat, out=blended.reshape(f, -1))
-        norm = self._norm[:f]
-        np.einsum("fij,fij->fi", blended, blended, out=norm)
-        np.sqrt(norm, out=norm)
-        np.maximum(norm, np.float32(1e-30), out=norm)
-        blended /= norm[..., None]
+        used = np.flatnonzero(w.any(axis=0))  # poses some frame of the chunk uses
+        wu = np.ascontiguousarray(w[:, used]) if used.size < w.shape[1] else w
+        b, k = self._block, self._moved.size
+        soa, norm, square = self._soa[:f], self._norm[:f], self._square[:f]
+        x, y, z = soa[:, 0], soa[:, 1], soa[:, 2]
+        for j, block in enumerate(self._blocks):
+            np.matmul(wu, block[used] if wu is not w else block, out=soa.reshape(f, -1))
+            np.multiply(x, x, out=norm)
+            np.multiply(y, y, out=square)
+            norm += square
+            np.multiply(z, z, out=square)
+            norm += square
+            np.sqrt(norm, out=norm)
+            np.maximum(norm, np.float32(1e-30), out=norm)
+            lo, hi = j * b, min(k, (j + 1) * b)
+            n, dst = norm[:, :hi - lo], blended[:, lo:hi]
+            np.divide(x[:, :hi - lo], n, out=dst[..., 0])
+            np.divide(y[:, :hi - lo], n, out=dst[..., 1])
+            np.divide(z[:, :hi - lo], n, out=dst[..., 2])
         hot = np.flatnonzero((w == 1).sum(axis=1) == 1)
         for i in hot:  # a key pose's own normals, bit for bit
             blended[i] = self._poses[int(np.flatnonzero(w[i] == 1)[0])]
