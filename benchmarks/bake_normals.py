@@ -8,10 +8,11 @@ with normals, normals), read back from the bake, set with Sdf.Layer.SetTimeSampl
 the same path and saved as a .usdc.
 
 Printed per case (best of --repeat, runs interleaved, each after os.sync() with its previous
-output deleted untimed):
+output deleted untimed), as wall-clock and as CPU (user + system of every thread) ratios to
+the floor; on a shared machine the CPU ratio is the one other load distorts least:
   bake()        the library bake in this process / the floor;
-  CLI           `vdusd bake` in a subprocess, the seconds it reports (bake work, no startup) /
-                the floor, and its wall time including interpreter start-up and imports.
+  CLI           `vdusd bake` in a subprocess: the seconds it reports (the bake, without start-up)
+                / the floor, and its CPU less that of a start-up alone (interpreter, imports).
 Target: bake / floor <= 1.5 with normals.
 
     python benchmarks/bake_normals.py [--points 100000] [--frames 240] [--repeat 3]
@@ -34,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Usd, Vt
 
-import vdusd  # noqa: F401  (registers the schema before any USD work)
+import vdusd  # registers the schema before any USD work
 from vdusd.demo.shot import build_demo
 from vdusd.eval.bake import bake
 
@@ -140,10 +141,11 @@ def run_case(label: str, shot: Path, tmp: Path, repeat: int) -> dict:
                              env=env, check=True, capture_output=True, text=True)
         reported.append(json.loads(res.stdout)["seconds"])
 
-    def startup() -> None:  # the CLI's start-up alone: interpreter, imports, argument parsing
+    def startup() -> None:  # the CLI's start-up alone: interpreter, the modules a bake imports
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        subprocess.run([sys.executable, "-m", "vdusd.cli", "bake", "--help"], env=env,
-                       check=True, capture_output=True)
+        subprocess.run([sys.executable, "-c", "from vdusd.cli import build_parser; "
+                        "build_parser(); import vdusd.eval.bake, vdusd.authoring.layers"],
+                       env=env, check=True, capture_output=True)
 
     t_floor, t_lib, t_cli, t_start = interleaved_best(
         [floor_writer(arrays, floor_out), lib, cli, startup], repeat,

@@ -26,6 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write value clips of N frames each: OUT (clip metadata), "
                    "OUT.topology.usda, OUT.manifest.usda and OUT.clips/ (docs/farm.md); a "
                    "bake over the memory budget is chunked by itself")
+    dask = p.add_mutually_exclusive_group()
+    dask.add_argument("--workers", type=int, metavar="N",
+                      help="run the chunks on a local Dask cluster of N worker processes "
+                      '(pip install "vdusd[dask]"; docs/dask.md)')
+    dask.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                      help="run the chunks on the running Dask scheduler at this address")
+    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                   help="seconds to reach --scheduler and its first worker (default 10)")
     p.add_argument("--into", metavar="SHOT.usda",
                    help="also add OUT as the strongest sublayer of this layer (rewritten "
                    "atomically; nothing else in it changes but its time range, set to the "
@@ -46,8 +54,16 @@ def run(args: argparse.Namespace) -> int:
     vs = str(view_space.GetPath())
     frames = parse_frames(args.frames) if args.frames is not None else None
     camera = resolve_camera(stage, args.camera)
-    result = bake_chunked(view_space, camera, args.output, args.chunk, frames=frames,
-                          weights=args.weights, quiet=args.quiet or args.json)
+    if args.workers is not None or args.scheduler is not None:
+        from vdusd.eval.distributed import bake_distributed  # imports Dask (an extra)
+
+        result = bake_distributed(args.stage, vs, str(camera.GetPath()), args.output,
+                                  workers=args.workers, scheduler=args.scheduler,
+                                  chunk=args.chunk, frames=frames, weights=args.weights,
+                                  timeout=args.connect_timeout, quiet=args.quiet or args.json)
+    else:
+        result = bake_chunked(view_space, camera, args.output, args.chunk, frames=frames,
+                              weights=args.weights, quiet=args.quiet or args.json)
     warn_all(result.warnings)
     n = len(result.frames)
     first, last = (float(result.frames[0]), float(result.frames[-1]))

@@ -255,7 +255,13 @@ def moved_points(rest: np.ndarray, poses: np.ndarray) -> np.ndarray:
         return np.zeros(len(r), dtype=bool)
     scale = float(np.abs(r).max())
     tol = np.float32(UNMOVED_ULPS * np.finfo(np.float32).eps * scale)
-    return np.any(np.abs(p - r[None]) > tol, axis=(0, 2))
+    moved = np.zeros(len(r), dtype=bool)
+    diff = np.empty_like(r)
+    for pose in p:  # one pose at a time: (N, 3) temporaries that stay in cache
+        np.subtract(pose, r, out=diff)
+        np.abs(diff, out=diff)
+        moved |= (diff > tol).any(axis=1)
+    return moved
 
 
 def fold_to_values(nmap: NormalsMap, flat: np.ndarray) -> np.ndarray:
@@ -346,11 +352,25 @@ class BakeNormals:
 
     def __init__(self, nmap: NormalsMap, pose_normals: np.ndarray, moved: np.ndarray,
                  chunk: int, *, block_indices: bool = False) -> None:
-        self.name = nmap.base.name
-        self.interpolation = nmap.base.interpolation
-        self.indices = nmap.base.indices
+        self._setup(nmap.base, nmap.num_values, pose_normals, moved, chunk, block_indices)
+
+    @classmethod
+    def of_values(cls, base: BaseNormals, pose_normals: np.ndarray, moved: np.ndarray,
+                  chunk: int) -> BakeNormals:
+        """The BakeNormals of unindexed normals `base` with one value per element (no
+        :class:`NormalsMap` needed): `pose_normals` (P, M, 3), `moved` (M,) bool the values
+        some pose moves."""
+        out = object.__new__(cls)
+        out._setup(base, len(base.values), pose_normals, moved, chunk, False)
+        return out
+
+    def _setup(self, base: BaseNormals, num_values: int, pose_normals: np.ndarray,
+               moved: np.ndarray, chunk: int, block_indices: bool) -> None:
+        self.name = base.name
+        self.interpolation = base.interpolation
+        self.indices = base.indices
         self.block_indices = block_indices
-        self.num_values = nmap.num_values
+        self.num_values = int(num_values)
         self._moved = np.flatnonzero(moved)
         self._all_moved = self._moved.size == self.num_values
         pn = np.ascontiguousarray(pose_normals, dtype=np.float32)
@@ -359,15 +379,15 @@ class BakeNormals:
         b = max(1, min(NORMALS_BLOCK, k))
         nb = -(-k // b) if k else 0
         # (blocks, P, 3 * B): block j holds values j*B.. as x, y, z rows (zero padded)
-        soa = np.zeros((nb, len(pn), 3, b), dtype=np.float32)
-        for j in range(nb):
-            lo, hi = j * b, min(k, (j + 1) * b)
-            soa[j, :, :, :hi - lo] = poses[:, lo:hi].transpose(0, 2, 1)
-        self._blocks = soa.reshape(nb, len(pn), 3 * b)
+        padded = np.zeros((len(pn), nb * b, 3), dtype=np.float32)
+        padded[:, :k] = poses
+        self._blocks = np.ascontiguousarray(
+            padded.reshape(len(pn), nb, b, 3).transpose(1, 0, 3, 2)).reshape(nb, len(pn), 3 * b)
         self._block = b
         rows = max(1, chunk)
         self._buffer = np.empty((rows, self.num_values, 3), dtype=np.float32)
-        self._buffer[:] = nmap.base.values  # unmoved values never change
+        if not self._all_moved:
+            self._buffer[:] = base.values  # unmoved values never change
         self._scratch = self._buffer if self._all_moved else np.empty(
             (rows, k, 3), dtype=np.float32)
         self._soa = np.empty((rows, 3, b), dtype=np.float32)
@@ -383,31 +403,40 @@ class BakeNormals:
         if not self._moved.size:
             return out
         blended = self._scratch[:f]
-        used = np.flatnonzero(w.any(axis=0))  # poses some frame of the chunk uses
-        wu = np.ascontiguousarray(w[:, used]) if used.size < w.shape[1] else w
-        b, k = self._block, self._moved.size
-        soa, norm, square = self._soa[:f], self._norm[:f], self._square[:f]
-        x, y, z = soa[:, 0], soa[:, 1], soa[:, 2]
-        for j, block in enumerate(self._blocks):
-            np.matmul(wu, block[used] if wu is not w else block, out=soa.reshape(f, -1))
-            np.multiply(x, x, out=norm)
-            np.multiply(y, y, out=square)
-            norm += square
-            np.multiply(z, z, out=square)
-            norm += square
-            np.sqrt(norm, out=norm)
-            np.maximum(norm, np.float32(1e-30), out=norm)
-            lo, hi = j * b, min(k, (j + 1) * b)
-            n, dst = norm[:, :hi - lo], blended[:, lo:hi]
-            np.divide(x[:, :hi - lo], n, out=dst[..., 0])
-            np.divide(y[:, :hi - lo], n, out=dst[..., 1])
-            np.divide(z[:, :hi - lo], n, out=dst[..., 2])
         hot = np.flatnonzero((w == 1).sum(axis=1) == 1)
+        used = np.flatnonzero(w.any(axis=0))  # poses some frame of the chunk uses
+        wu = np.ascontiguousarray(w[:, used]) if used.size < w.shape[1] else None
+        for j in range(0 if hot.size == f else len(self._blocks)):
+            block = self._blocks[j]
+            self._blend_block(w if wu is None else wu, block if wu is None else block[used],
+                              blended, j)
         for i in hot:  # a key pose's own normals, bit for bit
             blended[i] = self._poses[int(np.flatnonzero(w[i] == 1)[0])]
         if not self._all_moved:
             out[:, self._moved] = blended
         return out
+
+    def _blend_block(self, w: np.ndarray, block: np.ndarray, blended: np.ndarray, j: int
+                     ) -> None:
+        """Values of block `j` into `blended` (F, K, 3): (F, P') weights `w` times the block's
+        (P', 3B) x/y/z rows of those poses, renormalised."""
+        f = w.shape[0]
+        b, k = self._block, self._moved.size
+        soa, norm, square = self._soa[:f], self._norm[:f], self._square[:f]
+        x, y, z = soa[:, 0], soa[:, 1], soa[:, 2]
+        np.matmul(w, block, out=soa.reshape(f, -1))
+        np.multiply(x, x, out=norm)
+        np.multiply(y, y, out=square)
+        norm += square
+        np.multiply(z, z, out=square)
+        norm += square
+        np.sqrt(norm, out=norm)
+        np.maximum(norm, np.float32(1e-30), out=norm)
+        lo, hi = j * b, min(k, (j + 1) * b)
+        n, dst = norm[:, :hi - lo], blended[:, lo:hi]
+        np.divide(x[:, :hi - lo], n, out=dst[..., 0])
+        np.divide(y[:, :hi - lo], n, out=dst[..., 1])
+        np.divide(z[:, :hi - lo], n, out=dst[..., 2])
 
     def author_spec(self, prim_spec: Sdf.PrimSpec) -> Sdf.AttributeSpec:
         """Declare the normals attribute on the bake's over `prim_spec` (its interpolation, and
@@ -438,14 +467,21 @@ def bake_normals(target: TargetQuery, pose_names: Sequence[str], pose_points: np
         return None
     rest = base_points(prim, target.variant_set).astype(np.float32)
     poses = np.asarray(pose_points, dtype=np.float32)
-    nmap = normals_map(prim, base, len(rest))
-    flat_map = nmap.flattened()
     authored = read_variant_values(prim, target.variant_set, list(pose_names), base.name,
                                    holder=target.variant_holder)
+    values = [None if (vv := authored.get(name)) is None or vv.value is None
+              else np.asarray(vv.value, np.float32) for name in pose_names]
+    if (base.indices is None and base.interpolation in ("vertex", "varying")
+            and len(base.values) == len(rest)
+            and all(v is not None and v.shape == (len(rest), 3) for v in values)):
+        # one value per point and every pose authors its own: value i moves with point i,
+        # no topology needed
+        out = np.stack(values) if values else np.empty((0, len(rest), 3), np.float32)
+        return BakeNormals.of_values(base, out, moved_points(rest, poses), chunk)
+    nmap = normals_map(prim, base, len(rest))
+    flat_map = nmap.flattened()
     per_pose: list[np.ndarray] = []
-    for i, name in enumerate(pose_names):
-        vv = authored.get(name)
-        value = None if vv is None or vv.value is None else np.asarray(vv.value, np.float32)
+    for i, value in enumerate(values):
         if value is not None and value.shape in ((nmap.num_values, 3),
                                                  (flat_map.num_values, 3)):
             per_pose.append(value)
