@@ -5,7 +5,9 @@ variants author vertex normals) is baked along its 240-frame camera in points mo
 of it with every normals opinion removed is baked the same way. Each bake is compared with the
 raw floor of writing exactly what it writes: the same per-frame arrays (points, extent and,
 with normals, normals), read back from the bake, set with Sdf.Layer.SetTimeSample on an over at
-the same path and saved as a .usdc.
+the same path and saved as a .usdc. The floor converts each array with Vt.Vec3fArray.FromNumpy
+(as benchmarks/bake.py does); the bake converts with vdusd.eval.vtarrays.vec3f_array (one
+memmove), so the floor that converts the same way is printed too.
 
 Printed per case (best of --repeat, runs interleaved, each after os.sync() with its previous
 output deleted untimed), as wall-clock and as CPU (user + system of every thread) ratios to
@@ -38,6 +40,7 @@ from pxr import Sdf, Usd, Vt
 import vdusd  # registers the schema before any USD work
 from vdusd.demo.shot import build_demo
 from vdusd.eval.bake import bake
+from vdusd.eval.vtarrays import vec3f_array
 
 ROOT = Path(vdusd.__file__).resolve().parents[1]  # the CLI runs the vdusd imported here
 NORMALS = ("normals", "primvars:normals", "primvars:normals:indices")
@@ -103,8 +106,9 @@ def baked_arrays(path: Path) -> list[tuple[str, Sdf.ValueTypeName, list]]:
     return out
 
 
-def floor_writer(arrays: list, out: Path):
-    """A function writing `arrays` (:func:`baked_arrays`) with Sdf into a new .usdc at `out`."""
+def floor_writer(arrays: list, out: Path, convert=Vt.Vec3fArray.FromNumpy):
+    """A function writing `arrays` (:func:`baked_arrays`) with Sdf into a new .usdc at `out`,
+    each numpy array made a Vt array by `convert`."""
     def floor() -> None:
         layer = Sdf.Layer.CreateNew(str(out))
         specs = []
@@ -117,7 +121,7 @@ def floor_writer(arrays: list, out: Path):
         for i in range(frames):  # frame by frame, as a bake writes
             for spec, samples in specs:
                 t, value = samples[i]
-                layer.SetTimeSample(spec.path, t, Vt.Vec3fArray.FromNumpy(np.asarray(value)))
+                layer.SetTimeSample(spec.path, t, convert(np.asarray(value)))
         layer.Save()
     return floor
 
@@ -147,13 +151,14 @@ def run_case(label: str, shot: Path, tmp: Path, repeat: int) -> dict:
                         "build_parser(); import vdusd.eval.bake, vdusd.authoring.layers"],
                        env=env, check=True, capture_output=True)
 
-    t_floor, t_lib, t_cli, t_start = interleaved_best(
-        [floor_writer(arrays, floor_out), lib, cli, startup], repeat,
-        [floor_out, lib_out, cli_out, tmp / "none"])
+    fast_out = tmp / f"{label}_fastfloor.usdc"
+    t_floor, t_fast, t_lib, t_cli, t_start = interleaved_best(
+        [floor_writer(arrays, floor_out), floor_writer(arrays, fast_out, vec3f_array), lib, cli,
+         startup], repeat, [floor_out, fast_out, lib_out, cli_out, tmp / "none"])
     names = sorted({a[0].rsplit(".", 1)[1] for a in arrays})
     size = lib_out.stat().st_size / 2**20
-    return {"label": label, "floor": t_floor, "lib": t_lib, "cli": t_cli, "startup": t_start,
-            "cli_reported": min(reported), "arrays": names, "mb": size,
+    return {"label": label, "floor": t_floor, "fast": t_fast, "lib": t_lib, "cli": t_cli,
+            "startup": t_start, "cli_reported": min(reported), "arrays": names, "mb": size,
             "frames": len(arrays[0][2])}
 
 
@@ -189,6 +194,10 @@ def main() -> None:
               f"   (the bake time it reports; CPU less start-up)")
         print(f"               start-up and imports {sw:.3f} s wall, {sc:.3f} s CPU; whole "
               f"command {cw:.3f} s wall, {cc:.3f} s CPU")
+        (qw, qc) = r["fast"]
+        print(f"      against the floor converting as the bake does (vec3f_array, one memmove "
+              f"per array: {qw:.3f} s wall, {qc:.3f} s CPU): bake() {lw / qw:.2f} wall, "
+              f"{lc / qc:.2f} CPU")
 
 if __name__ == "__main__":
     main()

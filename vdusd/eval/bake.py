@@ -36,6 +36,7 @@ from vdusd.eval.camera_sampling import CameraSamples, default_frames, resolve_ca
 from vdusd.eval.extent import chunk_bounds
 from vdusd.eval.normals import BakeNormals, bake_normals
 from vdusd.eval.query import ViewSpaceQuery
+from vdusd.eval.vtarrays import vec3f_array
 from vdusd.layer_metadata import copy_stage_metadata
 from vdusd.progress import Progress
 from vdusd.schema import CameraPath, ViewSpace
@@ -111,7 +112,7 @@ def _provenance(query: ViewSpaceQuery, cam: CameraSamples, stage: Usd.Stage,
                      "maxKeyViews": s.max_key_views, "alpha": s.alpha, "epsilon": s.epsilon,
                      "useSamplingOrder": s.use_sampling_order},
         "sourceLayers": Vt.StringArray([
-            layer.identifier for layer in stage.GetLayerStack()
+            layer.realPath or layer.identifier for layer in stage.GetLayerStack()
             if not layer.anonymous and Path(layer.realPath or "").absolute() != out_path]),
         "frames": Vt.DoubleArray([float(np.nanmin(frames)), float(np.nanmax(frames))]
                                  if np.isfinite(frames).any() else []),
@@ -410,10 +411,10 @@ def write_frames(layer: Sdf.Layer, plan: BakePlan, specs: list[_MeshSpecs], lo: 
             vals = []
             for m, (ms, r) in enumerate(zip(specs, ranges, strict=True)):
                 pts = block[j, r]
-                vals += [(ms.points, Vt.Vec3fArray.FromNumpy(pts)),
-                         (ms.extent, Vt.Vec3fArray.FromNumpy(bounds[m][j]))]
+                vals += [(ms.points, vec3f_array(pts)),
+                         (ms.extent, vec3f_array(bounds[m][j]))]
                 if ms.normals is not None:
-                    vals.append((ms.normals, Vt.Vec3fArray.FromNumpy(nblocks[m][j])))
+                    vals.append((ms.normals, vec3f_array(nblocks[m][j])))
                 if weights:
                     vals.append((ms.key_weights,
                                  Vt.FloatArray.FromNumpy(key_w[i].astype(np.float32))))
