@@ -196,12 +196,13 @@ class OutputGuard:
         out = self.check(path)
         tmp = _temp_path(out)
         mode = _output_mode(out)
+        _LIVE_TEMPS.add(tmp)  # before it exists: a signal right after the open still removes it
         try:
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         except OSError as exc:
+            _LIVE_TEMPS.discard(tmp)
             raise VdError(f"cannot create a file in the output folder: {exc.strerror}",
                           file=str(out)) from None
-        _LIVE_TEMPS.add(tmp)
         os.close(fd)
         os.chmod(tmp, mode)
         try:
@@ -631,12 +632,13 @@ class FileSet:
         self.anchor = self.guard.check(anchor)
         self.base = self.anchor.parent
         self.folder = _temp_path(self.anchor.with_suffix(""))
+        _LIVE_TEMPS.add(self.folder)
         try:
             self.folder.mkdir()
         except OSError as exc:
+            _LIVE_TEMPS.discard(self.folder)
             raise VdError(f"cannot create a folder in the output folder: {exc.strerror}",
                           file=str(self.anchor)) from None
-        _LIVE_TEMPS.add(self.folder)
         self.files: list[tuple[Path, Path]] = []
         self._done = False
 
@@ -671,14 +673,26 @@ class FileSet:
                 os.chmod(tmp, _output_mode(out))
                 existed = os.path.lexists(out)
                 backup = None
-                if existed:
+                if existed:  # kept until the whole set is in place
                     backup = _temp_path(out)
                     _LIVE_TEMPS.add(backup)
                     try:
                         os.link(out, backup, follow_symlinks=False)
+                        linked = True
                     except OSError:
                         os.replace(out, backup)
-                os.replace(tmp, out)
+                        linked = False
+                try:
+                    os.replace(tmp, out)
+                except BaseException:
+                    if backup is not None:
+                        with contextlib.suppress(OSError):
+                            if linked:
+                                backup.unlink()
+                            else:
+                                os.replace(backup, out)
+                        _LIVE_TEMPS.discard(backup)
+                    raise
                 placed.append((out, backup, existed))
         except BaseException:
             for out, backup, existed in reversed(placed):

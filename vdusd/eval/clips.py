@@ -101,22 +101,31 @@ class ClipSetLayout:
         """Where the chunk of frames `first`..`last` goes: ``OUT.clips/OUT.FIRST-LAST.usdc``."""
         return self.clips_dir / f"{self.root.stem}.{frame_label(first)}-{frame_label(last)}.usdc"
 
+    def clip_paths(self, times: np.ndarray, ranges: Sequence[tuple[int, int]]) -> list[Path]:
+        """The clip files of chunks `ranges` of frames `times`: :meth:`clip_path`, or
+        ``OUT.c0001-0003.usdc`` (chunk 1 of 3) for every chunk when frames closer than the
+        names' resolution would give two chunks one name."""
+        paths = [self.clip_path(times[lo], times[hi - 1]) for lo, hi in ranges]
+        if len(set(paths)) == len(paths):
+            return paths
+        n = len(ranges)
+        return [self.clips_dir / f"{self.root.stem}.c{k + 1:04d}-{n:04d}.usdc"
+                for k in range(n)]
+
     def own_clips(self) -> list[Path]:
         """Clip layers of an earlier set already in ``OUT.clips/`` (named as :meth:`clip_path`
         names them): what a new set replaces."""
         if not self.clips_dir.is_dir():
             return []
-        pat = re.compile(rf"^{re.escape(self.root.stem)}\.[0-9mp]+-[0-9mp]+\.usdc$")
+        pat = re.compile(rf"^{re.escape(self.root.stem)}\.c?[0-9mp]+-[0-9mp]+\.usdc$")
         return sorted(p for p in self.clips_dir.iterdir() if pat.match(p.name) and p.is_file())
 
 
 def frame_label(frame: float) -> str:
     """A frame in a file name: 0048, m0005 (frame -5), 12p5 (frame 12.5)."""
     sign = "m" if frame < 0 else ""
-    a = abs(float(frame))
-    if a == int(a):
-        return f"{sign}{int(a):04d}"
-    return sign + f"{a:.6g}".replace(".", "p")
+    whole, _, fraction = f"{abs(float(frame)):.6f}".rstrip("0").rstrip(".").partition(".")
+    return f"{sign}{int(whole):04d}" + (f"p{fraction}" if fraction else "")
 
 
 def chunk_ranges(count: int, chunk: int) -> list[tuple[int, int]]:
@@ -182,6 +191,35 @@ def choose_chunk(plan: BakePlan, chunk: int | None) -> int | None:
         f"written as value clips of {size} frames ({layout.clips_dir.name}/, "
         f"{layout.topology.name}, {layout.manifest.name}) that {layout.root.name} composes")
     return size
+
+
+def budget_gate(chunk: int | None, out: str | os.PathLike[str] | None = None):
+    """The memory check :func:`plan_bake` runs before it samples the camera (its `budget`):
+    with `chunk`, the chunk (checked by :func:`check_chunk`) must fit the budget; without, a
+    bake over the budget passes when value clips of AUTO_CHUNK_MIN frames fit in
+    AUTO_CHUNK_SHARE of it (:func:`choose_chunk` then picks the size), else it is refused
+    before any big array, as an unchunked bake always was."""
+    file = None if out is None else str(Path(out).absolute())
+
+    def check(frames: int, points: int, *, arrays: int = 1) -> None:
+        if chunk is not None:
+            size = check_chunk(chunk, frames, file=file)
+            budget.check(budget.bake_bytes(size, points, arrays=arrays),
+                         f"a chunk of {size} frame(s) x {points} point(s)",
+                         "use a smaller --chunk")
+            return
+        cap = budget.limit()
+        whole = budget.bake_bytes(frames, points, arrays=arrays)
+        if cap is None or whole <= cap:
+            return
+        floor = min(frames, AUTO_CHUNK_MIN)
+        least = budget.bake_bytes(floor, points, arrays=arrays)
+        if frames <= 1 or least > cap * AUTO_CHUNK_SHARE:
+            budget.check(whole, f"a bake of {frames} frame(s) x {points} point(s)",
+                         f"even value clips of {floor} frames need "
+                         f"{budget.format_bytes(least)}: bake fewer frames (--frames A:B:STEP)")
+
+    return check
 
 
 def _require_times(plan: BakePlan, file: str) -> None:
@@ -488,6 +526,20 @@ def _write_manifest(src: Path, sampled: Sequence[str], dst: Path) -> None:
         raise VdError("USD could not write the clip manifest", file=str(dst))
 
 
+def _vt(value):
+    """customLayerData values USD can write in any format: lists as Vt arrays (strings, ints,
+    doubles), dictionaries converted entry by entry."""
+    if isinstance(value, dict):
+        return {k: _vt(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        if all(isinstance(v, str) for v in value):
+            return Vt.StringArray(list(value))
+        if all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            return Vt.IntArray(list(value))
+        return Vt.DoubleArray([float(v) for v in value])
+    return value
+
+
 def _write_root(dst: Path, layout: ClipSetLayout, parts: Sequence[PartInfo],
                 assets: Sequence[str], cov: Coverage, extra: dict) -> None:
     first = parts[0]
@@ -511,10 +563,7 @@ def _write_root(dst: Path, layout: ClipSetLayout, parts: Sequence[PartInfo],
         "gaps": len(cov.gaps), "overlaps": len(cov.overlaps),
     })
     record.update(extra)
-    for key in ("meshes", "sourceLayers"):
-        if key in record:
-            record[key] = Vt.StringArray(list(record[key]))
-    layer.customLayerData = {"vdusd": record}
+    layer.customLayerData = {"vdusd": _vt(record)}
     manifest = _relative(layout.manifest, layout.root.parent)
     active = Vt.Vec2dArray([(t, float(i)) for t, i in cov.active])
     lo, hi = float(cov.frames[0]), float(cov.frames[-1])
@@ -533,12 +582,38 @@ def _write_root(dst: Path, layout: ClipSetLayout, parts: Sequence[PartInfo],
         raise VdError("USD could not write the clip set's root layer", file=str(dst))
 
 
+def _check_same_rigs(parts: Sequence[PartInfo]) -> None:
+    """Blend-shape parts share one rig only when they blend the same poses (each part's rig
+    holds the poses its own frames use): VdError naming two parts whose rigs differ."""
+    def channels(part: PartInfo) -> dict[str, list[str]]:
+        layer = Sdf.Layer.FindOrOpen(str(part.path))
+        out = {}
+        for path in part.sampled:
+            spec = layer.GetAttributeAtPath(Sdf.Path(path))
+            owner = spec.owner if spec is not None else None
+            names = owner.attributes.get("blendShapes") if owner is not None else None
+            if names is not None and names.default is not None:
+                out[str(owner.path)] = list(names.default)
+        return out
+
+    first = channels(parts[0])
+    for other in parts[1:]:
+        if channels(other) != first:
+            raise VdError(f"parts {parts[0].name} and {other.name} hold different blend-shape "
+                          "rigs (their frames use different poses): bake blend-shape bakes in "
+                          "chunks with vdusd bake --chunk, or stitch points parts",
+                          file=str(other.path))
+
+
 def _assemble(fileset: FileSet, layout: ClipSetLayout, parts: list[PartInfo],
               asset_of: list[Path], *, allow_gaps: bool, allow_overlaps: bool,
-              extra: dict) -> StitchResult:
-    """Check `parts`, write topology, manifest and root into `fileset` (clips referenced at
-    `asset_of`, their final paths) and commit the set."""
+              extra: dict, topology_written: bool = False) -> StitchResult:
+    """Check `parts`, write topology (unless `topology_written`: a blend-shape rig the
+    chunked bake wrote), manifest and root into `fileset` (clips referenced at `asset_of`,
+    their final paths) and commit the set."""
     warnings = check_compatible(parts)
+    if parts[0].record.get("mode") == "blendshapes" and not topology_written:
+        _check_same_rigs(parts)
     cov = coverage(parts)
     if cov.overlaps and not allow_overlaps:
         i, j, lo, hi = cov.overlaps[0]
@@ -561,7 +636,8 @@ def _assemble(fileset: FileSet, layout: ClipSetLayout, parts: list[PartInfo],
                         f"{lo:g}..{hi:g}: {winner.name} gives them")
     base = layout.root.parent
     assets = [_relative(a, base) for a in asset_of]
-    _write_topology(parts[0].path, fileset.add(layout.topology), parts[0].metadata)
+    if not topology_written:
+        _write_topology(parts[0].path, fileset.add(layout.topology), parts[0].metadata)
     _write_manifest(parts[0].path, parts[0].sampled, fileset.add(layout.manifest))
     _write_root(fileset.add(layout.root), layout, parts, assets, cov, extra)
     stale = [p for p in layout.own_clips() if p not in set(asset_of)]
@@ -655,8 +731,32 @@ def bake_part(stage_path: str | os.PathLike[str], view_space: str, camera: str,
     return write_bake_layer(plan, 0, plan.frame_count, quiet=quiet)
 
 
+def _write_weights_clip(plan: BakePlan, rig, lo: int, hi: int, out: Path, quiet: bool
+                        ) -> Path:
+    """A blend-shape clip: the header and frames ``[lo, hi)``'s weights of `plan` (the rig is
+    in the set's topology layer), written atomically."""
+    from vdusd.atomic import atomic_output
+    from vdusd.eval.bake import write_header
+    from vdusd.eval.blendshapes import write_weights
+
+    with atomic_output(out, stage=plan.stage) as tmp:
+        tmp.unlink()
+        layer = Sdf.Layer.CreateNew(str(tmp))
+        write_header(layer, plan, lo, hi, out)
+        write_weights(layer, plan, rig, lo, hi, quiet=quiet)
+        if not layer.Save():
+            raise VdError("USD could not write the clip layer", file=str(out))
+        del layer
+    return out
+
+
 def run_chunk(task: ChunkTask) -> str:
-    """Bake one :class:`ChunkTask` (in any process); returns the file it wrote."""
+    """Bake one :class:`ChunkTask` (in any process); returns the file it wrote. Points mode
+    only: a blend-shape bake's clips share the whole plan's rig, so they are written from one
+    plan (:meth:`ChunkedBake.write_serial`; a few floats per frame)."""
+    if task.mode != "points":
+        raise VdError("blend-shape chunks share one rig and are written from one plan "
+                      "(ChunkedBake.write_serial), not as separate tasks", file=task.out)
     return str(bake_part(task.stage, task.view_space, task.camera, list(task.frames), task.out,
                          mode=task.mode, weights=task.weights,
                          provenance={"chunkOf": Vt.IntArray([task.index + 1, task.count])}))
@@ -673,17 +773,40 @@ class ChunkedBake:
     ranges: list[tuple[int, int]]
     tasks: list[ChunkTask]
     fileset: FileSet
+    rig_written: bool = False
 
     def write_serial(self, quiet: bool = True) -> list[Path]:
         """Write every chunk in this process from the one plan (bounded memory: one chunk's
-        layer at a time)."""
+        layer at a time). In blend-shape mode the rig (the whole plan's used poses) goes into
+        the topology layer once and each clip holds only its frames' weights."""
         written = []
+        rig = self._write_rig() if self.plan.mode == "blendshapes" else None
         for (lo, hi), task in zip(self.ranges, self.tasks, strict=True):
             self.plan.provenance["chunkOf"] = Vt.IntArray([task.index + 1, task.count])
-            written.append(write_bake_layer(self.plan, lo, hi, out_path=Path(task.out),
-                                            quiet=quiet))
+            if rig is None:
+                written.append(write_bake_layer(self.plan, lo, hi, out_path=Path(task.out),
+                                                quiet=quiet))
+            else:
+                written.append(_write_weights_clip(self.plan, rig, lo, hi, Path(task.out),
+                                                   quiet))
         self.plan.provenance.pop("chunkOf", None)
         return written
+
+    def _write_rig(self):
+        """The blend-shape rig of the whole plan, authored into the set's topology layer."""
+        from vdusd.eval.bake import write_header
+        from vdusd.eval.blendshapes import author_rig
+
+        path = self.fileset.add(self.layout.topology)
+        layer = Sdf.Layer.CreateNew(str(path))
+        write_header(layer, self.plan, 0, self.plan.frame_count, self.layout.topology)
+        layer.customLayerData = {"vdusd": {"layout": "topology", "mode": "blendshapes",
+                                           "viewSpace": str(self.plan.query.prim.GetPath())}}
+        rig = author_rig(layer, self.plan)
+        if not layer.Save():
+            raise VdError("USD could not write the topology layer", file=str(path))
+        self.rig_written = True
+        return rig
 
     def finish(self, *, workers: int = 1, extra: dict | None = None) -> StitchResult:
         """Check the chunks the tasks wrote and commit the clip set (root, topology, manifest
@@ -696,10 +819,11 @@ class ChunkedBake:
                 parts.append(info)
             record = {"workers": int(workers), "chunkSize": self.chunk}
             record.update(extra or {})
-            finals = [self.layout.clip_path(self.plan.cam.times[lo], self.plan.cam.times[hi - 1])
-                      for lo, hi in self.ranges]
+            finals = self.layout.clip_paths(np.asarray(self.plan.cam.times, dtype=float),
+                                            self.ranges)
             result = _assemble(self.fileset, self.layout, parts, finals, allow_gaps=False,
-                               allow_overlaps=False, extra=record)
+                               allow_overlaps=False, extra=record,
+                               topology_written=self.rig_written)
         except BaseException:
             self.fileset.discard()
             raise
@@ -734,7 +858,8 @@ def prepare_chunks(stage_path: str | os.PathLike[str] | None, view_space, camera
                               file=str(stage_path), prim=str(view_space))
             view_space = vs
         kwargs = {} if mode == "points" else {"mode": mode}
-        plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=False,
+        gate = budget_gate(chunk, out) if mode == "points" else False
+        plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=gate,
                          **kwargs)
     size = choose_chunk(plan, chunk)
     if size is None:
@@ -752,8 +877,8 @@ def prepare_chunks(stage_path: str | os.PathLike[str] | None, view_space, camera
             plan.stage.GetRootLayer().realPath
         times = np.asarray(plan.cam.times, dtype=float)
         tasks = []
-        for k, (lo, hi) in enumerate(ranges):
-            final = layout.clip_path(times[lo], times[hi - 1])
+        for k, ((lo, hi), final) in enumerate(zip(ranges, layout.clip_paths(times, ranges),
+                                                  strict=True)):
             tmp = fileset.add(final)
             tasks.append(ChunkTask(str(stage_file), str(plan.query.prim.GetPath()),
                                    str(plan.cam.camera), tuple(float(t) for t in times[lo:hi]),
@@ -798,7 +923,8 @@ def bake_chunked(view_space, camera, out, chunk: int | None = None, *,
     `chunk` frames; without, a single layer when the bake fits the memory budget, else clips
     of a size the budget allows (with a warning saying so)."""
     kwargs = {} if mode == "points" else {"mode": mode}
-    plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=False,
+    gate = budget_gate(chunk, out) if mode == "points" else False
+    plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=gate,
                      **kwargs)
     size = choose_chunk(plan, chunk)
     if size is None:
@@ -807,7 +933,26 @@ def bake_chunked(view_space, camera, out, chunk: int | None = None, *,
     return write_chunked(plan, size, quiet=quiet)
 
 
-__all__ = ["AUTO_CHUNK_MIN", "ChunkTask", "ChunkedBake", "ChunkedBakeResult", "ClipSetLayout",
-           "Coverage", "PartInfo", "StitchResult", "bake_chunked", "bake_part", "check_chunk",
-           "choose_chunk", "chunk_ranges", "coverage", "frame_label", "prepare_chunks",
-           "read_part", "run_chunk", "stitch", "write_chunked"]
+__all__ = [
+    "AUTO_CHUNK_MIN",
+    "ChunkTask",
+    "ChunkedBake",
+    "ChunkedBakeResult",
+    "ClipSetLayout",
+    "Coverage",
+    "PartInfo",
+    "StitchResult",
+    "bake_chunked",
+    "bake_part",
+    "budget_gate",
+    "check_chunk",
+    "choose_chunk",
+    "chunk_ranges",
+    "coverage",
+    "frame_label",
+    "prepare_chunks",
+    "read_part",
+    "run_chunk",
+    "stitch",
+    "write_chunked",
+]
