@@ -191,7 +191,7 @@ def test_unreachable_scheduler_is_one_line(shot: Path, tmp_path: Path,
     (["--workers", "0"], "--workers 0 must be at least 1 worker process"),
     (["--workers", "2", "--chunk", "0"], "--chunk 0 must be at least 1 frame"),
     (["--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "0"],
-     "--connect-timeout 0 must be a positive number of seconds"),
+     "--connect-timeout 0.0 must be a positive number of seconds"),
 ])
 def test_bad_distributed_arguments(shot: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
                                    args: list[str], message: str) -> None:

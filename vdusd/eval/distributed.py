@@ -139,7 +139,7 @@ def bake_distributed(stage_path: str | os.PathLike[str], view_space: str, camera
     if workers is not None:
         check_workers(workers)
     if not (isinstance(timeout, int | float) and math.isfinite(timeout) and timeout > 0):
-        raise VdError(f"--connect-timeout {timeout:g} must be a positive number of seconds")
+        raise VdError(f"--connect-timeout {timeout!r} must be a positive number of seconds")
     if client is None and (workers is None) == (scheduler is None):
         raise VdError("give either --workers N (a local Dask cluster) or --scheduler ADDRESS "
                       "(a running one)")
@@ -155,12 +155,12 @@ def bake_distributed(stage_path: str | os.PathLike[str], view_space: str, camera
     by_budget = choose_chunk(plan, chunk)  # checks an explicit chunk; None: the bake fits
     with ExitStack() as stack:
         if client is None:
-            client, count = connect(stack, workers=workers, scheduler=scheduler,
-                                    timeout=timeout, retries=retries)
-        else:
-            count = len(client.nthreads()) or 1
+            client, _ = connect(stack, workers=workers, scheduler=scheduler, timeout=timeout,
+                                retries=retries)
+        threads = client.nthreads()  # worker address -> threads: the tasks that run at once
+        count, slots = len(threads) or 1, sum(threads.values()) or 1
         size = by_budget if chunk is not None else min(
-            by_budget or plan.frame_count, math.ceil(plan.frame_count / count))
+            by_budget or plan.frame_count, math.ceil(plan.frame_count / slots))
         job = prepare_chunks(None, None, None, None, size, plan=plan)
         try:
             _run(client, job.tasks, runner, retries, quiet, job.layout.root)
