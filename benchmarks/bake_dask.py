@@ -49,6 +49,15 @@ def cli(*args: str) -> float:
     return time.perf_counter() - t
 
 
+def timed_chunk(task) -> tuple[float, float]:
+    """Run one chunk in a worker: (wall, CPU) seconds it took there."""
+    from vdusd.eval.clips import run_chunk
+
+    t, c = time.perf_counter(), time.process_time()
+    run_chunk(task)
+    return time.perf_counter() - t, time.process_time() - c
+
+
 def clip_files(root: Path) -> dict[str, bytes]:
     """The clip layers of the set at `root`, by name."""
     return {p.name: p.read_bytes() for p in sorted(root.with_name(f"{root.stem}.clips").iterdir())}
@@ -123,6 +132,14 @@ def main() -> None:
                     if ss["action"] == "compute":
                         busy[task["worker"]] = busy.get(task["worker"], 0.0) + \
                             ss["stop"] - ss["start"]
+    # the two chunks at once, each timed in its worker: wall against CPU shows whether the
+    # cores were free (wall ~ CPU) or shared with other processes (wall >> CPU)
+    from vdusd.eval.clips import prepare_chunks
+
+    job = prepare_chunks(shot, "/Character/ViewSpace", "/ShotCamera", tmp / "probe.usda", chunk)
+    at_once = client.gather(client.map(timed_chunk, job.tasks, pure=False))
+    alone = [client.submit(timed_chunk, t, pure=False).result() for t in job.tasks]
+    job.discard()
     client.close()
     cluster.close()
     load1 = os.getloadavg()
@@ -145,6 +162,9 @@ def main() -> None:
           f"speed-up {lib_serial / lib_dask:.2f}")
     print(f"    workers' compute {', '.join(f'{v:.2f}' for v in busy.values())} s; "
           f"scheduling overhead (wall - busiest worker) {lib_dask - worst:.2f} s")
+    print("    per chunk in its worker, wall / CPU s: alone " + ", ".join(
+        f"{w:.2f} / {c:.2f}" for w, c in alone) + ";  both at once " + ", ".join(
+        f"{w:.2f} / {c:.2f}" for w, c in at_once))
     if not same:
         raise SystemExit("the Dask bakes differ from the serial bake")
 
