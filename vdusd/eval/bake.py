@@ -255,7 +255,8 @@ def plan_bake(view_space: ViewSpace | Usd.Prim | Usd.Stage, camera: Usd.Prim | U
         inert.append(str(t.path))
         skel = bound_skeleton(t.prim)
         by = f"skinned by {skel.GetPath()}" if skel is not None else "has joint influences"
-        warnings.append(f"{t.path} is {by}: the bake layer makes its skinning inert "
+        verb = "is " if skel is not None else ""
+        warnings.append(f"{t.path} {verb}{by}: the bake layer makes its skinning inert "
                         "(skel:skeleton blocked) so its baked points are not skinned again"
                         if mode == "points" else f"{t.path} ({by}): the bake layer binds it "
                         "to the bake's blend-shape skeleton instead (identity transforms), so "
