@@ -520,24 +520,28 @@ def test_weights_of_a_run_of_frames_go_into_another_layer(demo, tmp_path):
 
 def test_budget_is_the_rigs_own_estimate(demo, tmp_path, capsys):
     """--as blendshapes checks poses x points (a few hundred kB for the demo), not the points
-    bake's frames x points: a budget the points bake exceeds still lets it run."""
+    bake's frames x points: a budget the points bake exceeds (it chunks itself into value
+    clips) lets the blend-shape bake run as one layer."""
     from vdusd import budget
 
     frames = "1:2000"  # 2 000 frames x 1 998 points x 16 B = 64 MB for a points bake
     argv = ["bake", str(demo.files.shot), "--camera", "/ShotCamera", "--frames", frames,
             "--max-memory", "8M"]
     try:
-        assert main([*argv, "-o", str(tmp_path / "p.usdc")]) == 2
-        assert "a bake of 2000 frame(s)" in capsys.readouterr().err
+        assert main([*argv, "-o", str(tmp_path / "p.usdc")]) == 0
+        assert "more than the memory budget 8 MiB: written as value clips" in \
+            capsys.readouterr().err
+        assert (tmp_path / "p.clips").is_dir()
         assert main([*argv, "--as", "blendshapes", "-o", str(tmp_path / "b.usdc")]) == 0
-        capsys.readouterr()
+        assert "value clips" not in capsys.readouterr().err
+        assert not (tmp_path / "b.clips").exists()
         assert main(["bake", str(demo.files.shot), "--camera", "/ShotCamera", "--as",
                      "blendshapes", "--max-memory", "1k", "-o", str(tmp_path / "c.usdc")]) == 2
         err = capsys.readouterr().err
         assert "a blend-shape rig of" in err and len(err.strip().splitlines()) == 1
     finally:
         budget.reset()
-    assert not (tmp_path / "p.usdc").exists() and not (tmp_path / "c.usdc").exists()
+    assert not (tmp_path / "c.usdc").exists()
 
 
 def test_a_shot_holding_a_blendshape_bake_bakes_again_the_same(demo, tmp_path):

@@ -923,10 +923,12 @@ def bake_chunked(view_space, camera, out, chunk: int | None = None, *,
     `chunk` frames; without, a single layer when the bake fits the memory budget, else clips
     of a size the budget allows (with a warning saying so)."""
     kwargs = {} if mode == "points" else {"mode": mode}
-    gate = budget_gate(chunk, out) if mode == "points" else False
+    # a blend-shape bake holds a few floats per frame: unchunked, the rig's own estimate
+    # (poses x points) is its budget, and it never needs to chunk itself
+    gate = budget_gate(chunk, out) if mode == "points" else chunk is None
     plan = plan_bake(view_space, camera, out, frames=frames, weights=weights, budget=gate,
                      **kwargs)
-    size = choose_chunk(plan, chunk)
+    size = choose_chunk(plan, chunk) if mode == "points" or chunk is not None else None
     if size is None:
         write_bake_layer(plan, 0, plan.frame_count, quiet=quiet)
         return result_of(plan)
