@@ -874,40 +874,50 @@ def _lm_core(state, ev, evaluate, jacobian, step, vector, p: int, max_nfev: int 
     cost = ev[0]
     nfev = 1
     lam, nu = (_LM_LAMBDA0 if lam0 is None else float(lam0)), 2.0
-    diag = np.diag_indices(p)
     history = [cost]
+    isfinite, sqrt = math.isfinite, math.sqrt
+    dot = np.dot
     while nfev < max_nfev and cost > 0.0:
         JT = jacobian(state, ev)
-        A = JT @ JT.T
-        g = JT @ ev[1]
-        dA = A.diagonal().copy()
-        if not (math.isfinite(float(dA.sum())) and math.isfinite(float(g.sum()))):
+        A = dot(JT, JT.T)
+        g = dot(JT, ev[1])
+        dA = A.diagonal().copy()  # ≥ 0: the diagonal of a Gram matrix
+        if not (isfinite(float(dA.sum())) and isfinite(float(g.sum()))):
             break
-        col = np.sqrt(np.maximum(dA, 0.0))
-        nz = col > 0
-        if not nz.any() or float(np.max(np.abs(g[nz]) / col[nz])) <= _LM_GTOL * math.sqrt(cost):
+        col = np.sqrt(dA)
+        dmax = float(dA.max())
+        if dmax <= 0.0:
             break
-        dA = np.maximum(dA, 1e-12 * max(float(dA.max()), 1e-300))
-        cv = col * vector(state)
-        xnorm = math.sqrt(float(cv @ cv))
+        if float(dA.min()) > 0.0:
+            gmax = float(np.abs(g / col).max())
+        else:
+            nz = col > 0
+            gmax = float(np.max(np.abs(g[nz]) / col[nz]))
+        if gmax <= _LM_GTOL * sqrt(cost):
+            break
+        dA = np.maximum(dA, 1e-12 * dmax)
+        neg_g = -g
+        xnorm = None
         improved = False
         while nfev < max_nfev and lam < 1e16:
-            M = A.copy()
-            M[diag] += lam * dA
-            _, delta, info = _dposv(M, -g)  # Cholesky solve of the SPD damped system
-            if info != 0 or not math.isfinite(float(delta.sum())):
+            M = A + np.diag(lam * dA)
+            _, delta, info = _dposv(M, neg_g)  # Cholesky solve of the SPD damped system
+            if info != 0 or not isfinite(float(delta.sum())):
                 lam, nu = lam * nu, 2.0 * nu
                 continue
             trial = step(state, delta)
             ev_new = evaluate(trial)
             nfev += 1
-            predicted = -float(2.0 * (g @ delta) + delta @ A @ delta)
+            predicted = -float(2.0 * dot(g, delta) + dot(delta, dot(A, delta)))
             if ev_new is not None and ev_new[0] < cost and predicted > 0.0:
                 cost_new = ev_new[0]
                 rho = (cost - cost_new) / predicted
                 reduction = (cost - cost_new) / cost
+                if xnorm is None:
+                    cv = col * vector(state)
+                    xnorm = sqrt(float(dot(cv, cv)))
                 cd = col * delta
-                small = math.sqrt(float(cd @ cd)) <= _LM_XTOL * xnorm
+                small = sqrt(float(dot(cd, cd))) <= _LM_XTOL * xnorm
                 state, ev, cost = trial, ev_new, cost_new
                 lam *= max(_LM_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3)  # Nielsen, bounded
                 nu = 2.0
