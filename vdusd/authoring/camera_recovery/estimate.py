@@ -738,7 +738,7 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
     n = len(X)
     xu, xv = x[:, 0], x[:, 1]
 
-    def intr(kk: np.ndarray) -> list[float]:
+    def intr(kk: np.ndarray) -> tuple[float, ...]:
         vals = list(base)
         if centred:
             if nk:
@@ -746,12 +746,11 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
         else:
             for j, i in slots:
                 vals[j] = float(kk[i])
-        return vals
+        return tuple(vals)
 
     def evaluate(st):
-        kk, Rm, tr = st
+        _, Rm, tr, (fx, fy, s, cx, cy) = st
         Xc = (X - tr) @ Rm.T if centred else X @ Rm.T + tr
-        fx, fy, s, cx, cy = intr(kk)
         c = Xc[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / c
@@ -764,9 +763,8 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
         return cost, r, Xc, inv, xn, yn
 
     def jacobian(st, ev):
-        kk, Rm, tr = st
+        _, Rm, tr, (fx, fy, s, _, _) = st
         _, _, Xc, inv, xn, yn = ev
-        fx, fy, s, _, _ = intr(kk)
         JT = np.zeros((p, 2 * n))  # Jᵀ: each parameter's row contiguous
         Ju, Jv = JT[:, :n], JT[:, n:]
         if centred:
@@ -808,21 +806,23 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
         return JT
 
     def step(st, delta):
-        kk, Rm, tr = st
-        return (kk + delta[:nk], _rodrigues(delta[nk:nk + 3]) @ Rm, tr + delta[nk + 3:])
+        kk, Rm, tr, _ = st
+        kk = kk + delta[:nk]
+        return (kk, _rodrigues(delta[nk:nk + 3]) @ Rm, tr + delta[nk + 3:], intr(kk))
+
+    zeros3 = np.zeros(3)
 
     def vector(st):
-        kk, _, tr = st
-        return np.concatenate([kk, np.zeros(3), tr])
+        kk, _, tr, _ = st
+        return np.concatenate([kk, zeros3, tr])
 
     def matrix(st) -> np.ndarray:
-        kk, Rm, tr = st
-        fx, fy, s, cx, cy = intr(kk)
+        _, Rm, tr, (fx, fy, s, cx, cy) = st
         Kf = np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         return Kf @ np.hstack([Rm, (-Rm @ tr if centred else tr)[:, None]])
 
-    return _Problem((np.array(k0, dtype=np.float64), R, trans), evaluate, jacobian, step,
-                    vector, p, matrix)
+    kk0 = np.array(k0, dtype=np.float64)
+    return _Problem((kk0, R, trans, intr(kk0)), evaluate, jacobian, step, vector, p, matrix)
 
 
 def _skew_free_start(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray | None:
