@@ -703,6 +703,53 @@ class _Problem:
     matrix: object
 
 
+@dataclass
+class _KRt:
+    """K (K₃₃ = 1), rotation R, translation t and centre C of a finite camera P ∝ K [R | t]."""
+
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    center: np.ndarray
+
+
+def _finite_krt(P: np.ndarray) -> _KRt:
+    """The K, R, t, C of vdusd.camera.matrix.decompose for a finite camera P, by a 3×3 RQ
+    decomposition written out (Gram–Schmidt on the rows of M = P[:, :3] from the last, done
+    twice for orthogonality to rounding): K upper triangular with positive diagonal, det R =
+    +1. This is called once per refinement; decompose is used (and raises its ValueError)
+    for anything that is not a well-conditioned finite camera."""
+    M = P[:, :3]
+    det = float(np.linalg.det(M)) if np.all(np.isfinite(P)) else 0.0
+    nM = float(np.sqrt(np.sum(M * M)))
+    if not (abs(det) > 1e-10 * nM ** 3):
+        d = cameras.decompose(P)
+        return _KRt(d.K, d.R, d.t, d.center)
+    sgn = 1.0 if det > 0 else -1.0
+    m1, m2, m3 = sgn * M[0], sgn * M[1], sgn * M[2]
+    k33 = math.sqrt(float(m3 @ m3))
+    r3 = m3 / k33
+    k23 = float(m2 @ r3)
+    v = m2 - k23 * r3
+    c = float(v @ r3)
+    v = v - c * r3
+    k23 += c
+    k22 = math.sqrt(float(v @ v))
+    r2 = v / k22
+    k13, k12 = float(m1 @ r3), float(m1 @ r2)
+    v = m1 - k13 * r3 - k12 * r2
+    c3, c2 = float(v @ r3), float(v @ r2)
+    v = v - c3 * r3 - c2 * r2
+    k13 += c3
+    k12 += c2
+    k11 = math.sqrt(float(v @ v))
+    r1 = v / k11
+    Kr = np.array([[k11, k12, k13], [0.0, k22, k23], [0.0, 0.0, k33]])
+    R = np.vstack([r1, r2, r3])
+    t = np.linalg.solve(Kr, sgn * P[:, 3])
+    return _KRt(Kr / k33, R, t, -R.T @ t)
+
+
 def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel,
                          intrinsics: Intrinsics | None) -> _Problem:
     """The reprojection problem of a perspective model started from P0, with the closed-form
@@ -715,7 +762,7 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
     d(u, v)/dXc follows from u = fx·a/c + s·b/c + cx, v = fy·b/c + cy, Xc = (a, b, c). The
     minimum is that of _pack's parameterisation (same model, same constraints)."""
     names, centred = _PERSPECTIVE_KINDS[model.name]
-    d = cameras.decompose(P0)
+    d = _finite_krt(P0)
     R = d.R.copy()
     K = d.K
     if model.name in FIXED_INTRINSICS_MODELS:
