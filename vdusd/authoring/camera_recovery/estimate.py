@@ -929,12 +929,10 @@ def _lm_core(state, ev, evaluate, jacobian, step, vector, p: int, max_nfev: int 
         A = dot(JT, JT.T)
         g = dot(JT, ev[1])
         dA = A.diagonal().copy()  # ≥ 0: the diagonal of a Gram matrix
-        if not (isfinite(float(dA.sum())) and isfinite(float(g.sum()))):
+        dmax = float(dA.max())  # not finite when any entry is not
+        if not (isfinite(dmax) and isfinite(float(g.sum()))) or dmax <= 0.0:
             break
         col = np.sqrt(dA)
-        dmax = float(dA.max())
-        if dmax <= 0.0:
-            break
         if float(dA.min()) > 0.0:
             gmax = float(np.abs(g / col).max())
         else:
@@ -947,7 +945,8 @@ def _lm_core(state, ev, evaluate, jacobian, step, vector, p: int, max_nfev: int 
         xnorm = None
         improved = False
         while nfev < max_nfev and lam < 1e16:
-            M = A + np.diag(lam * dA)
+            M = A.copy()
+            M.ravel()[::p + 1] += lam * dA  # the diagonal, in place
             _, delta, info = _dposv(M, neg_g)  # Cholesky solve of the SPD damped system
             if info != 0 or not isfinite(float(delta.sum())):
                 lam, nu = lam * nu, 2.0 * nu
@@ -1115,7 +1114,7 @@ def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
     the image centre — keeping the refined camera of least reprojection error with every point
     in front. With few, noisy points the 11-DOF fit can carry a large skew, from which a single
     start may converge to a poor minimum."""
-    d = cameras.decompose(P)
+    d = _finite_krt(P)
     K0 = d.K.copy()
     K0[0, 1] = 0.0
     K1 = K0.copy()
