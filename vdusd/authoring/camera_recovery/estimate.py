@@ -655,15 +655,16 @@ def _refine_builder(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraM
 def _rodrigues(w: np.ndarray) -> np.ndarray:
     """Rotation matrix exp([w]×) of one rotation vector w (3,) (radians), Rodrigues' formula
     written out in scalars (this is called once per refinement step)."""
-    w0, w1, w2 = float(w[0]), float(w[1]), float(w[2])
+    w0, w1, w2 = w.tolist()
     a = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
     if a < 1e-12:
-        return np.array([[1.0, -w2, w1], [w2, 1.0, -w0], [-w1, w0, 1.0]])
+        return np.array([1.0, -w2, w1, w2, 1.0, -w0, -w1, w0, 1.0]).reshape(3, 3)
     k0, k1, k2 = w0 / a, w1 / a, w2 / a
     s, c = math.sin(a), 1.0 - math.cos(a)
-    return np.array([[1.0 - c * (k1 * k1 + k2 * k2), -s * k2 + c * k0 * k1, s * k1 + c * k0 * k2],
-                     [s * k2 + c * k0 * k1, 1.0 - c * (k0 * k0 + k2 * k2), -s * k0 + c * k1 * k2],
-                     [-s * k1 + c * k0 * k2, s * k0 + c * k1 * k2, 1.0 - c * (k0 * k0 + k1 * k1)]])
+    return np.array([1.0 - c * (k1 * k1 + k2 * k2), -s * k2 + c * k0 * k1, s * k1 + c * k0 * k2,
+                     s * k2 + c * k0 * k1, 1.0 - c * (k0 * k0 + k2 * k2), -s * k0 + c * k1 * k2,
+                     -s * k1 + c * k0 * k2, s * k0 + c * k1 * k2, 1.0 - c * (k0 * k0 + k1 * k1)]
+                    ).reshape(3, 3)
 
 
 #: Perspective parameterisations refined by _refine_perspective: the K entries refined (in
@@ -799,12 +800,13 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
         _, Rm, tr, (fx, fy, s, cx, cy) = st
         Xc = (X - tr) @ Rm.T if centred else X @ Rm.T + tr
         c = Xc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / c
-            xn = Xc[:, 0] * inv
-            yn = Xc[:, 1] * inv
-            r = np.concatenate([fx * xn + s * yn + cx - xu, fy * yn + cy - xv])
-            cost = float(r @ r)
+        if not float(np.abs(c).min()) > 1e-150:  # a point in the camera's focal plane, or NaN
+            return None
+        inv = 1.0 / c
+        xn = Xc[:, 0] * inv
+        yn = Xc[:, 1] * inv
+        r = np.concatenate([fx * xn + s * yn + cx - xu, fy * yn + cy - xv])
+        cost = float(r @ r)
         if not math.isfinite(cost):
             return None
         return cost, r, Xc, inv, xn, yn
