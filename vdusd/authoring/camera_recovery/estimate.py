@@ -546,7 +546,7 @@ def rms_px(residuals: np.ndarray) -> float:
 
 def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | str,
            scale: float | None = None, *, max_nfev: int | None = None,
-           intrinsics: Intrinsics | None = None) -> np.ndarray:
+           intrinsics: Intrinsics | None = None, damping: float | None = None) -> np.ndarray:
     """The camera of ``model`` minimising the sum of squared pixel reprojection errors, started
     from P0 (which must already satisfy the model's constraints, up to the projection onto
     them done here: pinhole and calibrated keep P0's rotation and centre, and take their
@@ -560,7 +560,9 @@ def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | st
     that many points and then continues on all points from there (a few Gauss–Newton steps):
     the result is still the minimum over all points. ``max_nfev`` bounds the residual
     evaluations of each stage (default: the subsample's to convergence, REFINE_FULL_STEPS on all
-    points). Returns P0's model camera itself when no step improves on it."""
+    points). ``damping``: the initial Levenberg–Marquardt damping relative to diag JᵀJ
+    (default _LM_LAMBDA0; ~0 from a start known to lie near the minimum, where Gauss–Newton
+    converges quadratically). Returns P0's model camera itself when no step improves on it."""
     model = get_model(model) if isinstance(model, str) else model
     X = np.asarray(X, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
@@ -572,9 +574,9 @@ def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | st
         def run(P, Xs, xs, budget=max_nfev, lam=None):
             return _refine_builder(P, Xs, xs, model, scale, budget, lam)
     if len(X) <= REFINE_SUBSAMPLE:
-        return run(P0, X, x)
+        return run(P0, X, x, lam=damping)
     idx = np.linspace(0, len(X) - 1, REFINE_SUBSAMPLE).round().astype(np.intp)
-    P_sub = run(P0, X[idx], x[idx])
+    P_sub = run(P0, X[idx], x[idx], lam=damping)
     # from the subsample's minimum (within ~σ/√REFINE_SUBSAMPLE of the full one) Gauss–Newton
     # converges quadratically: a few steps on all points reach the full minimum
     P = run(P_sub, X, x, REFINE_FULL_STEPS if max_nfev is None else max_nfev, 1e-9)
@@ -1102,6 +1104,12 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
     return P, P_lin, flip
 
 
+#: _zero_skew refines its constrained Gauss–Newton start with this initial damping when the
+#: 11-DOF fit has at least this many residuals more than parameters.
+_GN_START_DAMPING = 1e-6
+_GN_START_MIN_REDUNDANCY = 8
+
+
 def _article(word: str) -> str:
     """'an' before a vowel, else 'a'."""
     return "an" if word[:1].lower() in "aeiou" else "a"
@@ -1146,7 +1154,11 @@ def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
         if best is not None and best_err <= resolution:
             break  # as good as the skewed fit: the other starts cannot do much better
         try:
-            Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE)
+            # the constrained Gauss–Newton start of a well-determined camera lies near the
+            # minimum: (nearly) undamped steps converge there quadratically
+            near = start is first and dof >= _GN_START_MIN_REDUNDANCY
+            Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE,
+                       damping=_GN_START_DAMPING if near else None)
         except (ValueError, np.linalg.LinAlgError):
             Q = start
         if not np.all(np.isfinite(Q)) or not np.all(cameras.depths(Q, X) > 0):
