@@ -1066,9 +1066,13 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
             cands.append(cameras.normalize_matrix(P0 @ reflection_through_plane(X)))
             flips.append(True)
     results = []
+    # the DLT of a well-determined projective camera lies near the minimum: (nearly) undamped
+    # steps converge there quadratically
+    damping = (_GN_START_DAMPING if model.name == "projective"
+               and 2 * len(X) - model.dof >= _GN_START_MIN_REDUNDANCY else None)
     for P_lin, flip in zip(cands, flips, strict=True):
         try:
-            P = refine(P_lin, X, x, model, scale, intrinsics=intrinsics)
+            P = refine(P_lin, X, x, model, scale, intrinsics=intrinsics, damping=damping)
         except (ValueError, np.linalg.LinAlgError):
             continue
         if not np.all(np.isfinite(P)):
