@@ -798,6 +798,13 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
                 vals[j] = float(kk[i])
         return tuple(vals)
 
+    JT0 = np.zeros((p, 2 * n))  # the template of Jᵀ: the rows of cx and cy are constant
+    for j, i in slots:
+        if j == 3:
+            JT0[i, :n] = 1.0
+        elif j == 4:
+            JT0[i, n:] = 1.0
+
     def evaluate(st):
         _, Rm, tr, (fx, fy, s, cx, cy) = st
         Xc = (X - tr) @ Rm.T if centred else X @ Rm.T + tr
@@ -816,7 +823,7 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
     def jacobian(st, ev):
         _, Rm, tr, (fx, fy, s, _, _) = st
         _, _, Xc, inv, xn, yn = ev
-        JT = np.zeros((p, 2 * n))  # Jᵀ: each parameter's row contiguous
+        JT = JT0.copy()  # Jᵀ: each parameter's row contiguous, the constant rows filled in
         Ju, Jv = JT[:, :n], JT[:, n:]
         if centred:
             if nk:
@@ -829,10 +836,6 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
                     Jv[i] = yn
                 elif j == 2:
                     Ju[i] = yn
-                elif j == 3:
-                    Ju[i] = 1.0
-                else:
-                    Jv[i] = 1.0
         # d(u, v)/dXc: du = (fx, s, -(fx·xn + s·yn)) / c, dv = (0, fy, -fy·yn) / c
         du0, du1, du2 = fx * inv, s * inv, -(fx * xn + s * yn) * inv
         dv1, dv2 = fy * inv, -fy * yn * inv
