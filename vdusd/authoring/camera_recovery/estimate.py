@@ -546,7 +546,7 @@ def rms_px(residuals: np.ndarray) -> float:
 
 def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | str,
            scale: float | None = None, *, max_nfev: int | None = None,
-           intrinsics: Intrinsics | None = None) -> np.ndarray:
+           intrinsics: Intrinsics | None = None, damping: float | None = None) -> np.ndarray:
     """The camera of ``model`` minimising the sum of squared pixel reprojection errors, started
     from P0 (which must already satisfy the model's constraints, up to the projection onto
     them done here: pinhole and calibrated keep P0's rotation and centre, and take their
@@ -560,7 +560,9 @@ def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | st
     that many points and then continues on all points from there (a few Gauss–Newton steps):
     the result is still the minimum over all points. ``max_nfev`` bounds the residual
     evaluations of each stage (default: the subsample's to convergence, REFINE_FULL_STEPS on all
-    points). Returns P0's model camera itself when no step improves on it."""
+    points). ``damping``: the initial Levenberg–Marquardt damping relative to diag JᵀJ
+    (default _LM_LAMBDA0; ~0 from a start known to lie near the minimum, where Gauss–Newton
+    converges quadratically). Returns P0's model camera itself when no step improves on it."""
     model = get_model(model) if isinstance(model, str) else model
     X = np.asarray(X, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
@@ -572,9 +574,9 @@ def refine(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel | st
         def run(P, Xs, xs, budget=max_nfev, lam=None):
             return _refine_builder(P, Xs, xs, model, scale, budget, lam)
     if len(X) <= REFINE_SUBSAMPLE:
-        return run(P0, X, x)
+        return run(P0, X, x, lam=damping)
     idx = np.linspace(0, len(X) - 1, REFINE_SUBSAMPLE).round().astype(np.intp)
-    P_sub = run(P0, X[idx], x[idx])
+    P_sub = run(P0, X[idx], x[idx], lam=damping)
     # from the subsample's minimum (within ~σ/√REFINE_SUBSAMPLE of the full one) Gauss–Newton
     # converges quadratically: a few steps on all points reach the full minimum
     P = run(P_sub, X, x, REFINE_FULL_STEPS if max_nfev is None else max_nfev, 1e-9)
@@ -655,15 +657,16 @@ def _refine_builder(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraM
 def _rodrigues(w: np.ndarray) -> np.ndarray:
     """Rotation matrix exp([w]×) of one rotation vector w (3,) (radians), Rodrigues' formula
     written out in scalars (this is called once per refinement step)."""
-    w0, w1, w2 = float(w[0]), float(w[1]), float(w[2])
+    w0, w1, w2 = w.tolist()
     a = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
     if a < 1e-12:
-        return np.array([[1.0, -w2, w1], [w2, 1.0, -w0], [-w1, w0, 1.0]])
+        return np.array([1.0, -w2, w1, w2, 1.0, -w0, -w1, w0, 1.0]).reshape(3, 3)
     k0, k1, k2 = w0 / a, w1 / a, w2 / a
     s, c = math.sin(a), 1.0 - math.cos(a)
-    return np.array([[1.0 - c * (k1 * k1 + k2 * k2), -s * k2 + c * k0 * k1, s * k1 + c * k0 * k2],
-                     [s * k2 + c * k0 * k1, 1.0 - c * (k0 * k0 + k2 * k2), -s * k0 + c * k1 * k2],
-                     [-s * k1 + c * k0 * k2, s * k0 + c * k1 * k2, 1.0 - c * (k0 * k0 + k1 * k1)]])
+    return np.array([1.0 - c * (k1 * k1 + k2 * k2), -s * k2 + c * k0 * k1, s * k1 + c * k0 * k2,
+                     s * k2 + c * k0 * k1, 1.0 - c * (k0 * k0 + k2 * k2), -s * k0 + c * k1 * k2,
+                     -s * k1 + c * k0 * k2, s * k0 + c * k1 * k2, 1.0 - c * (k0 * k0 + k1 * k1)]
+                    ).reshape(3, 3)
 
 
 #: Perspective parameterisations refined by _refine_perspective: the K entries refined (in
@@ -703,6 +706,53 @@ class _Problem:
     matrix: object
 
 
+@dataclass
+class _KRt:
+    """K (K₃₃ = 1), rotation R, translation t and centre C of a finite camera P ∝ K [R | t]."""
+
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    center: np.ndarray
+
+
+def _finite_krt(P: np.ndarray) -> _KRt:
+    """The K, R, t, C of vdusd.camera.matrix.decompose for a finite camera P, by a 3×3 RQ
+    decomposition written out (Gram–Schmidt on the rows of M = P[:, :3] from the last, done
+    twice for orthogonality to rounding): K upper triangular with positive diagonal, det R =
+    +1. This is called once per refinement; decompose is used (and raises its ValueError)
+    for anything that is not a well-conditioned finite camera."""
+    M = P[:, :3]
+    det = float(np.linalg.det(M)) if np.all(np.isfinite(P)) else 0.0
+    nM = float(np.sqrt(np.sum(M * M)))
+    if not (abs(det) > 1e-10 * nM ** 3):
+        d = cameras.decompose(P)
+        return _KRt(d.K, d.R, d.t, d.center)
+    sgn = 1.0 if det > 0 else -1.0
+    m1, m2, m3 = sgn * M[0], sgn * M[1], sgn * M[2]
+    k33 = math.sqrt(float(m3 @ m3))
+    r3 = m3 / k33
+    k23 = float(m2 @ r3)
+    v = m2 - k23 * r3
+    c = float(v @ r3)
+    v = v - c * r3
+    k23 += c
+    k22 = math.sqrt(float(v @ v))
+    r2 = v / k22
+    k13, k12 = float(m1 @ r3), float(m1 @ r2)
+    v = m1 - k13 * r3 - k12 * r2
+    c3, c2 = float(v @ r3), float(v @ r2)
+    v = v - c3 * r3 - c2 * r2
+    k13 += c3
+    k12 += c2
+    k11 = math.sqrt(float(v @ v))
+    r1 = v / k11
+    Kr = np.array([[k11, k12, k13], [0.0, k22, k23], [0.0, 0.0, k33]])
+    R = np.vstack([r1, r2, r3])
+    t = np.linalg.solve(Kr, sgn * P[:, 3])
+    return _KRt(Kr / k33, R, t, -R.T @ t)
+
+
 def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: CameraModel,
                          intrinsics: Intrinsics | None) -> _Problem:
     """The reprojection problem of a perspective model started from P0, with the closed-form
@@ -715,7 +765,7 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
     d(u, v)/dXc follows from u = fx·a/c + s·b/c + cx, v = fy·b/c + cy, Xc = (a, b, c). The
     minimum is that of _pack's parameterisation (same model, same constraints)."""
     names, centred = _PERSPECTIVE_KINDS[model.name]
-    d = cameras.decompose(P0)
+    d = _finite_krt(P0)
     R = d.R.copy()
     K = d.K
     if model.name in FIXED_INTRINSICS_MODELS:
@@ -738,7 +788,7 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
     n = len(X)
     xu, xv = x[:, 0], x[:, 1]
 
-    def intr(kk: np.ndarray) -> list[float]:
+    def intr(kk: np.ndarray) -> tuple[float, ...]:
         vals = list(base)
         if centred:
             if nk:
@@ -746,28 +796,34 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
         else:
             for j, i in slots:
                 vals[j] = float(kk[i])
-        return vals
+        return tuple(vals)
+
+    JT0 = np.zeros((p, 2 * n))  # the template of Jᵀ: the rows of cx and cy are constant
+    for j, i in slots:
+        if j == 3:
+            JT0[i, :n] = 1.0
+        elif j == 4:
+            JT0[i, n:] = 1.0
 
     def evaluate(st):
-        kk, Rm, tr = st
+        _, Rm, tr, (fx, fy, s, cx, cy) = st
         Xc = (X - tr) @ Rm.T if centred else X @ Rm.T + tr
-        fx, fy, s, cx, cy = intr(kk)
         c = Xc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / c
-            xn = Xc[:, 0] * inv
-            yn = Xc[:, 1] * inv
-            r = np.concatenate([fx * xn + s * yn + cx - xu, fy * yn + cy - xv])
-            cost = float(r @ r)
+        if not float(np.abs(c).min()) > 1e-150:  # a point in the camera's focal plane, or NaN
+            return None
+        inv = 1.0 / c
+        xn = Xc[:, 0] * inv
+        yn = Xc[:, 1] * inv
+        r = np.concatenate([fx * xn + s * yn + cx - xu, fy * yn + cy - xv])
+        cost = float(r @ r)
         if not math.isfinite(cost):
             return None
         return cost, r, Xc, inv, xn, yn
 
     def jacobian(st, ev):
-        kk, Rm, tr = st
+        _, Rm, tr, (fx, fy, s, _, _) = st
         _, _, Xc, inv, xn, yn = ev
-        fx, fy, s, _, _ = intr(kk)
-        JT = np.zeros((p, 2 * n))  # Jᵀ: each parameter's row contiguous
+        JT = JT0.copy()  # Jᵀ: each parameter's row contiguous, the constant rows filled in
         Ju, Jv = JT[:, :n], JT[:, n:]
         if centred:
             if nk:
@@ -780,10 +836,6 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
                     Jv[i] = yn
                 elif j == 2:
                     Ju[i] = yn
-                elif j == 3:
-                    Ju[i] = 1.0
-                else:
-                    Jv[i] = 1.0
         # d(u, v)/dXc: du = (fx, s, -(fx·xn + s·yn)) / c, dv = (0, fy, -fy·yn) / c
         du0, du1, du2 = fx * inv, s * inv, -(fx * xn + s * yn) * inv
         dv1, dv2 = fy * inv, -fy * yn * inv
@@ -808,21 +860,23 @@ def _perspective_problem(P0: np.ndarray, X: np.ndarray, x: np.ndarray, model: Ca
         return JT
 
     def step(st, delta):
-        kk, Rm, tr = st
-        return (kk + delta[:nk], _rodrigues(delta[nk:nk + 3]) @ Rm, tr + delta[nk + 3:])
+        kk, Rm, tr, _ = st
+        kk = kk + delta[:nk]
+        return (kk, _rodrigues(delta[nk:nk + 3]) @ Rm, tr + delta[nk + 3:], intr(kk))
+
+    zeros3 = np.zeros(3)
 
     def vector(st):
-        kk, _, tr = st
-        return np.concatenate([kk, np.zeros(3), tr])
+        kk, _, tr, _ = st
+        return np.concatenate([kk, zeros3, tr])
 
     def matrix(st) -> np.ndarray:
-        kk, Rm, tr = st
-        fx, fy, s, cx, cy = intr(kk)
+        _, Rm, tr, (fx, fy, s, cx, cy) = st
         Kf = np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         return Kf @ np.hstack([Rm, (-Rm @ tr if centred else tr)[:, None]])
 
-    return _Problem((np.array(k0, dtype=np.float64), R, trans), evaluate, jacobian, step,
-                    vector, p, matrix)
+    kk0 = np.array(k0, dtype=np.float64)
+    return _Problem((kk0, R, trans, intr(kk0)), evaluate, jacobian, step, vector, p, matrix)
 
 
 def _skew_free_start(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray | None:
@@ -874,40 +928,49 @@ def _lm_core(state, ev, evaluate, jacobian, step, vector, p: int, max_nfev: int 
     cost = ev[0]
     nfev = 1
     lam, nu = (_LM_LAMBDA0 if lam0 is None else float(lam0)), 2.0
-    diag = np.diag_indices(p)
     history = [cost]
+    isfinite, sqrt = math.isfinite, math.sqrt
+    dot = np.dot
     while nfev < max_nfev and cost > 0.0:
         JT = jacobian(state, ev)
-        A = JT @ JT.T
-        g = JT @ ev[1]
-        dA = A.diagonal().copy()
-        if not (math.isfinite(float(dA.sum())) and math.isfinite(float(g.sum()))):
+        A = dot(JT, JT.T)
+        g = dot(JT, ev[1])
+        dA = A.diagonal().copy()  # ≥ 0: the diagonal of a Gram matrix
+        dmax = float(dA.max())  # not finite when any entry is not
+        if not (isfinite(dmax) and isfinite(float(g.sum()))) or dmax <= 0.0:
             break
-        col = np.sqrt(np.maximum(dA, 0.0))
-        nz = col > 0
-        if not nz.any() or float(np.max(np.abs(g[nz]) / col[nz])) <= _LM_GTOL * math.sqrt(cost):
+        col = np.sqrt(dA)
+        if float(dA.min()) > 0.0:
+            gmax = float(np.abs(g / col).max())
+        else:
+            nz = col > 0
+            gmax = float(np.max(np.abs(g[nz]) / col[nz]))
+        if gmax <= _LM_GTOL * sqrt(cost):
             break
-        dA = np.maximum(dA, 1e-12 * max(float(dA.max()), 1e-300))
-        cv = col * vector(state)
-        xnorm = math.sqrt(float(cv @ cv))
+        dA = np.maximum(dA, 1e-12 * dmax)
+        neg_g = -g
+        xnorm = None
         improved = False
         while nfev < max_nfev and lam < 1e16:
             M = A.copy()
-            M[diag] += lam * dA
-            _, delta, info = _dposv(M, -g)  # Cholesky solve of the SPD damped system
-            if info != 0 or not math.isfinite(float(delta.sum())):
+            M.ravel()[::p + 1] += lam * dA  # the diagonal, in place
+            _, delta, info = _dposv(M, neg_g)  # Cholesky solve of the SPD damped system
+            if info != 0 or not isfinite(float(delta.sum())):
                 lam, nu = lam * nu, 2.0 * nu
                 continue
             trial = step(state, delta)
             ev_new = evaluate(trial)
             nfev += 1
-            predicted = -float(2.0 * (g @ delta) + delta @ A @ delta)
+            predicted = -float(2.0 * dot(g, delta) + dot(delta, dot(A, delta)))
             if ev_new is not None and ev_new[0] < cost and predicted > 0.0:
                 cost_new = ev_new[0]
                 rho = (cost - cost_new) / predicted
                 reduction = (cost - cost_new) / cost
+                if xnorm is None:
+                    cv = col * vector(state)
+                    xnorm = sqrt(float(dot(cv, cv)))
                 cd = col * delta
-                small = math.sqrt(float(cd @ cd)) <= _LM_XTOL * xnorm
+                small = sqrt(float(dot(cd, cd))) <= _LM_XTOL * xnorm
                 state, ev, cost = trial, ev_new, cost_new
                 lam *= max(_LM_SHRINK, 1.0 - (2.0 * rho - 1.0) ** 3)  # Nielsen, bounded
                 nu = 2.0
@@ -1006,9 +1069,13 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
             cands.append(cameras.normalize_matrix(P0 @ reflection_through_plane(X)))
             flips.append(True)
     results = []
+    # the DLT of a well-determined projective camera lies near the minimum: (nearly) undamped
+    # steps converge there quadratically
+    damping = (_GN_START_DAMPING if model.name == "projective"
+               and 2 * len(X) - model.dof >= _GN_START_MIN_REDUNDANCY else None)
     for P_lin, flip in zip(cands, flips, strict=True):
         try:
-            P = refine(P_lin, X, x, model, scale, intrinsics=intrinsics)
+            P = refine(P_lin, X, x, model, scale, intrinsics=intrinsics, damping=damping)
         except (ValueError, np.linalg.LinAlgError):
             continue
         if not np.all(np.isfinite(P)):
@@ -1044,6 +1111,12 @@ def _fit(X: np.ndarray, x: np.ndarray, model: CameraModel, scale: float | None,
     return P, P_lin, flip
 
 
+#: _zero_skew refines its constrained Gauss–Newton start with this initial damping when the
+#: 11-DOF fit has at least this many residuals more than parameters.
+_GN_START_DAMPING = 1e-6
+_GN_START_MIN_REDUNDANCY = 8
+
+
 def _article(word: str) -> str:
     """'an' before a vowel, else 'a'."""
     return "an" if word[:1].lower() in "aeiou" else "a"
@@ -1058,7 +1131,7 @@ def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
     the image centre — keeping the refined camera of least reprojection error with every point
     in front. With few, noisy points the 11-DOF fit can carry a large skew, from which a single
     start may converge to a poor minimum."""
-    d = cameras.decompose(P)
+    d = _finite_krt(P)
     K0 = d.K.copy()
     K0[0, 1] = 0.0
     K1 = K0.copy()
@@ -1088,7 +1161,11 @@ def _zero_skew(P: np.ndarray, X: np.ndarray, x: np.ndarray,
         if best is not None and best_err <= resolution:
             break  # as good as the skewed fit: the other starts cannot do much better
         try:
-            Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE)
+            # the constrained Gauss–Newton start of a well-determined camera lies near the
+            # minimum: (nearly) undamped steps converge there quadratically
+            near = start is first and dof >= _GN_START_MIN_REDUNDANCY
+            Q = refine(start, X, x, ZERO_SKEW_PROJECTIVE,
+                       damping=_GN_START_DAMPING if near else None)
         except (ValueError, np.linalg.LinAlgError):
             Q = start
         if not np.all(np.isfinite(Q)) or not np.all(cameras.depths(Q, X) > 0):
