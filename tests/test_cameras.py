@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pxr import Gf, Usd, UsdGeom
 from scipy.spatial.transform import Rotation
@@ -177,6 +177,7 @@ def test_not_a_camera_is_a_vderror():
 
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31), aspect=st.sampled_from([1.0, 0.9, 1.25]))
+@example(seed=117403, aspect=1.25)
 def test_perspective_round_trip_through_gf(seed, aspect):
     rng = np.random.default_rng(seed)
     _, _, _, P = _random_perspective(rng, aspect)
@@ -184,11 +185,12 @@ def test_perspective_round_trip_through_gf(seed, aspect):
     stage = _in_memory()
     cam = C.define_usd_camera_from_matrix(stage, "/cam", P, (W, H), points=X)
     got = C.project_with_usd_camera(cam, X, (W, H))
-    assert np.abs(got - C.project(P, X)).max() < 1e-6
+    # float32 UsdGeomCamera attributes: the measured bound (seed 117403 gave 2.2e-6 px)
+    assert np.abs(got - C.project(P, X)).max() < FLOAT32_BOUND_PER_PIXEL * max(W, H)
     P2 = C.camera_matrix_from_usd(cam, image_size=(W, H))
     assert C.relative_difference(P, P2) < 1e-8
     params = C.usd_camera_params(P, (W, H), points=X)
-    assert params.quantization_error_px < 1e-6
+    assert params.quantization_error_px < FLOAT32_BOUND_PER_PIXEL * max(W, H)
     assert params.skew_error_px < 1e-9
     near, far = cam.GetClippingRangeAttr().Get()
     depth = C.depths(P, X)
@@ -518,6 +520,7 @@ def test_bad_matrices_are_vderrors():
 
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 2**31), aspect=st.sampled_from([1.0, 0.9, 1.25]))
+@example(seed=10635, aspect=1.0)
 def test_camera_matrix_round_trip_through_a_usd_file(tmp_path_factory, seed, aspect):
     """P -> UsdGeomCamera in a file -> fresh stage -> P, for non-square pixels too: the
     camera records the image it was made for, and is read back with that pixel grid."""
@@ -539,7 +542,8 @@ def test_camera_matrix_round_trip_through_a_usd_file(tmp_path_factory, seed, asp
     assert back.image_size == (W, H)
     assert back.relative_difference(cam) < 1e-8
     want, _ = _pixels_by_hand(K, R, center, X)
-    assert np.abs(back.project(X) - want).max() < 1e-6
+    # float32 UsdGeomCamera attributes: the measured bound (seed 10635 gave 1.3e-6 px)
+    assert np.abs(back.project(X) - want).max() < FLOAT32_BOUND_PER_PIXEL * max(W, H)
     np.testing.assert_allclose(back.K, K, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(back.center, center, atol=1e-6)
 
