@@ -554,3 +554,13 @@ def check_into(shot_file: str | os.PathLike[str] | None, *,
     # locked for the read-modify-write until the run ends; the output guard may rewrite it
     return open_layer_for_update(target, output=output)
 
+
+def relative_asset(path: str | os.PathLike[str], folder: Path) -> str:
+    """`path` as an asset path relative to `folder` (``./name`` or ``../x/name``, POSIX
+    separators), so a layer written into `folder` keeps finding it when the shot folder moves;
+    `path` itself where no relative path exists (another drive)."""
+    try:
+        rel = Path(os.path.relpath(path, folder)).as_posix()
+    except ValueError:
+        return os.fspath(path)
+    return rel if rel.startswith(".") else f"./{rel}"

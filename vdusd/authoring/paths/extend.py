@@ -29,6 +29,7 @@ from pxr import Sdf, Usd
 
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.authoring.camera_path import camera_path_from_camera
+from vdusd.authoring.layers import relative_asset
 from vdusd.authoring.paths.splines import FIT_SAMPLES, Node, Piece, end_node, rotation_log
 from vdusd.authoring.paths.track import (
     CameraTrack,
@@ -230,13 +231,6 @@ def continue_sampling_times(path_st: np.ndarray | None, path_times: np.ndarray,
     return np.concatenate([path_st, new])
 
 
-def _relative(path: str, out_dir: Path) -> str:
-    try:
-        rel = os.path.relpath(path, out_dir)
-    except ValueError:
-        return path
-    return rel if rel.startswith(".") else f"./{rel}"
-
 
 def _grid(start: float, stop: float, step: float, extra=()) -> np.ndarray:
     """Time codes start+step, start+2·step, ... up to `stop` (included), plus `extra`."""
@@ -320,7 +314,7 @@ def extend_path(shot: Usd.Stage, camera: str | Sdf.Path, out: str | os.PathLike[
     detail = json.dumps({"camera": str(cam_prim.GetPath()), **source, "join": T,
                          "continuity": continuity, "pathFrames": [float(track.times[0]), T]})
     for prim in (cam.GetPrim(), cp.GetPrim()):
-        record_provenance(prim, "extend", _relative(file, out_path.parent), detail=detail,
+        record_provenance(prim, "extend", relative_asset(file, out_path.parent), detail=detail,
                           frame_range=(T, end))
     finish_layer(layer, shot, full.times,
                  f"{cam_prim.GetPath()} extended after time {T:g} to {end:g} (C{continuity} "

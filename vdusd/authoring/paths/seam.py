@@ -39,6 +39,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.authoring.camera_path import camera_path_from_camera
+from vdusd.authoring.layers import relative_asset
 from vdusd.authoring.paths.splines import Piece, end_node, smoothstep
 from vdusd.authoring.paths.track import (
     CameraTrack,
@@ -263,13 +264,6 @@ def seam_sampling_times(st_a: np.ndarray | None, fa: np.ndarray, st_b: np.ndarra
     return np.concatenate([a, mid, b])
 
 
-def _relative(path: str, out_dir: Path) -> str:
-    try:
-        rel = os.path.relpath(path, out_dir)
-    except ValueError:
-        return path
-    return rel if rel.startswith(".") else f"./{rel}"
-
 
 def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf.Path,
          at: float, length: float, out: str | os.PathLike[str], *,
@@ -390,7 +384,7 @@ def seam(shot: Usd.Stage, vd_camera: str | Sdf.Path, keyframed_camera: str | Sdf
                          "animations": [{"mesh": a.mesh, "kind": a.kind, "source": a.source}
                                         for a in anims]})
     for prim in (cam.GetPrim(), cp.GetPrim()):
-        record_provenance(prim, "seam", _relative(file, out_path.parent), detail=detail,
+        record_provenance(prim, "seam", relative_asset(file, out_path.parent), detail=detail,
                           frame_range=(s0, s1))
     finish_layer(layer, shot, full.times,
                  f"seam {s0:g}..{s1:g} from the "

@@ -43,6 +43,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 from vdusd.atomic import check_output_path, export_layer
 from vdusd.authoring.camera_path import camera_path_from_camera
+from vdusd.authoring.layers import relative_asset
 from vdusd.authoring.paths.splines import rotation_exp
 from vdusd.authoring.paths.track import (
     CameraTrack,
@@ -237,13 +238,6 @@ def mean_ground_point(points) -> np.ndarray:
     return P.mean(axis=0)
 
 
-def _relative(path: str, out_dir: Path) -> str:
-    try:
-        rel = os.path.relpath(path, out_dir)
-    except ValueError:
-        return path
-    return rel if rel.startswith(".") else f"./{rel}"
-
 
 def transplant(source: Usd.Stage, camera: str | Sdf.Path, shot: Usd.Stage,
                out: str | os.PathLike[str], *, view_space: str | None = None,
@@ -332,7 +326,7 @@ def transplant(source: Usd.Stage, camera: str | Sdf.Path, shot: Usd.Stage,
     detail = json.dumps({"camera": str(cam_prim.GetPath()), **reg.as_dict()})
     rng = (float(times[0]), float(times[-1]))
     for prim in (cam.GetPrim(), cp.GetPrim()):
-        record_provenance(prim, "transplant", _relative(src_file, out_path.parent),
+        record_provenance(prim, "transplant", relative_asset(src_file, out_path.parent),
                           detail=detail, frame_range=rng)
     finish_layer(layer, shot, moved.times,
                  f"camera {cam_prim.GetPath()} of {Path(src_file).name} transplanted onto "
