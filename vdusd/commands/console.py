@@ -24,6 +24,26 @@ def add_common(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return parser
 
 
+def add_path_outputs(parser: argparse.ArgumentParser, *, name_default: str | None,
+                     name_help: str, into_help: str) -> argparse.ArgumentParser:
+    """Add the options of the commands that write a camera and its VdCameraPath (transplant,
+    extend-path, seam): --name, --into, -o/--output, and the common ones."""
+    parser.add_argument("--name", default=name_default, metavar="PRIM", help=name_help)
+    parser.add_argument("--into", metavar="SHOT.usda", help=into_help)
+    parser.add_argument("-o", "--output", required=True, metavar="OUT.usda")
+    return add_common(parser)
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Check ``-o`` and ``--into`` before any work (the output guard, and --into against the
+    command's own output)."""
+    from vdusd.atomic import check_output_path
+    from vdusd.authoring.layers import check_into
+
+    check_output_path(args.output)
+    check_into(args.into, output=args.output)
+
+
 def emit(args: argparse.Namespace, summary: dict, lines: Sequence[str]) -> None:
     """Print `summary` as JSON with --json, else the human-readable `lines` (unless --quiet)."""
     if getattr(args, "json", False):

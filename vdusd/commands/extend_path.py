@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from vdusd.commands.console import add_common, emit, warn_all
+from vdusd.commands.console import add_path_outputs, check_outputs, emit, warn_all
 from vdusd.errors import VdError
 
 
@@ -30,28 +30,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gap", type=float, metavar="FRAMES",
                    help="frames between the path's end and --with's first sample (default 12)")
     p.add_argument("--viewspace", metavar="PRIM", help="VdViewSpace (default: the only one)")
-    p.add_argument("--name", metavar="PRIM",
-                   help="the new camera's prim path (default PRIM_extended; its VdCameraPath "
-                   "gets NAME_path)")
-    p.add_argument("--into", metavar="SHOT.usda",
-                   help="add OUT to this shot's subLayers (below any bake; rewritten "
-                   "atomically)")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
-    add_common(p)
+    add_path_outputs(p, name_default=None,
+                     name_help="the new camera's prim path (default PRIM_extended; its "
+                     "VdCameraPath gets NAME_path)",
+                     into_help="add OUT to this shot's subLayers (below any bake; rewritten "
+                     "atomically)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdusd.atomic import check_output_path
-    from vdusd.authoring.layers import add_to_shot, check_into
+    from vdusd.authoring.layers import add_to_shot
     from vdusd.authoring.paths.extend import extend_path, keys_to_frame, parse_keys
     from vdusd.authoring.paths.track import stage_up
     from vdusd.eval.query import resolve_view_space
     from vdusd.json_input import load_json
     from vdusd.stage_io import open_stage
 
-    check_output_path(args.output)
-    check_into(args.into, output=args.output)
+    check_outputs(args)
     if args.gap is not None and args.keys is not None:
         raise VdError("--gap goes with --with (keys carry their own time codes)")
     doc = load_json(args.keys, what="a JSON file of camera keys") if args.keys else None

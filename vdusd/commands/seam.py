@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from vdusd.commands.console import add_common, emit, warn_all
+from vdusd.commands.console import add_path_outputs, check_outputs, emit, warn_all
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,24 +30,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--first", choices=("keyframed", "vd"),
                    help="which part plays first (default: the one that starts earlier)")
     p.add_argument("--viewspace", metavar="PRIM", help="VdViewSpace (default: the only one)")
-    p.add_argument("--name", default="/SeamCamera", metavar="PRIM",
-                   help="the shot camera written (its VdCameraPath gets NAME_path)")
-    p.add_argument("--into", metavar="SHOT.usda",
-                   help="add OUT to this shot's subLayers (the strongest entry, as a bake: it "
-                   "holds the points; rewritten atomically)")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
-    add_common(p)
+    add_path_outputs(p, name_default="/SeamCamera",
+                     name_help="the shot camera written (its VdCameraPath gets NAME_path)",
+                     into_help="add OUT to this shot's subLayers (the strongest entry, as a "
+                     "bake: it holds the points; rewritten atomically)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdusd.atomic import check_output_path
-    from vdusd.authoring.layers import add_to_shot, check_into
+    from vdusd.authoring.layers import add_to_shot
     from vdusd.authoring.paths.seam import seam
     from vdusd.stage_io import open_stage
 
-    check_output_path(args.output)
-    check_into(args.into, output=args.output)
+    check_outputs(args)
     stage = open_stage(args.stage)
     result = seam(stage, args.vd_camera, args.keyframed_camera, args.at, args.length,
                   args.output, first=args.first, view_space=args.viewspace, name=args.name,

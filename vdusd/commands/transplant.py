@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from vdusd.commands.console import add_common, emit, warn_all
+from vdusd.commands.console import add_path_outputs, check_outputs, emit, warn_all
 from vdusd.errors import VdError
 
 
@@ -89,24 +89,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="move the placed path by this (the shot's world axes and units)")
     p.add_argument("--rotate-about-up", type=float, default=0.0, metavar="DEG",
                    help="turn the placed path about the up axis through A' (degrees)")
-    p.add_argument("--name", default="/TransplantedCamera", metavar="PRIM",
-                   help="the new camera's prim path (its VdCameraPath gets NAME_path)")
-    p.add_argument("--into", metavar="SHOT.usda",
-                   help="add OUT to this shot's subLayers (below any bake; rewritten "
-                   "atomically)")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.usda")
-    add_common(p)
+    add_path_outputs(p, name_default="/TransplantedCamera",
+                     name_help="the new camera's prim path (its VdCameraPath gets NAME_path)",
+                     into_help="add OUT to this shot's subLayers (below any bake; rewritten "
+                     "atomically)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from vdusd.atomic import check_output_path
-    from vdusd.authoring.layers import add_to_shot, check_into
+    from vdusd.authoring.layers import add_to_shot
     from vdusd.authoring.paths.transplant import transplant
     from vdusd.stage_io import open_stage
 
-    check_output_path(args.output)
-    check_into(args.into, output=args.output)
+    check_outputs(args)
     known_dim = parse_dimension(args.known_dimension) if args.known_dimension else None
     known_pts = None
     if args.known_points or args.known_length is not None:
